@@ -1,0 +1,24 @@
+# tdec: `make demo` runs the main job, `make test` the test suite; both set up from nothing first.
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+ENV := source ./env.sh
+
+.PHONY: setup demo test bench lint clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	@$(ENV) && tdec graph --scenario navigation --agents 3 --episodes 60 --out runs/demo
+
+test: setup
+	@$(ENV) && python -m pytest
+
+bench: setup
+	@$(ENV) && tdec bench
+
+lint: setup
+	@$(ENV) && ruff check .
+
+clean:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log

@@ -1,0 +1,19 @@
+# The action a^i_t one robot took, published by its agent on /robot<id>/action. The world applies
+# it; the peers and the trainer see exactly what was taken (exploration noise included).
+
+# stamp: the sim time of the observation it answers; frame_id: "robot<id>/base_link".
+std_msgs/Header header
+
+# The acting robot, 1..N.
+uint32 robot_id
+
+# Episode and step index of the Observation this action answers.
+uint32 episode
+uint32 step
+
+# Continuous worlds: force in x and in y, each in [-1, 1].
+# Discrete worlds: one element, the action index as a float (e.g. 0..4 for the grid).
+float32[] data
+
+# Version of the actor weights that chose it (0: initial or checkpoint weights).
+uint64 policy_version

@@ -1,0 +1,31 @@
+# Progress of the trainer, published on /trainer/stats after each training round.
+
+# stamp: sim time of publication.
+std_msgs/Header header
+
+# Algorithm trained ("madpg_tdec" or "madpg").
+string algo
+
+# Gradient updates done, complete transitions stored, and the replay buffer's fill.
+uint64 updates
+uint64 transitions
+uint64 buffer_size
+
+# Updates per stored transition achieved so far (the parameter sets the target).
+float64 update_to_data
+
+# Transitions the trainer could not assemble: a step whose observation, action or reward of
+# some robot never arrived (missing), or arrived for a step it did not expect (misaligned).
+uint64 missing_transitions
+uint64 misaligned_messages
+
+# Mean critic loss per sub-task (one entry for madpg), and the actor loss, of the last round.
+float64[] critic_losses
+float64 actor_loss
+
+# Latest episode's return per sub-task (summed over robots) and their names.
+float64[] task_returns
+string[] task_names
+
+# Version of the actor weights most recently published.
+uint64 weights_version
