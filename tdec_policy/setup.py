@@ -23,6 +23,9 @@ setup(
     entry_points={
         "console_scripts": [
             "tdec = tdec_policy.cli:main",
+            "agent = tdec_policy.agent_node:main",
+            "trainer = tdec_policy.trainer_node:main",
+            "record = tdec_policy.record:main",
         ],
     },
 )

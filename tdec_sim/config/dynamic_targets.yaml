@@ -1,0 +1,14 @@
+# Simulation C of the paper: 4 robots chase 4 targets that bounce elastically off the walls.
+world:
+  ros__parameters:
+    scenario: dynamic_targets
+    num_agents: 4
+    seed: 0
+    episode_length: 50
+    physics_dt: 0.1
+    mode: lockstep
+    action_timeout: 1.0
+    wait_for_agents: true
+    min_subscribers: 1
+    max_episodes: 0
+    marker_period: 0.1

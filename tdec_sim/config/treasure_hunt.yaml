@@ -1,0 +1,13 @@
+# Simulation A of the paper: 2 agents, 2 treasures on a 6x6 grid, 20-step episodes.
+# Actions are one-element arrays holding the index 0 up, 1 down, 2 left, 3 right, 4 wait.
+world:
+  ros__parameters:
+    scenario: treasure_hunt
+    seed: 0
+    episode_length: 20
+    mode: lockstep
+    action_timeout: 1.0
+    wait_for_agents: true
+    min_subscribers: 1
+    max_episodes: 0
+    marker_period: 0.1

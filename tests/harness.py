@@ -1,0 +1,59 @@
+"""An in-test ROS participant: a node in its own rclpy context that collects and publishes messages."""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from tdec_sim.qos import TRAINING_QOS
+
+
+class Probe:
+    """Subscribes topics into lists, publishes, and spins until a condition holds (never sleeps blindly)."""
+
+    def __init__(self, name: str = "probe") -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list] = defaultdict(list)
+        self._subs = []
+
+    def collect(self, msg_type: type, topic: str, qos: QoSProfile = TRAINING_QOS,
+                on_message: Callable | None = None) -> list:
+        """Append every message on ``topic`` to ``self.received[topic]`` (and call ``on_message``)."""
+        store = self.received[topic]
+
+        def callback(msg) -> None:
+            store.append(msg)
+            if on_message is not None:
+                on_message(msg)
+
+        self._subs.append(self.node.create_subscription(msg_type, topic, callback, qos))
+        return store
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout:.1f}s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(self, seconds: float) -> None:
+        """Keep processing callbacks for a while: only for asserting that something does NOT happen."""
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)

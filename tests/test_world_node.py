@@ -1,0 +1,173 @@
+"""The world node over real DDS, in its own OS process: what it publishes and which actions it takes."""
+
+from __future__ import annotations
+
+import array
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from ament_index_python.packages import get_package_share_directory
+from nav_msgs.msg import Odometry
+
+from harness import Probe
+from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector
+from tdec_sim.qos import STATE_QOS, STATS_QOS, TRAINING_QOS
+
+
+def world_args(config: str, **overrides: object) -> list[str]:
+    params = Path(get_package_share_directory("tdec_sim")) / "config" / config
+    args = ["--ros-args", "--params-file", str(params)]
+    for key, value in overrides.items():
+        args += ["-p", f"{key}:={str(value).lower() if isinstance(value, bool) else value}"]
+    return args
+
+
+ActionRule = list[float] | Callable[[Observation], list[float]]
+
+
+class FakeAgents:
+    """Stands in for the agent nodes: answers each observation of the chosen robots with an action."""
+
+    def __init__(self, probe: Probe, num_robots: int, action: ActionRule) -> None:
+        self.probe = probe
+        self.action = action
+        self.answering = set(range(1, num_robots + 1))
+        self.unanswered: list[Observation] = []
+        self.pubs = {rid: probe.node.create_publisher(Action, f"/robot{rid}/action", TRAINING_QOS)
+                     for rid in range(1, num_robots + 1)}
+        for rid in self.pubs:
+            probe.collect(Observation, f"/robot{rid}/observation", on_message=self._on_observation)
+            probe.collect(RewardVector, f"/robot{rid}/reward")
+            probe.collect(Odometry, f"/robot{rid}/odom", qos=STATE_QOS)
+        self.stats = probe.collect(EpisodeStats, "/world/episode_stats", qos=STATS_QOS)
+
+    def _on_observation(self, obs: Observation) -> None:
+        if obs.done:
+            return
+        if obs.robot_id in self.answering:
+            action = self.action(obs) if callable(self.action) else self.action
+            self.send(obs.robot_id, obs.episode, obs.step, action)
+        else:
+            self.unanswered.append(obs)
+
+    def send(self, robot_id: int, episode: int, step: int, data: list[float], claimed_id: int | None = None) -> None:
+        msg = Action(robot_id=robot_id if claimed_id is None else claimed_id, episode=episode, step=step)
+        msg.data = array.array("f", data)
+        self.pubs[robot_id].publish(msg)
+
+    def rewards(self, robot_id: int) -> list[RewardVector]:
+        return self.probe.received[f"/robot{robot_id}/reward"]
+
+
+@pytest.fixture
+def probe(ros_domain: int):
+    p = Probe()
+    yield p
+    p.close()
+
+
+@pytest.mark.parametrize(("config", "robots", "action"), [
+    ("navigation.yaml", 3, [0.5, -0.5]),
+    ("dynamic_targets.yaml", 4, [0.0, 1.0]),
+    ("treasure_hunt.yaml", 2, [4.0]),
+])
+def test_world_starts_from_each_example_yaml_and_publishes_for_every_robot(processes, probe, config, robots, action):
+    agents = FakeAgents(probe, robots, action)
+    processes.ros2_run("tdec_sim", "world", *world_args(config))
+    probe.spin_until(lambda: all(len(agents.rewards(r)) >= 5 for r in agents.pubs), 30, "5 rewards per robot")
+    for rid in agents.pubs:
+        assert probe.received[f"/robot{rid}/odom"], f"no odometry from robot {rid}"
+        odom = probe.received[f"/robot{rid}/odom"][-1]
+        assert (odom.header.frame_id, odom.child_frame_id) == (f"robot{rid}/odom", f"robot{rid}/base_link")
+        reward = agents.rewards(rid)[0]
+        assert reward.robot_id == rid and reward.step == 0 and reward.episode == 0
+        assert len(reward.rewards) == len(reward.task_names) > 0
+        assert reward.total == pytest.approx(sum(reward.rewards))
+
+
+def test_lockstep_waits_for_every_robot_before_stepping(processes, probe):
+    agents = FakeAgents(probe, 3, [0.2, 0.1])
+    processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", action_timeout=60.0))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 3, 30, "the world to step")
+    agents.answering.discard(3)
+    probe.spin_until(lambda: bool(agents.unanswered), 10, "an observation robot 3 does not answer")
+    held = agents.unanswered[-1]
+    probe.spin_for(1.0)
+    assert all(r.step < held.step for r in agents.rewards(1)), "the world stepped without robot 3's action"
+    agents.send(3, held.episode, held.step, [0.0, 0.0])
+    probe.spin_until(lambda: any(r.step == held.step for r in agents.rewards(1)), 10,
+                     "the step once robot 3's action arrived")
+
+
+def test_lockstep_timeout_zero_fills_a_silent_robot_and_counts_it(processes, probe):
+    agents = FakeAgents(probe, 3, [0.3, 0.3])
+    agents.answering.discard(2)
+    world = processes.ros2_run("tdec_sim", "world", *world_args(
+        "navigation.yaml", action_timeout=0.1, episode_length=5, max_episodes=2))
+    probe.spin_until(lambda: len(agents.stats) >= 2, 30, "two episodes despite a silent robot")
+    assert [s.missing_actions for s in agents.stats] == [5, 5]
+    assert [s.steps for s in agents.stats] == [5, 5]
+    assert world.wait(10) == 0, "the world should exit cleanly after max_episodes"
+
+
+def test_bad_actions_are_rejected_counted_and_the_world_keeps_stepping(processes, probe):
+    agents = FakeAgents(probe, 3, [0.1, 0.0])
+    agents.answering.discard(1)
+    length = 6
+    world = processes.ros2_run("tdec_sim", "world", *world_args(
+        "navigation.yaml", action_timeout=5.0, episode_length=length, max_episodes=1))
+    bad_per_step = 0
+    answered = 0
+    while answered < length:
+        probe.spin_until(lambda n=answered: len(agents.unanswered) > n, 20, f"observation {answered} of robot 1")
+        obs = agents.unanswered[answered]
+        ep, t = obs.episode, obs.step
+        bad = [
+            (ep, t, [math.nan, 0.0], None),  # not finite
+            (ep, t, [math.inf, 0.0], None),
+            (ep, t, [0.1, 0.2, 0.3], None),  # wrong length
+            (ep, t, [0.0, 0.0], 2),  # claims to be robot 2 on robot 1's topic
+            (ep, t + 3, [0.0, 0.0], None),  # future step
+        ]
+        for episode, step, data, claimed in bad:
+            agents.send(1, episode, step, data, claimed_id=claimed)
+        agents.send(1, ep, t, [5.0, -5.0])  # out of range: clipped, accepted
+        flood = 0
+        if t < length - 1:  # after the last step the world finishes: keep every reject in this episode
+            flood = 20
+            for _ in range(flood):
+                agents.send(1, ep, t, [0.0, 0.0])  # duplicates (or stale once the step advanced)
+            if t > 0:
+                agents.send(1, ep, t - 1, [0.0, 0.0])  # stale
+                flood += 1
+        bad_per_step += len(bad) + flood
+        answered += 1
+    probe.spin_until(lambda: len(agents.stats) >= 1, 20, "the episode's statistics")
+    stats = agents.stats[0]
+    assert stats.steps == length, "the world must finish the episode despite bad input"
+    assert stats.missing_actions == 0, "the valid action of every step must have been used"
+    assert stats.rejected_actions == bad_per_step
+    assert world.wait(10) == 0
+
+
+def test_realtime_watchdog_stops_a_robot_whose_actions_stop(processes, probe):
+    # Push back and forth so the robot keeps its speed instead of resting against a wall.
+    agents = FakeAgents(probe, 2, lambda obs: [1.0 if (obs.step // 4) % 2 else -1.0, 0.0])
+    odom = probe.received["/robot1/odom"]
+    world = processes.ros2_run("tdec_sim", "world", *world_args(
+        "navigation_realtime.yaml", num_agents=2, rate=50.0, watchdog_timeout=0.2, episode_length=1000))
+
+    def speed(msg: Odometry) -> float:
+        return math.hypot(msg.twist.twist.linear.x, msg.twist.twist.linear.y)
+
+    probe.spin_until(lambda: len(odom) > 10, 20, "realtime odometry")
+    driving = len(odom)
+    probe.spin_until(lambda: len(odom) > driving + 5 and speed(odom[-1]) > 0.2, 10, "robot 1 to move")
+    agents.answering.clear()
+    stopped = len(odom)
+    probe.spin_until(lambda: len(odom) > stopped + 30, 10, "odometry after the actions stopped")
+    assert max(speed(m) for m in odom[driving:stopped]) > 0.2
+    assert speed(odom[-1]) < 0.01, "the watchdog should zero the force so damping stops the robot"
+    assert world.poll() is None, "the world keeps running"
