@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 
-from conftest import executable_path
 from harness import Probe
 from tdec_msgs.msg import ActorWeights, RewardVector
+from tdec_policy.launching import executable_path
 from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,5 +18,9 @@ uint32 obs_dim
 uint32 act_dim
 uint32[] hidden_sizes
 
+# Standard deviation of the Gaussian exploration noise the agent adds when exploring (the
+# trainer's decaying schedule); agents with exploration off ignore it.
+float32 exploration_sigma
+
 # The parameters, in state-dict order.
 tdec_msgs/Tensor[] tensors

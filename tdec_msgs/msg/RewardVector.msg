@@ -26,3 +26,7 @@ float64 total
 
 # True when this step ended the episode (terminated, or truncated at the episode length).
 bool done
+
+# True when the episode ended in a terminal state of the task (no value beyond it: learners do
+# not bootstrap); false when it was only cut at the episode length (done and not terminated).
+bool terminated

@@ -9,6 +9,7 @@ world:
     mode: lockstep
     action_timeout: 1.0
     wait_for_agents: true
-    min_subscribers: 1
+    min_observation_subscribers: 1
+    min_reward_subscribers: 0
     max_episodes: 0
     marker_period: 0.1

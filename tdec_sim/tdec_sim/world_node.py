@@ -51,7 +51,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "action_timeout": (1.0, "lockstep: seconds to wait for all actions before zero-filling the missing"),
     "watchdog_timeout": (0.5, "realtime: seconds without actions after which a robot's command is zeroed"),
     "wait_for_agents": (True, "lockstep: start only when every robot's action topic has a publisher"),
-    "min_subscribers": (1, "lockstep: start only when each observation topic has this many subscribers"),
+    "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
+    "min_reward_subscribers": (0, "lockstep: start when each reward topic has this many (trainer, recorder)"),
     "max_episodes": (0, "stop and exit after this many episodes; 0 runs until shut down"),
     "marker_period": (0.1, "seconds of wall time between MarkerArray updates; 0 disables markers"),
 }
@@ -87,7 +88,8 @@ class WorldNode(Node):
         self.action_timeout: float = p["action_timeout"]
         self.watchdog_timeout: float = p["watchdog_timeout"]
         self.wait_for_agents: bool = p["wait_for_agents"]
-        self.min_subscribers: int = p["min_subscribers"]
+        self.min_obs_subscribers: int = p["min_observation_subscribers"]
+        self.min_reward_subscribers: int = p["min_reward_subscribers"]
 
         self.env = make_env(p["scenario"], **self._scenario_kwargs(p))
         self.seed: int = p["seed"]
@@ -170,7 +172,8 @@ class WorldNode(Node):
         waiting = [
             rid for rid in self.robot_ids
             if (self.wait_for_agents and self.action_subs[rid].get_publisher_count() < 1)
-            or self.obs_pubs[rid].get_subscription_count() < self.min_subscribers
+            or self.obs_pubs[rid].get_subscription_count() < self.min_obs_subscribers
+            or self.reward_pubs[rid].get_subscription_count() < self.min_reward_subscribers
         ]
         if waiting:
             self._warn("waiting", f"waiting for agents/subscribers of robots {waiting}")
@@ -191,8 +194,9 @@ class WorldNode(Node):
         env_actions = {agent_name(rid): a for rid, a in actions.items()}
         self.observations, _, terminations, truncations, infos = self.env.step(env_actions)
         self.sim_time = self.episode_start_time + self.env.snapshot().time
-        done = any(terminations.values()) or any(truncations.values())
-        self._publish_rewards(infos, done)
+        terminated = any(terminations.values())
+        done = terminated or any(truncations.values())
+        self._publish_rewards(infos, done, terminated)
         for info in infos.values():
             self.tally.task_returns += info[REWARD_VECTOR_KEY]
             self.tally.collisions += int(info[COLLISIONS_KEY])
@@ -320,7 +324,7 @@ class WorldNode(Node):
             self.last_marker_wall = time.monotonic()
             self.marker_pub.publish(self._markers(snap, stamp))
 
-    def _publish_rewards(self, infos: dict, done: bool) -> None:
+    def _publish_rewards(self, infos: dict, done: bool, terminated: bool) -> None:
         stamp = _stamp(self.sim_time)
         for rid in self.robot_ids:
             vector = np.asarray(infos[agent_name(rid)][REWARD_VECTOR_KEY], np.float64)
@@ -334,6 +338,7 @@ class WorldNode(Node):
             msg.task_names = self.task_names
             msg.total = float(vector.sum())
             msg.done = done
+            msg.terminated = terminated
             self.reward_pubs[rid].publish(msg)
 
     def _markers(self, snap: WorldSnapshot, stamp: Time) -> MarkerArray:

@@ -1,0 +1,158 @@
+"""Joint transitions from per-robot message streams, aligned by (episode, step); ROS-free.
+
+The trainer receives, for every robot i, the observation s^i_t, the action a^i_t and the reward
+vector r^i_{t+1} as separate messages, in no guaranteed order across topics. A transition t is
+complete when slot t holds every robot's observation, action and reward, and slot t+1 every
+robot's observation and -- unless the episode ended at t -- every robot's action a_{t+1}, which
+MADPG-TDec's critic targets use as the peers' next actions "as taken" (eq. 33).
+
+Accounting, so that loss is visible rather than silent:
+- ``missing``: a slot still incomplete after ``max_lag`` further messages arrived is dropped;
+- ``misaligned``: a message for a step already assembled, a repeated one, one whose robot id or
+  sizes do not fit, is counted and ignored.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Transition:
+    """One joint transition; ``next_act`` is None when the episode was truncated after it.
+
+    A truncated episode has no a_{t+1}: the trainer fills in its actors' outputs at s'_T and
+    bootstraps; a terminated one needs no next action at all (zeros, no bootstrap).
+    """
+
+    episode: int
+    step: int
+    obs: np.ndarray  # [N, D]
+    act: np.ndarray  # [N, A]
+    reward: np.ndarray  # [N, M]
+    next_obs: np.ndarray  # [N, D]
+    next_act: np.ndarray | None  # [N, A]
+    terminated: bool
+    done: bool
+
+
+@dataclass
+class _Slot:
+    created: int
+    obs: dict[int, np.ndarray] = field(default_factory=dict)
+    act: dict[int, np.ndarray] = field(default_factory=dict)
+    reward: dict[int, np.ndarray] = field(default_factory=dict)
+    done: bool = False
+    terminated: bool = False
+    emitted: bool = False  # the transition starting here was assembled (or, terminal slot, none exists)
+    predecessor_emitted: bool = False  # the transition ending here was assembled (or step 0)
+
+
+class TransitionAssembler:
+    """Buffers messages per (episode, step) slot and emits transitions as soon as they are complete."""
+
+    def __init__(self, num_agents: int, obs_dim: int, act_dim: int, num_tasks: int, max_lag: int = 5000) -> None:
+        self.robots = tuple(range(1, num_agents + 1))
+        self.obs_dim, self.act_dim, self.num_tasks = obs_dim, act_dim, num_tasks
+        self.max_lag = max_lag
+        self.slots: OrderedDict[tuple[int, int], _Slot] = OrderedDict()
+        self.assembled: set[tuple[int, int]] = set()  # recent keys already emitted, to spot late repeats
+        self.received = 0
+        self.missing = 0
+        self.misaligned = 0
+        self.emitted = 0
+
+    # -- intake -------------------------------------------------------------------------------
+
+    def add_observation(self, robot: int, episode: int, step: int, data: np.ndarray) -> list[Transition]:
+        return self._add("obs", robot, episode, step, np.asarray(data, np.float32), self.obs_dim)
+
+    def add_action(self, robot: int, episode: int, step: int, data: np.ndarray) -> list[Transition]:
+        return self._add("act", robot, episode, step, np.asarray(data, np.float32), self.act_dim)
+
+    def add_reward(self, robot: int, episode: int, step: int, rewards: np.ndarray, done: bool,
+                   terminated: bool) -> list[Transition]:
+        """``done``/``terminated`` are the RewardVector's: the step ended the episode, by the task or not."""
+        return self._add("reward", robot, episode, step, np.asarray(rewards, np.float32), self.num_tasks,
+                         ends=(done, terminated))
+
+    def _add(self, kind: str, robot: int, episode: int, step: int, data: np.ndarray, size: int,
+             ends: tuple[bool, bool] = (False, False)) -> list[Transition]:
+        self.received += 1
+        key = (episode, step)
+        slot = self.slots.get(key)
+        if robot not in self.robots or data.shape != (size,) or (slot is None and key in self.assembled):
+            self.misaligned += 1
+            return []
+        if slot is None:
+            slot = self.slots[key] = _Slot(created=self.received, predecessor_emitted=step == 0)
+        store = getattr(slot, kind)
+        if robot in store:
+            self.misaligned += 1
+            return []
+        store[robot] = data
+        slot.done |= ends[0]
+        slot.terminated |= ends[1]
+        ready = self._emit_ready(episode, step - 1) + self._emit_ready(episode, step)
+        self._expire()
+        return ready
+
+    # -- assembly -----------------------------------------------------------------------------
+
+    def _full(self, part: dict[int, np.ndarray]) -> bool:
+        return len(part) == len(self.robots)
+
+    def _stack(self, part: dict[int, np.ndarray]) -> np.ndarray:
+        return np.stack([part[r] for r in self.robots])
+
+    def _emit_ready(self, episode: int, step: int) -> list[Transition]:
+        """Emit transition (episode, step) if everything it needs has arrived."""
+        if step < 0:
+            return []
+        now, nxt = self.slots.get((episode, step)), self.slots.get((episode, step + 1))
+        if now is None or nxt is None or now.emitted or not (self._full(now.obs) and self._full(now.act)
+                                              and self._full(now.reward) and self._full(nxt.obs)):
+            return []
+        if not now.done and not self._full(nxt.act):
+            return []
+        next_act = None
+        if now.terminated:
+            next_act = np.zeros((len(self.robots), self.act_dim), np.float32)
+        elif not now.done:
+            next_act = self._stack(nxt.act)
+        transition = Transition(episode, step, self._stack(now.obs), self._stack(now.act), self._stack(now.reward),
+                                self._stack(nxt.obs), next_act, now.terminated, now.done)
+        now.emitted = True
+        nxt.predecessor_emitted = True
+        nxt.emitted |= now.done  # no transition starts at the episode's terminal observation
+        for key, slot in (((episode, step), now), ((episode, step + 1), nxt)):
+            if slot.emitted and slot.predecessor_emitted:  # used as both start and end: done with it
+                del self.slots[key]
+                self._remember(key)
+        self.emitted += 1
+        return [transition]
+
+    def _remember(self, key: tuple[int, int]) -> None:
+        self.assembled.add(key)
+        if len(self.assembled) > 4 * self.max_lag:
+            self.assembled = set(sorted(self.assembled)[-2 * self.max_lag:])
+
+    def _expire(self) -> None:
+        """Drop slots that stayed incomplete while ``max_lag`` newer messages arrived: they are lost."""
+        while self.slots:
+            key, slot = next(iter(self.slots.items()))
+            if self.received - slot.created <= self.max_lag:
+                return
+            del self.slots[key]
+            self._remember(key)
+            if not slot.emitted:
+                self.missing += 1
+            successor = self.slots.get((key[0], key[1] + 1))
+            if successor is not None:  # its predecessor is gone for good
+                successor.predecessor_emitted = True
+                if successor.emitted:
+                    del self.slots[(key[0], key[1] + 1)]
+                    self._remember((key[0], key[1] + 1))
