@@ -24,6 +24,11 @@ string[] task_names
 # The holistic reward R = sum(rewards); carried so that consumers without task knowledge use it.
 float64 total
 
+# True when the robot's action for this step did not arrive in time (lockstep timeout, realtime
+# watchdog, forced step) and the world applied a zero action instead: learners must store the
+# zero action as the one taken, whatever arrives later.
+bool action_missing
+
 # True when this step ended the episode (terminated, or truncated at the episode length).
 bool done
 

@@ -4,7 +4,9 @@ The trainer receives, for every robot i, the observation s^i_t, the action a^i_t
 vector r^i_{t+1} as separate messages, in no guaranteed order across topics. A transition t is
 complete when slot t holds every robot's observation, action and reward, and slot t+1 every
 robot's observation and -- unless the episode ended at t -- every robot's action a_{t+1}, which
-MADPG-TDec's critic targets use as the peers' next actions "as taken" (eq. 33).
+MADPG-TDec's critic targets use as the peers' next actions "as taken" (eq. 33), confirmed by the
+reward r_{t+2}: when the world zero-filled a robot's missing action, its RewardVector says so, and
+the zero action is what is stored, not whatever the robot sends late.
 
 Accounting, so that loss is visible rather than silent:
 - ``missing``: a slot still incomplete after ``max_lag`` further messages arrived is dropped;
@@ -74,13 +76,22 @@ class TransitionAssembler:
         return self._add("act", robot, episode, step, np.asarray(data, np.float32), self.act_dim)
 
     def add_reward(self, robot: int, episode: int, step: int, rewards: np.ndarray, done: bool,
-                   terminated: bool) -> list[Transition]:
-        """``done``/``terminated`` are the RewardVector's: the step ended the episode, by the task or not."""
+                   terminated: bool, action_missing: bool = False) -> list[Transition]:
+        """``done``/``terminated``/``action_missing`` are the RewardVector's flags.
+
+        ``action_missing``: the world applied a zero action for this robot, so zero is the action
+        stored as taken; the robot's own action, early or late, is discarded.
+        """
+        if action_missing:
+            slot = self.slots.get((episode, step))
+            if slot is not None and robot in slot.act:
+                del slot.act[robot]
+                self.misaligned += 1
         return self._add("reward", robot, episode, step, np.asarray(rewards, np.float32), self.num_tasks,
-                         ends=(done, terminated))
+                         ends=(done, terminated), zero_action=action_missing)
 
     def _add(self, kind: str, robot: int, episode: int, step: int, data: np.ndarray, size: int,
-             ends: tuple[bool, bool] = (False, False)) -> list[Transition]:
+             ends: tuple[bool, bool] = (False, False), zero_action: bool = False) -> list[Transition]:
         self.received += 1
         key = (episode, step)
         slot = self.slots.get(key)
@@ -94,6 +105,8 @@ class TransitionAssembler:
             self.misaligned += 1
             return []
         store[robot] = data
+        if zero_action:
+            slot.act[robot] = np.zeros(self.act_dim, np.float32)
         slot.done |= ends[0]
         slot.terminated |= ends[1]
         ready = self._emit_ready(episode, step - 1) + self._emit_ready(episode, step)
@@ -116,7 +129,8 @@ class TransitionAssembler:
         if now is None or nxt is None or now.emitted or not (self._full(now.obs) and self._full(now.act)
                                               and self._full(now.reward) and self._full(nxt.obs)):
             return []
-        if not now.done and not self._full(nxt.act):
+        # a_{t+1} is final only once the world confirmed it with r_{t+1} (it may have zero-filled it).
+        if not now.done and not (self._full(nxt.act) and self._full(nxt.reward)):
             return []
         next_act = None
         if now.terminated:

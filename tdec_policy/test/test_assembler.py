@@ -66,12 +66,26 @@ def test_arrival_order_across_topics_does_not_matter() -> None:
     assert asm.missing == 0 and asm.misaligned == 0
 
 
-def test_a_lost_message_is_counted_missing_and_the_rest_still_assemble() -> None:
+def test_a_lost_reward_is_counted_missing_and_the_rest_still_assemble() -> None:
+    # r_2 of robot 2 is lost: transition 2 lacks it, and transition 1 cannot confirm a_2 as taken.
     msgs = [m for m in episode_messages(0, 5) if not (m[0] == "reward" and m[1] == 2 and m[3] == 2)]
     asm = TransitionAssembler(N, D, A, M, max_lag=10)
     out = feed(asm, msgs + episode_messages(1, 5))
-    assert sorted((t.episode, t.step) for t in out) == [(0, s) for s in (0, 1, 3, 4)] + [(1, s) for s in range(5)]
-    assert asm.missing == 1
+    assert sorted((t.episode, t.step) for t in out) == [(0, s) for s in (0, 3, 4)] + [(1, s) for s in range(5)]
+    assert asm.missing == 2
+
+
+def test_an_action_the_world_zero_filled_is_stored_as_zero_even_if_it_arrives_late() -> None:
+    msgs = episode_messages(0, 3)
+    late = next(m for m in msgs if m[0] == "act" and m[1] == 2 and m[3] == 1)
+    msgs.remove(late)
+    msgs = [(*m[:7], True) if m[0] == "reward" and m[1] == 2 and m[3] == 1 else m for m in msgs]
+    asm = TransitionAssembler(N, D, A, M)
+    out = feed(asm, msgs) + feed(asm, [late])
+    by_step = {t.step: t for t in out}
+    np.testing.assert_array_equal(by_step[1].act[1], [0.0, 0.0])
+    np.testing.assert_array_equal(by_step[0].next_act[1], [0.0, 0.0])
+    assert asm.misaligned == 1, "the late action is refused"
 
 
 def test_repeats_wrong_sizes_and_unknown_robots_are_counted_misaligned() -> None:

@@ -25,8 +25,6 @@ from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from visualization_msgs.msg import Marker, MarkerArray
@@ -37,6 +35,7 @@ from tdec_sim.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.qos import MARKER_QOS, STATE_QOS, STATS_QOS, TRAINING_QOS
 from tdec_sim.scenarios import make_env
 from tdec_sim.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
+from tdec_sim.spinning import spin
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
@@ -49,6 +48,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "mode": ("lockstep", "lockstep (step when every action arrived) or realtime (fixed rate)"),
     "rate": (10.0, "realtime: steps per second"),
     "action_timeout": (1.0, "lockstep: seconds to wait for all actions before zero-filling the missing"),
+    "first_action_timeout": (30.0, "lockstep: the same for the very first step, while agents load their policies"),
     "watchdog_timeout": (0.5, "realtime: seconds without actions after which a robot's command is zeroed"),
     "wait_for_agents": (True, "lockstep: start only when every robot's action topic has a publisher"),
     "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
@@ -86,6 +86,8 @@ class WorldNode(Node):
         self.mode: str = p["mode"]
         self.max_episodes: int = p["max_episodes"]
         self.action_timeout: float = p["action_timeout"]
+        self.first_action_timeout: float = p["first_action_timeout"]
+        self.steps_done = 0
         self.watchdog_timeout: float = p["watchdog_timeout"]
         self.wait_for_agents: bool = p["wait_for_agents"]
         self.min_obs_subscribers: int = p["min_observation_subscribers"]
@@ -149,11 +151,11 @@ class WorldNode(Node):
             kwargs["num_agents"] = p["num_agents"]
         if p["episode_length"] > 0:
             kwargs["max_steps"] = p["episode_length"]
-        if p["physics_dt"] > 0:
+        if p["physics_dt"] > 0 and p["scenario"] != "treasure_hunt":
             kwargs["dt"] = p["physics_dt"]
-        if p["substeps"] > 0:
+        if p["substeps"] > 0 and p["scenario"] != "treasure_hunt":
             kwargs["substeps"] = p["substeps"]
-        if p["target_speed"] > 0:
+        if p["target_speed"] > 0 and p["scenario"] == "dynamic_targets":
             kwargs["target_speed"] = p["target_speed"]
         return kwargs
 
@@ -180,6 +182,7 @@ class WorldNode(Node):
             return
         self.start_timer.cancel()
         self.running = True
+        self.step_opened_wall = time.monotonic()
         self.get_logger().info("all robots matched: lockstep starts")
         self._publish_observations(done=False)
 
@@ -196,7 +199,8 @@ class WorldNode(Node):
         self.sim_time = self.episode_start_time + self.env.snapshot().time
         terminated = any(terminations.values())
         done = terminated or any(truncations.values())
-        self._publish_rewards(infos, done, terminated)
+        self._publish_rewards(infos, done, terminated, missing)
+        self.steps_done += 1
         for info in infos.values():
             self.tally.task_returns += info[REWARD_VECTOR_KEY]
             self.tally.collisions += int(info[COLLISIONS_KEY])
@@ -250,7 +254,8 @@ class WorldNode(Node):
             self._advance()
 
     def _check_timeout(self) -> None:
-        if self.running and time.monotonic() - self.step_opened_wall > self.action_timeout:
+        timeout = self.action_timeout if self.steps_done else self.first_action_timeout
+        if self.running and time.monotonic() - self.step_opened_wall > timeout:
             self._advance()
 
     def _realtime_tick(self) -> None:
@@ -324,7 +329,7 @@ class WorldNode(Node):
             self.last_marker_wall = time.monotonic()
             self.marker_pub.publish(self._markers(snap, stamp))
 
-    def _publish_rewards(self, infos: dict, done: bool, terminated: bool) -> None:
+    def _publish_rewards(self, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
         stamp = _stamp(self.sim_time)
         for rid in self.robot_ids:
             vector = np.asarray(infos[agent_name(rid)][REWARD_VECTOR_KEY], np.float64)
@@ -337,6 +342,7 @@ class WorldNode(Node):
             msg.rewards = array.array("d", vector.tobytes())
             msg.task_names = self.task_names
             msg.total = float(vector.sum())
+            msg.action_missing = rid in missing
             msg.done = done
             msg.terminated = terminated
             self.reward_pubs[rid].publish(msg)
@@ -386,16 +392,11 @@ class WorldNode(Node):
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = WorldNode()
-    executor = EventsExecutor()
-    executor.add_node(node)
     try:
-        while rclpy.ok() and not node.finished:
-            executor.spin_once(timeout_sec=0.1)
-        node.flush()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin(node, until=lambda: node.finished)
+        if node.finished:
+            node.flush()
     finally:
-        executor.shutdown()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -6,11 +6,17 @@ Each step, every agent's ``infos[agent]`` carries its per-task reward vector und
 names under ``TASK_NAMES_KEY``; the holistic reward returned in ``rewards[agent]`` is exactly
 the sum of that vector. An environment that provides no vector is treated by the trainers as a
 single task (M = 1) whose reward is the holistic one.
+
+Every tdec scenario also reports ``COLLISIONS_KEY`` (robot-robot contacts of that agent this
+step) and ``SUCCESS_KEY`` (the team success condition evaluated at this step; on an episode's
+last step it is the episode's success, which is what the success-rate tables count).
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pettingzoo import ParallelEnv
@@ -19,6 +25,14 @@ REWARD_VECTOR_KEY = "reward_vector"
 TASK_NAMES_KEY = "task_names"
 SUCCESS_KEY = "success"
 COLLISIONS_KEY = "collisions"
+
+StepResult = tuple[
+    dict[str, np.ndarray],
+    dict[str, float],
+    dict[str, bool],
+    dict[str, bool],
+    dict[str, dict[str, Any]],
+]
 
 
 def agent_name(robot_id: int) -> str:
@@ -40,15 +54,64 @@ class WorldSnapshot:
     time: float  # simulated seconds since the episode began
 
 
-class TaskDecomposedEnv(ParallelEnv):
-    """ParallelEnv with a per-agent reward vector; subclasses set ``task_names`` and fill infos."""
+class TaskDecomposedEnv(ParallelEnv, ABC):
+    """ParallelEnv with a per-agent reward vector; subclasses set ``task_names`` and call ``_pack``.
+
+    ``_pack`` is the single place where the holistic reward is formed from the reward vectors,
+    so "reward == sum of the vector" holds bit-exactly for every scenario.
+    """
 
     task_names: tuple[str, ...] = ()
+    max_steps: int
 
     @property
     def num_tasks(self) -> int:
         return len(self.task_names)
 
+    @abstractmethod
     def snapshot(self) -> WorldSnapshot:
-        """Current geometry; continuous scenarios implement it, the grid maps cells to metres."""
-        raise NotImplementedError(f"{type(self).__name__} has no geometric snapshot")
+        """Current geometry in metres (the grid world maps its cells to metres)."""
+
+    @abstractmethod
+    def observation_layout(self) -> list[tuple[str, int]]:
+        """Named consecutive segments of every agent's observation vector, sizes summing to its length."""
+
+    def _pack(
+        self,
+        observations: np.ndarray,
+        reward_vectors: np.ndarray,
+        collisions: np.ndarray,
+        success: bool,
+        terminated: bool,
+        truncated: bool,
+    ) -> StepResult:
+        """Turn stacked per-robot arrays into PettingZoo's per-agent dicts; ends the episode if done.
+
+        ``observations`` [N, D] and ``reward_vectors`` [N, M] must be fresh arrays: the rows handed
+        out are views, so reusing a buffer would rewrite transitions already stored by a learner.
+        """
+        names = self.possible_agents
+        totals = reward_vectors.sum(axis=1).tolist()
+        task_names = self.task_names
+        counts = collisions.tolist()
+        obs = dict(zip(names, observations, strict=True))
+        rewards = dict(zip(names, totals, strict=True))
+        terminations = dict.fromkeys(names, terminated)
+        truncations = dict.fromkeys(names, truncated)
+        infos = {
+            name: {
+                REWARD_VECTOR_KEY: reward_vectors[i],
+                TASK_NAMES_KEY: task_names,
+                COLLISIONS_KEY: counts[i],
+                SUCCESS_KEY: success,
+            }
+            for i, name in enumerate(names)
+        }
+        if terminated or truncated:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def _require_episode(self) -> None:
+        """Stepping outside an episode is a caller bug; fail loudly rather than return stale data."""
+        if not self.agents:
+            raise RuntimeError(f"{type(self).__name__}: the episode is over or never began; call reset()")
