@@ -23,8 +23,6 @@ import time
 import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
@@ -33,6 +31,7 @@ from tdec_msgs.msg import Action, ActorWeights, Observation
 from tdec_policy.nets import Actor, load_actor
 from tdec_policy.weights_msg import WeightsRejected, unpack_actor
 from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
+from tdec_sim.spinning import spin
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); topics live under /robot<id>"),
@@ -40,6 +39,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "checkpoint": ("", "tdec checkpoint (file or run directory) to act from; empty: wait for the trainer"),
     "explore": (False, "add Gaussian exploration noise with the sigma the trainer sends (training runs)"),
     "seed": (0, "seed of the exploration noise (offset by robot_id)"),
+    "follow_peers": (True, "subscribe the peers' actions to report their progress in the status line"),
     "status_period": (10.0, "seconds between status log lines; 0 disables them"),
 }
 
@@ -75,8 +75,9 @@ class AgentNode(Node):
         self.action_pub = self.create_publisher(Action, "action", TRAINING_QOS)
         self.create_subscription(Observation, "observation", self._on_observation, TRAINING_QOS)
         self.create_subscription(ActorWeights, "actor_weights", self._on_weights, WEIGHTS_QOS)
+        follow = self.get_parameter("follow_peers").value
         for peer in range(1, self.get_parameter("num_agents").value + 1):
-            if peer != self.robot_id:
+            if follow and peer != self.robot_id:
                 self.create_subscription(Action, f"/robot{peer}/action",
                                          lambda msg, peer=peer: self._on_peer_action(peer, msg), TRAINING_QOS)
         period = self.get_parameter("status_period").value
@@ -154,14 +155,9 @@ def main(args: list[str] | None = None) -> None:
     robot_id = parse_robot_id(argv)
     rclpy.init(args=argv)
     node = AgentNode(robot_id)
-    executor = EventsExecutor()
-    executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        spin(node)
     finally:
-        executor.shutdown()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

@@ -13,4 +13,5 @@ world:
     min_observation_subscribers: 1
     min_reward_subscribers: 0
     max_episodes: 0
+    odom_period: 0.02
     marker_period: 0.1

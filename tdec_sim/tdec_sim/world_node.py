@@ -44,6 +44,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "episode_length": (0, "steps per episode; 0 keeps the scenario's paper value (50, or 20 for the grid)"),
     "physics_dt": (0.0, "seconds of simulated time per step; 0 keeps the scenario default (0.1)"),
     "substeps": (0, "physics substeps per step; 0 keeps the scenario default"),
+    "half_extent": (0.0, "continuous worlds: walls at +-half_extent metres; 0 keeps the default (1.0)"),
     "target_speed": (0.0, "dynamic_targets: target speed in m/s; 0 keeps the default"),
     "mode": ("lockstep", "lockstep (step when every action arrived) or realtime (fixed rate)"),
     "rate": (10.0, "realtime: steps per second"),
@@ -54,6 +55,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
     "min_reward_subscribers": (0, "lockstep: start when each reward topic has this many (trainer, recorder)"),
     "max_episodes": (0, "stop and exit after this many episodes; 0 runs until shut down"),
+    "odom_period": (0.0, "seconds of wall time between odometry messages; 0 publishes every step"),
     "marker_period": (0.1, "seconds of wall time between MarkerArray updates; 0 disables markers"),
 }
 
@@ -131,6 +133,8 @@ class WorldNode(Node):
         self.observations: dict[str, np.ndarray] = {}
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
         self.marker_period: float = p["marker_period"]
+        self.odom_period: float = p["odom_period"]
+        self.last_odom_wall = 0.0
         self.last_marker_wall = 0.0
 
         self._reset_episode(seed=self.seed)
@@ -155,6 +159,8 @@ class WorldNode(Node):
             kwargs["dt"] = p["physics_dt"]
         if p["substeps"] > 0 and p["scenario"] != "treasure_hunt":
             kwargs["substeps"] = p["substeps"]
+        if p["half_extent"] > 0 and p["scenario"] != "treasure_hunt":
+            kwargs["half_extent"] = p["half_extent"]
         if p["target_speed"] > 0 and p["scenario"] == "dynamic_targets":
             kwargs["target_speed"] = p["target_speed"]
         return kwargs
@@ -306,6 +312,10 @@ class WorldNode(Node):
     def _publish_observations(self, done: bool) -> None:
         stamp = _stamp(self.sim_time)
         self.clock_pub.publish(Clock(clock=stamp))
+        now = time.monotonic()
+        publish_odom = now - self.last_odom_wall >= self.odom_period
+        if publish_odom:
+            self.last_odom_wall = now
         snap = self.env.snapshot()
         for i, rid in enumerate(self.robot_ids):
             obs = Observation()
@@ -317,6 +327,8 @@ class WorldNode(Node):
             obs.data = array.array("f", np.asarray(self.observations[agent_name(rid)], np.float32).tobytes())
             obs.done = done
             self.obs_pubs[rid].publish(obs)
+            if not publish_odom:
+                continue
             odom = Odometry()
             odom.header.stamp = stamp
             odom.header.frame_id = f"robot{rid}/odom"
