@@ -27,6 +27,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import UInt64
 from visualization_msgs.msg import Marker, MarkerArray
 
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult
@@ -54,6 +55,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "wait_for_agents": (True, "lockstep: start only when every robot's action topic has a publisher"),
     "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
     "min_reward_subscribers": (0, "lockstep: start when each reward topic has this many (trainer, recorder)"),
+    "max_trainer_lag": (0, "lockstep: pause while the trainer is more than this many steps behind (0: never)"),
     "max_episodes": (0, "stop and exit after this many episodes; 0 runs until shut down"),
     "odom_period": (0.0, "seconds of wall time between odometry messages; 0 publishes every step"),
     "marker_period": (0.1, "seconds of wall time between MarkerArray updates; 0 disables markers"),
@@ -94,6 +96,11 @@ class WorldNode(Node):
         self.wait_for_agents: bool = p["wait_for_agents"]
         self.min_obs_subscribers: int = p["min_observation_subscribers"]
         self.min_reward_subscribers: int = p["min_reward_subscribers"]
+        self.max_trainer_lag: int = p["max_trainer_lag"]
+        self.trainer_transitions = 0  # as the connected trainer reports them since it started
+        self.trainer_baseline = 0  # steps_done when that trainer connected
+        self.trainer_connected = False
+        self.held_for_trainer = False
 
         self.env = make_env(p["scenario"], **self._scenario_kwargs(p))
         self.seed: int = p["seed"]
@@ -117,6 +124,8 @@ class WorldNode(Node):
             self.odom_pubs[rid] = self.create_publisher(Odometry, f"{ns}/odom", STATE_QOS)
             self.action_subs[rid] = self.create_subscription(
                 Action, f"{ns}/action", lambda msg, rid=rid: self._on_action(rid, msg), TRAINING_QOS)
+        self.progress_sub = self.create_subscription(UInt64, "/trainer/progress", self._on_trainer_progress,
+                                                     TRAINING_QOS) if self.max_trainer_lag > 0 else None
         self.create_service(ResetSimulation, "/world/reset", self._on_reset)
         self.create_service(StepSimulation, "/world/step", self._on_step)
 
@@ -211,12 +220,42 @@ class WorldNode(Node):
             self.tally.task_returns += info[REWARD_VECTOR_KEY]
             self.tally.collisions += int(info[COLLISIONS_KEY])
         self.step_index += 1
-        self._publish_observations(done=done)
         if done:
+            self._publish_observations(done=True)
             self._finish_episode(success=bool(next(iter(infos.values()))[SUCCESS_KEY]))
         else:
             self.gate.open(self.episode, self.step_index)
-            self.step_opened_wall = time.monotonic()
+            self._offer_next_step()
+
+    def _offer_next_step(self) -> None:
+        """Publish the observations that ask for the next actions, unless the trainer has fallen behind."""
+        if self.mode == "lockstep" and self._trainer_lag() > self.max_trainer_lag:
+            self.held_for_trainer = True
+            self._warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps behind",
+                       period=10.0)
+            return
+        self.held_for_trainer = False
+        self.step_opened_wall = time.monotonic()
+        self._publish_observations(done=False)
+
+    def _trainer_lag(self) -> int:
+        """Steps the connected trainer has not learned from yet (0 without flow control or trainer).
+
+        A (re)started trainer counts from the step at which it connected, so a restart never
+        deadlocks the world; while no trainer is connected the world does not wait.
+        """
+        if self.progress_sub is None:
+            return 0
+        connected = self.progress_sub.get_publisher_count() > 0
+        if connected and not self.trainer_connected:
+            self.trainer_baseline, self.trainer_transitions = self.steps_done, 0
+        self.trainer_connected = connected
+        return self.steps_done - self.trainer_baseline - self.trainer_transitions if connected else 0
+
+    def _on_trainer_progress(self, msg: UInt64) -> None:
+        self.trainer_transitions = msg.data
+        if self.held_for_trainer and self.running:
+            self._offer_next_step()
 
     def _finish_episode(self, success: bool) -> None:
         stats = EpisodeStats()
@@ -239,7 +278,7 @@ class WorldNode(Node):
             return
         self.episode += 1
         self._reset_episode()
-        self._publish_observations(done=False)
+        self._offer_next_step()
 
     # -- inputs -------------------------------------------------------------------------------
 
@@ -260,8 +299,11 @@ class WorldNode(Node):
             self._advance()
 
     def _check_timeout(self) -> None:
+        if self.held_for_trainer and self.running:  # the trainer may have gone: look again
+            self._offer_next_step()
+            return
         timeout = self.action_timeout if self.steps_done else self.first_action_timeout
-        if self.running and time.monotonic() - self.step_opened_wall > timeout:
+        if self.running and not self.held_for_trainer and time.monotonic() - self.step_opened_wall > timeout:
             self._advance()
 
     def _realtime_tick(self) -> None:

@@ -1,0 +1,139 @@
+"""Throughput benchmarks behind ``tdec bench``; each returns a plain dict that the CLI prints.
+
+* :func:`update_times` -- one MADPG-TDec vs one MADPG gradient update (N = M), and their ratio.
+* :func:`thread_comparison` -- the same update with 1 vs 2 torch threads.
+* :func:`training_throughput` -- headless training (env step + acting + update at UTD 1) on
+  navigation, and the projected wall time of a paper-budget run of simulation B.
+
+More benchmarks (e.g. the ROS-graph figures) plug in by adding a function that returns a
+dict and listing it in :data:`BENCHMARKS`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from tdec_policy.algos import make_algo
+from tdec_policy.config import paper_defaults
+from tdec_policy.rollout import EnvRunner, env_factory, episode_seed
+from tdec_policy.spec import spec_from_env
+
+PAPER_B_STEPS = 20_000 * 50  # Table III: 20,000 episodes of T = 50 steps
+
+
+def _filled_learner(algo: str, num_agents: int, batch: int, hidden: tuple[int, ...], transitions: int = 2048):
+    """A learner on navigation's spec whose replay holds random transitions."""
+    env = env_factory("navigation", num_agents=num_agents)()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults("navigation")
+    cfg.batch_size, cfg.hidden_sizes = batch, hidden
+    learner = make_algo(algo, spec, cfg, seed=0)
+    rng = np.random.default_rng(0)
+    n, d, a, m = spec.num_agents, spec.obs_dim, spec.act_dim, spec.num_tasks
+    for _ in range(transitions):
+        learner.add_transition(
+            rng.normal(size=(n, d)), rng.uniform(-1, 1, (n, a)), rng.normal(size=(n, m)),
+            rng.normal(size=(n, d)), rng.uniform(-1, 1, (n, a)), np.zeros(n),
+        )
+    return learner
+
+
+def _time_updates(learner, iters: int, repeats: int = 3) -> float:
+    """Best-of-``repeats`` mean milliseconds per update (the minimum filters other load)."""
+    for _ in range(min(100, iters)):
+        learner.update()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(iters):
+            learner.update()
+        best = min(best, (time.perf_counter() - start) / iters)
+    return 1e3 * best
+
+
+def update_times(sizes: tuple[int, ...] = (3, 4), batch: int = 64, hidden: tuple[int, ...] = (32, 32),
+                 iters: int = 500) -> dict[str, Any]:
+    """Milliseconds per update of madpg_tdec (M = N sub-critics) and madpg, and their ratio."""
+    torch.set_num_threads(1)
+    rows = []
+    for n in sizes:
+        tdec = _time_updates(_filled_learner("madpg_tdec", n, batch, hidden), iters)
+        holistic = _time_updates(_filled_learner("madpg", n, batch, hidden), iters)
+        rows.append({"N": n, "M": n, "madpg_tdec_ms": tdec, "madpg_ms": holistic, "ratio": tdec / holistic})
+    return {"batch": batch, "hidden": list(hidden), "rows": rows}
+
+
+def thread_comparison(n: int = 3, iters: int = 300) -> dict[str, Any]:
+    """Update time of madpg_tdec with 1 and 2 intra-op threads (why training pins 1)."""
+    before = torch.get_num_threads()
+    out = {}
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            out[f"threads_{threads}_ms"] = _time_updates(_filled_learner("madpg_tdec", n, 64, (32, 32)), iters)
+    finally:
+        torch.set_num_threads(before)
+    return out
+
+
+def training_throughput(num_agents: int = 3, episodes: int = 12, algo: str = "madpg_tdec") -> dict[str, Any]:
+    """Headless training steps/s on navigation (UTD 1, Table III sizes) and the paper-B projection.
+
+    The learner starts updating after one batch, so nearly every timed step includes an update.
+    """
+    torch.set_num_threads(1)
+    make = env_factory("navigation", num_agents=num_agents, max_steps=50)
+    env = make()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults("navigation")
+    cfg.learning_starts = cfg.batch_size
+    learner = make_algo(algo, spec, cfg, seed=0)
+    runner = EnvRunner(env, spec, learner, 50)
+    runner.run_episode(episode_seed(0, 0), explore=True, train=True)  # warm-up, fills one batch
+    start, steps = time.perf_counter(), learner.env_steps
+    for e in range(1, episodes + 1):
+        runner.run_episode(episode_seed(0, e), explore=True, train=True)
+    elapsed = time.perf_counter() - start
+    rate = (learner.env_steps - steps) / elapsed
+    return {
+        "algo": algo,
+        "num_agents": num_agents,
+        "steps_per_s": rate,
+        "ms_per_step": 1e3 / rate,
+        "paper_b_minutes": PAPER_B_STEPS / rate / 60.0,
+    }
+
+
+BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
+    "updates": update_times,
+    "threads": thread_comparison,
+    "training": training_throughput,
+}
+
+
+def format_results(results: dict[str, dict[str, Any]]) -> str:
+    """Human-readable lines for the results of :data:`BENCHMARKS`."""
+    lines = []
+    if "updates" in results:
+        u = results["updates"]
+        lines.append(f"update time (batch {u['batch']}, hidden {u['hidden']}, 1 thread):")
+        for r in u["rows"]:
+            lines.append(f"  N=M={r['N']}: madpg_tdec {r['madpg_tdec_ms']:.3f} ms  madpg {r['madpg_ms']:.3f} ms"
+                         f"  ratio {r['ratio']:.2f}x")
+    if "threads" in results:
+        t = results["threads"]
+        lines.append(f"madpg_tdec update, 1 thread {t['threads_1_ms']:.3f} ms vs 2 threads {t['threads_2_ms']:.3f} ms")
+    if "training" in results:
+        t = results["training"]
+        lines.append(f"training {t['algo']} on navigation N={t['num_agents']} (UTD 1): {t['steps_per_s']:.0f} steps/s"
+                     f" ({t['ms_per_step']:.3f} ms/step)")
+        lines.append(f"projected paper-budget simulation B run (20,000 x 50 steps): {t['paper_b_minutes']:.1f} min")
+    for name, res in results.items():
+        if name not in ("updates", "threads", "training"):
+            lines.append(f"{name}: {res}")
+    return "\n".join(lines)

@@ -1,0 +1,192 @@
+"""The ``tdec`` command: train, eval, plot and bench (ROS-free).
+
+Each subcommand is registered by one function in :data:`SUBCOMMANDS` that adds its parser
+and sets ``func``; a new subcommand (e.g. ``tdec graph``) is one more such function appended
+to that list, nothing else changes.
+
+Hyper-parameters: the paper's table for the scenario is the starting point
+(:func:`tdec_policy.config.paper_defaults`), then ``--set key=value`` (repeatable), then
+per-field flags (``--lr-actor 0.001``, one for every field of TrainConfig and AlgoConfig).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import fields
+from pathlib import Path
+
+from tdec_policy.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
+
+# Flags with their own dedicated option; every other config field gets a generated --flag.
+_DEDICATED = {"scenario", "algo", "episodes", "seed", "env", "num_agents"}
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"1-10"``, ``"1,3,5"`` or ``"1-3,7"`` to a list of (non-negative) seeds."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            lo, hi = part.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        else:
+            seeds.append(int(part))
+    if not seeds:
+        raise argparse.ArgumentTypeError(f"no seeds in {text!r}")
+    return seeds
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train one or several seeds of an algorithm on a scenario")
+    p.add_argument("--scenario", default="navigation", help="treasure_hunt, navigation or dynamic_targets")
+    p.add_argument("--algo", default=None, help="algorithm (default: the scenario's paper algorithm)")
+    p.add_argument("--episodes", type=int, default=None, help="training episodes (default: the paper's)")
+    p.add_argument("--seed", type=int, default=1, help="seed of a single run (default 1)")
+    p.add_argument("--seeds", type=parse_seeds, default=None, help="several seeds, e.g. 1-10, into OUT/seed_K")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--resume", action="store_true", help="continue the run(s) in --out")
+    p.add_argument("--stop-after", type=int, default=None, metavar="K",
+                   help="stop after K episodes in this invocation (checkpointed; continue with --resume)")
+    p.add_argument("--env", default="", help="user ParallelEnv factory 'module:callable' instead of --scenario")
+    p.add_argument("--num-agents", type=int, default=0, help="number of robots (0: scenario default)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any hyper-parameter (repeatable)")
+    docs = {**field_docs(TrainConfig), **field_docs(AlgoConfig)}
+    group = p.add_argument_group("hyper-parameters (defaults: the paper's table for the scenario)")
+    for f in [*fields(TrainConfig), *fields(AlgoConfig)]:
+        if f.name in _DEDICATED:
+            continue
+        group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", default=None,
+                           metavar="V", help=docs.get(f.name, ""))
+    p.set_defaults(func=cmd_train)
+
+
+def build_configs(args: argparse.Namespace) -> tuple[TrainConfig, AlgoConfig]:
+    """Paper defaults for the scenario, then --set, then per-field flags, then dedicated flags."""
+    train_cfg, algo_cfg = paper_defaults(args.scenario if not args.env else "")
+    overrides: dict[str, str] = {}
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = value.strip()
+    for key, value in vars(args).items():
+        if key.startswith("field_") and value is not None:
+            overrides[key.removeprefix("field_")] = value
+    try:
+        train_cfg, algo_cfg = apply_overrides(train_cfg, algo_cfg, overrides)
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"tdec train: {exc}") from None
+    train_cfg.scenario = args.scenario
+    train_cfg.env = args.env
+    train_cfg.num_agents = args.num_agents
+    if args.env and "max_steps" not in overrides:
+        train_cfg.max_steps = 0  # a user env ends its own episodes
+    if args.algo:
+        train_cfg.algo = args.algo
+    if args.episodes is not None:
+        train_cfg.episodes = args.episodes
+    return train_cfg, algo_cfg
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from tdec_policy.train import train
+
+    train_cfg, algo_cfg = build_configs(args)
+    seeds = args.seeds if args.seeds else [args.seed]
+    results = []
+    for seed in seeds:
+        train_cfg.seed = seed
+        out = Path(args.out) / f"seed_{seed}" if args.seeds else Path(args.out)
+        res = train(train_cfg, algo_cfg, out, resume=args.resume, stop_after=args.stop_after)
+        results.append({"seed": seed, "out": str(out), **res})
+        print(json.dumps({"seed": seed, "out": str(out), "mean_return": res["mean_return"],
+                          "success_rate": res["success_rate"], "episode": res["episode"]}))
+    return 0
+
+
+def _add_eval(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate a trained run deterministically; last line is JSON")
+    p.add_argument("dir", help="run directory (or a directory of seed_* runs, pooled)")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per run")
+    p.set_defaults(func=cmd_eval)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from tdec_policy.evaluate import evaluate_checkpoint, format_table
+
+    result = evaluate_checkpoint(args.dir, args.episodes)
+    print(format_table(result))
+    summary = {k: v for k, v in result.items() if k != "runs"}
+    print(json.dumps(summary))
+    return 0
+
+
+def _add_plot(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plot", help="learning curves (holistic and per task), mean and 95%% band over seeds")
+    p.add_argument("dirs", nargs="+", help="run directories or directories of seed_* runs")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.add_argument("--title", default="", help="figure title")
+    p.set_defaults(func=cmd_plot)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tdec_policy.plotting import plot
+
+    print(plot(args.dirs, args.out, args.title))
+    return 0
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="update time madpg_tdec vs madpg, training steps/s, paper-B projection")
+    p.add_argument("--only", action="append", default=None, help="run only these benchmarks (repeatable)")
+    p.add_argument("--json", action="store_true", help="also print the raw results as JSON")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from tdec_policy.bench import BENCHMARKS, format_results
+
+    names = args.only or list(BENCHMARKS)
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown:
+        raise SystemExit(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
+    results = {name: BENCHMARKS[name]() for name in names}
+    print(format_results(results))
+    if args.json:
+        print(json.dumps(results))
+    return 0
+
+
+def _add_graph(sub: argparse._SubParsersAction) -> None:
+    from tdec_policy.graph import add_parser
+
+    add_parser(sub)
+
+
+# Subcommand registry: append a function here to add a subcommand.
+SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_train, _add_eval, _add_plot, _add_bench, _add_graph]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tdec", description="Task-decomposed multi-agent RL (tdec)")
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in SUBCOMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``tdec`` console script."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""Every algorithm runs a few hundred updates on every scenario it supports, with finite losses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tdec_policy.algos import ALGORITHMS, make_algo
+from tdec_policy.config import paper_defaults
+from tdec_policy.rollout import EnvRunner, env_factory, episode_seed
+from tdec_policy.spec import spec_from_env
+
+CONTINUOUS_ONLY = {"madpg", "madpg_tdec"}
+SCENARIOS = {"treasure_hunt": {}, "navigation": {"num_agents": 2}, "dynamic_targets": {"num_agents": 2}}
+CASES = [(algo, scenario) for algo in ALGORITHMS for scenario in SCENARIOS
+         if not (algo in CONTINUOUS_ONLY and scenario == "treasure_hunt")]
+
+
+@pytest.mark.parametrize(("algo", "scenario"), CASES)
+def test_few_hundred_updates_with_finite_losses(algo: str, scenario: str) -> None:
+    torch.set_num_threads(1)
+    env = env_factory(scenario, num_agents=SCENARIOS[scenario].get("num_agents", 0), max_steps=25)()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults(scenario)
+    cfg.batch_size, cfg.learning_starts, cfg.hidden_sizes, cfg.target_update_interval = 16, 32, (16, 16), 50
+    cfg.distill_fraction = 0.5
+    learner = make_algo(algo, spec, cfg, seed=3)
+    assert learner.name == algo
+    assert learner.num_tasks == (1 if algo in {"madpg", "maq", "vdn", "qmix"} else spec.num_tasks)
+    runner = EnvRunner(env, spec, learner, 25)
+    losses: list[float] = []
+    episodes = 14
+    for e in range(episodes):
+        learner.begin_episode(e)
+        learner.set_progress(e / episodes)
+        runner.run_episode(episode_seed(3, e), explore=True, train=True)
+        losses += list(learner.last_metrics.values())
+    assert learner.updates >= 250
+    assert losses and np.all(np.isfinite(losses))
+    breakdown = learner.loss_breakdown()
+    assert all(np.isfinite(v).all() for v in breakdown.values())
+    assert np.isfinite(runner.run_episode(99, explore=False, train=False).holistic_return)
+
+
+def test_tabular_maq_runs_on_treasure_hunt() -> None:
+    env = env_factory("treasure_hunt")()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults("treasure_hunt")
+    cfg.tabular = True
+    learner = make_algo("maq_tdec", spec, cfg, seed=0)
+    runner = EnvRunner(env, spec, learner, 20)
+    for e in range(20):
+        runner.run_episode(e, explore=True, train=True)
+    # Every transition is applied at the step that completes it (a_{t+1} known): all but one per episode.
+    assert learner.updates == learner.env_steps - 20 and not learner._queue
+    assert np.isfinite(learner.table).all() and len(learner.rows) > 20
+
+
+def test_value_learners_discretise_continuous_worlds_to_nine_actions() -> None:
+    env = env_factory("navigation", num_agents=3)()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults("navigation")
+    for algo in ("vdn_tdec", "qmix", "maq"):
+        learner = make_algo(algo, spec, cfg, seed=0)
+        assert learner.num_actions == 9
+    assert make_algo("maq_tdec", spec, cfg, seed=0).num_joint == 9**3
+    with pytest.raises(ValueError, match="continuous"):
+        make_algo("madpg_tdec", spec_from_env(env_factory("treasure_hunt")(), seed=0), cfg, seed=0)
+    with pytest.raises(KeyError, match="unknown algorithm"):
+        make_algo("dqn", spec, cfg)

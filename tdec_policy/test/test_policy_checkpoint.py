@@ -1,0 +1,97 @@
+"""Checkpoints: identical actions after save/load, exact resume, load_actor, and refusal of pickles."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tdec_policy.checkpoint import CheckpointError, load_checkpoint, save_atomic
+from tdec_policy.config import paper_defaults
+from tdec_policy.nets import load_actor
+from tdec_policy.train import load_run, train
+
+
+def _cfg(algo: str = "madpg_tdec", episodes: int = 4, scenario: str = "navigation"):
+    t, a = paper_defaults(scenario)
+    t.algo, t.episodes, t.eval_interval, t.eval_episodes = algo, episodes, 2, 2
+    t.progress, t.tensorboard, t.checkpoint_interval = False, False, 2
+    if scenario != "treasure_hunt":
+        t.num_agents = 2
+    a.learning_starts, a.batch_size = 60, 32
+    return t, a
+
+
+def test_save_load_gives_identical_actions_and_load_actor_matches(tmp_path: Path) -> None:
+    t, a = _cfg()
+    train(t, a, tmp_path)
+    run, _ = load_run(tmp_path)
+    again, _ = load_run(tmp_path)
+    obs = np.random.default_rng(0).normal(size=(2, run.spec.obs_dim)).astype(np.float32)
+    np.testing.assert_array_equal(run.learner.act(obs, explore=False), again.learner.act(obs, explore=False))
+    for robot in (1, 2):
+        actor = load_actor(tmp_path, robot)
+        np.testing.assert_allclose(actor.act(obs[robot - 1]), run.learner.act(obs, explore=False)[robot - 1],
+                                   rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(run.learner.act(obs, explore=True), again.learner.act(obs, explore=True))
+
+
+@pytest.mark.parametrize("algo", ["madpg_tdec", "qmix_tdec"])
+def test_resume_continues_counters_and_matches_an_uninterrupted_run(tmp_path: Path, algo: str) -> None:
+    t, a = _cfg(algo, episodes=6)
+    full = train(t, a, tmp_path / "full")
+    train(t, a, tmp_path / "split", stop_after=3)
+    first = load_checkpoint(tmp_path / "split")
+    assert first["progress"]["episode"] == 3
+    resumed = train(t, a, tmp_path / "split", resume=True)
+    assert resumed["episode"] == 6 and resumed["env_steps"] == full["env_steps"] == 6 * 50
+    end_full, end_split = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "split")
+    assert end_split["learner"]["counters"] == end_full["learner"]["counters"]
+    torch.testing.assert_close(end_split["learner"]["modules"]["theta"], end_full["learner"]["modules"]["theta"],
+                               rtol=0, atol=0)
+    assert resumed["mean_return"] == full["mean_return"]
+    rows = (tmp_path / "split" / "train.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
+    with pytest.raises(FileExistsError):
+        train(t, a, tmp_path / "split")
+
+
+class Payload:
+    """Stands in for an attacker's object: unpickling it would call an arbitrary function."""
+
+    def __reduce__(self):
+        return (print, ("arbitrary code ran",))
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_checkpoint_with_a_pickled_object_is_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "checkpoint.pt"
+    torch.save({"format": "tdec-checkpoint", "version": 1, "meta": {"algo": "madpg_tdec"}, "x": Payload()}, bad)
+    with pytest.raises(CheckpointError, match="refusing to load"):
+        load_checkpoint(tmp_path)
+    with pytest.raises(CheckpointError, match="refusing to load"):
+        load_actor(bad, 1)
+    with bad.open("wb") as f:
+        pickle.dump({"format": "tdec-checkpoint"}, f)
+    with pytest.raises(CheckpointError):
+        load_checkpoint(bad)
+    save_atomic(tmp_path / "other.pt", {"meta": {}})
+    assert load_checkpoint(tmp_path / "other.pt")["format"] == "tdec-checkpoint"
+    torch.save({"not": "ours"}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not a tdec checkpoint"):
+        load_checkpoint(tmp_path / "foreign.pt")
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_tabular_checkpoint_round_trips(tmp_path: Path) -> None:
+    t, a = _cfg("maq_tdec", episodes=20, scenario="treasure_hunt")
+    a.tabular = True
+    train(t, a, tmp_path)
+    run, _ = load_run(tmp_path)
+    obs = np.array([[100.0], [200.0]], np.float32)
+    again, _ = load_run(tmp_path)
+    np.testing.assert_array_equal(run.learner.q_values(obs[:, 0]), again.learner.q_values(obs[:, 0]))
+    assert len(run.learner.rows) > 20

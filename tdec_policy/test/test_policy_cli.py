@@ -1,0 +1,68 @@
+"""The tdec CLI: train (several seeds, user env) -> eval (JSON last line) -> plot; bench functions."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tdec_policy import bench
+from tdec_policy.checkpoint import load_checkpoint
+from tdec_policy.cli import main
+
+FAST = ["--eval-interval", "2", "--eval-episodes", "2", "--learning-starts", "50", "--batch-size", "16",
+        "--progress", "false", "--tensorboard", "false"]
+
+
+def test_train_eval_plot_round_trip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "runs"
+    assert main(["train", "--scenario", "navigation", "--num-agents", "2", "--algo", "madpg_tdec",
+                 "--episodes", "4", "--seeds", "1-2", "--out", str(out), "--max-steps", "20", *FAST]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["seed_1", "seed_2"]
+    capsys.readouterr()
+    assert main(["eval", str(out / "seed_1"), "--episodes", "3"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    result = json.loads(lines[-1])
+    assert {"success_rate", "mean_return", "task_returns", "episodes", "scenario", "algo"} <= result.keys()
+    assert result["scenario"] == "navigation" and result["algo"] == "madpg_tdec" and result["episodes"] == 3
+    assert len(result["task_returns"]) == 2 and 0.0 <= result["success_rate"] <= 1.0
+    assert abs(sum(result["task_returns"]) - result["mean_return"]) < 1e-6
+    assert main(["eval", str(out), "--episodes", "2"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["seeds"] == [1, 2]
+    png = tmp_path / "curves.png"
+    assert main(["plot", str(out), "--out", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+
+
+def test_user_env_without_reward_vector_trains_with_one_task(tmp_path: Path) -> None:
+    sys.path.insert(0, str(Path(__file__).parent))
+    try:
+        assert main(["train", "--env", "policy_tiny_env:make", "--algo", "madpg_tdec", "--episodes", "3",
+                     "--out", str(tmp_path), *FAST]) == 0
+    finally:
+        sys.path.remove(str(Path(__file__).parent))
+    meta = load_checkpoint(tmp_path)["meta"]
+    assert meta["spec"]["num_tasks"] == 1 and meta["spec"]["reward_vector"] is False
+    assert meta["task_names"] == ["holistic"] and meta["spec"]["max_steps"] == 15
+
+
+def test_console_script_eval_prints_json_last_line(tmp_path: Path) -> None:
+    main(["train", "--scenario", "treasure_hunt", "--algo", "maq_tdec", "--set", "tabular=true",
+          "--episodes", "3", "--out", str(tmp_path), *FAST])
+    proc = subprocess.run([sys.executable, "-m", "tdec_policy.cli", "eval", str(tmp_path), "--episodes", "4"],
+                          capture_output=True, text=True, check=True, timeout=120)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["scenario"] == "treasure_hunt" and result["algo"] == "maq_tdec" and result["episodes"] == 4
+
+
+def test_bench_functions_return_numbers() -> None:
+    updates = bench.update_times(sizes=(2,), iters=20)
+    row = updates["rows"][0]
+    assert row["madpg_tdec_ms"] > 0 and row["madpg_ms"] > 0 and row["ratio"] == pytest.approx(
+        row["madpg_tdec_ms"] / row["madpg_ms"])
+    training = bench.training_throughput(num_agents=2, episodes=1)
+    assert training["steps_per_s"] > 0 and training["paper_b_minutes"] > 0
+    assert "projected" in bench.format_results({"updates": updates, "training": training})

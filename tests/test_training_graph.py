@@ -1,0 +1,119 @@
+"""The learning graph over real DDS: world, agents, trainer (and recorder) as separate OS processes."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import pytest
+from rosbags.rosbag2 import Reader
+
+from harness import Probe
+from tdec_msgs.msg import Action, EpisodeStats, TrainingStats
+from tdec_sim.qos import STATS_QOS, TRAINING_QOS
+
+ROBOTS = 2
+FAST_TRAINER = ["learning_starts:=64", "batch_size:=32", "weights_period:=0.2", "stats_period:=0.2"]
+
+
+def ros_params(*assignments: str) -> list[str]:
+    args = ["--ros-args"]
+    for a in assignments:
+        args += ["-p", a]
+    return args
+
+
+def start_world(processes, *extra: str, observers: int = 2, reward_observers: int = 1):
+    return processes.ros2_run("tdec_sim", "world", *ros_params(
+        "scenario:=navigation", f"num_agents:={ROBOTS}", "mode:=lockstep",
+        f"min_observation_subscribers:={observers}", f"min_reward_subscribers:={reward_observers}", *extra))
+
+
+def start_agent(processes, rid: int):
+    return processes.ros2_run("tdec_policy", "agent", "--id", str(rid), *ros_params(
+        f"num_agents:={ROBOTS}", "explore:=true"), name=f"agent{rid}")
+
+
+def start_trainer(processes, *extra: str):
+    return processes.ros2_run("tdec_policy", "trainer", *ros_params(
+        "scenario:=navigation", f"num_agents:={ROBOTS}", *FAST_TRAINER, *extra))
+
+
+@pytest.fixture
+def probe(ros_domain: int):
+    p = Probe()
+    p.stats = p.collect(TrainingStats, "/trainer/stats", STATS_QOS)
+    p.episodes = p.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
+    p.actions = {rid: p.collect(Action, f"/robot{rid}/action", TRAINING_QOS) for rid in range(1, ROBOTS + 1)}
+    yield p
+    p.close()
+
+
+def test_lockstep_training_loses_no_transition_and_the_bag_holds_every_step(
+        processes, probe, tmp_path: Path):
+    episodes, length = 8, 25
+    steps = episodes * length
+    bag = tmp_path / "bag"
+    processes.ros2_run("tdec_policy", "record", *ros_params(f"output:={bag}"), name="recorder")
+    trainer = start_trainer(processes)
+    for rid in range(1, ROBOTS + 1):
+        start_agent(processes, rid)
+    world = start_world(processes, f"episode_length:={length}", f"max_episodes:={episodes}",
+                        observers=3, reward_observers=2)
+    probe.spin_until(lambda: world.poll() is not None, 120, "the world to finish its episodes")
+    assert world.returncode == 0
+    probe.spin_until(lambda: bool(probe.stats) and probe.stats[-1].transitions == steps, 60,
+                     f"the trainer to assemble all {steps} transitions")
+    final = probe.stats[-1]
+    assert (final.missing_transitions, final.misaligned_messages) == (0, 0)
+    assert final.updates == steps - 64 + 1, "update-to-data 1 after learning_starts"
+    assert final.update_to_data == pytest.approx(final.updates / steps)
+    assert len(final.critic_losses) == ROBOTS, "madpg_tdec reports one critic loss per sub-task (M = N)"
+    assert [e.missing_actions for e in probe.episodes] == [0] * episodes
+    for rid, actions in probe.actions.items():
+        assert [(a.episode, a.step) for a in actions] == [(e, t) for e in range(episodes) for t in range(length)], \
+            f"robot {rid} must act exactly once per step"
+    assert processes.stop(trainer) == 0
+    recorder = next(p for name, p, _ in processes.procs if name == "recorder")
+    assert processes.stop(recorder) == 0
+    with Reader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    for rid in range(1, ROBOTS + 1):
+        assert counts[f"/robot{rid}/reward"] == steps
+        assert counts[f"/robot{rid}/action"] == steps
+        assert counts[f"/robot{rid}/observation"] == steps + episodes  # each episode also has s_T
+    assert counts["/world/episode_stats"] == episodes
+
+
+def test_weights_reach_the_agents_and_a_killed_agent_does_not_stop_the_world(processes, probe):
+    start_trainer(processes)
+    agents = {rid: start_agent(processes, rid) for rid in range(1, ROBOTS + 1)}
+    start_world(processes, "action_timeout:=0.2", "episode_length:=20")
+    probe.spin_until(lambda: all(a and a[-1].policy_version > 0 for a in probe.actions.values()), 90,
+                     "both agents to act with trained weights")
+    processes.stop(agents[2], signal.SIGKILL)
+    seen = len(probe.episodes)
+    probe.spin_until(lambda: len(probe.episodes) >= seen + 2, 60, "episodes without robot 2's agent")
+    assert probe.episodes[-1].missing_actions == 20, "the silent robot is zero-filled every step"
+    latest = probe.stats[-1].weights_version
+    before = len(probe.actions[2])
+    start_agent(processes, 2)
+    probe.spin_until(lambda: len(probe.actions[2]) > before, 60, "the restarted agent to act")
+    assert probe.actions[2][-1].policy_version >= latest, "a restarted agent must start from the latest weights"
+
+
+def test_a_killed_trainer_resumes_from_its_checkpoint(processes, probe, tmp_path: Path):
+    ckpt = tmp_path / "ckpt"
+    trainer = start_trainer(processes, f"checkpoint_dir:={ckpt}", "checkpoint_period:=0.5")
+    for rid in range(1, ROBOTS + 1):
+        start_agent(processes, rid)
+    start_world(processes, "action_timeout:=0.5", "episode_length:=20")
+    probe.spin_until(lambda: (ckpt / "checkpoint.pt").exists() and bool(probe.stats)
+                     and probe.stats[-1].updates > 100, 90, "a checkpoint after 100 updates")
+    probe.spin_for(0.6)  # one more checkpoint period, so the file holds >= 100 updates
+    processes.stop(trainer, signal.SIGKILL)
+    before = len(probe.stats)
+    restarted = start_trainer(processes, f"checkpoint_dir:={ckpt}", "checkpoint_period:=0.5")
+    probe.spin_until(lambda: len(probe.stats) > before, 60, "statistics of the restarted trainer")
+    assert probe.stats[before].updates >= 100, "the restarted trainer must continue its update count"
+    assert "resumed from" in processes.log_of(restarted)
