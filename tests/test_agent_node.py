@@ -1,0 +1,100 @@
+"""The agent node in its own process: one action per observation, validated weights, checkpoint deployment."""
+
+from __future__ import annotations
+
+import array
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from harness import Probe
+from tdec_msgs.msg import Action, ActorWeights, Observation
+from tdec_policy.checkpoint import save_atomic
+from tdec_policy.nets import Actor
+from tdec_policy.weights_msg import pack_actor
+from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
+
+OBS_DIM = 10
+
+
+def actor(seed: int) -> Actor:
+    torch.manual_seed(seed)
+    return Actor(OBS_DIM, 2, (16, 16)).eval()
+
+
+class AgentHarness:
+    def __init__(self, probe: Probe) -> None:
+        self.probe = probe
+        self.obs_pub = probe.node.create_publisher(Observation, "/robot1/observation", TRAINING_QOS)
+        self.weights_pub = probe.node.create_publisher(ActorWeights, "/robot1/actor_weights", WEIGHTS_QOS)
+        self.actions = probe.collect(Action, "/robot1/action", TRAINING_QOS)
+        self.step = 0
+
+    def observe(self, data: np.ndarray, expect_answer: bool = True) -> Action | None:
+        msg = Observation(robot_id=1, episode=0, step=self.step)
+        msg.data = array.array("f", np.asarray(data, np.float32).tobytes())
+        before = len(self.actions)
+        self.obs_pub.publish(msg)
+        self.step += 1
+        if not expect_answer:
+            self.probe.spin_for(0.5)
+            assert len(self.actions) == before
+            return None
+        self.probe.spin_until(lambda: len(self.actions) > before, 30, f"the action for step {msg.step}")
+        return self.actions[-1]
+
+
+@pytest.fixture
+def probe(ros_domain: int):
+    p = Probe()
+    yield p
+    p.close()
+
+
+def test_agent_acts_once_per_step_and_refuses_bad_weights_keeping_its_policy(processes, probe):
+    h = AgentHarness(probe)
+    processes.ros2_run("tdec_policy", "agent", "--id", "1", "--ros-args", "-p", "num_agents:=1")
+    probe.spin_until(lambda: h.obs_pub.get_subscription_count() > 0, 30, "the agent to subscribe")
+    good = actor(1)
+    h.weights_pub.publish(pack_actor(good.state_dict(), 1, 5, "madpg_tdec", 0.0))
+    x = np.linspace(-1, 1, OBS_DIM)
+    answer = h.observe(x)
+    assert answer.policy_version == 5 and (answer.episode, answer.step) == (0, 0)
+    np.testing.assert_allclose(answer.data, good.act(x), rtol=1e-5, atol=1e-6)
+
+    # The same (episode, step) again: no second action.
+    h.step = 0
+    h.observe(x, expect_answer=False)
+    h.step = 1
+
+    nan = pack_actor(actor(2).state_dict(), 1, 6, "madpg_tdec", 0.0)
+    nan.tensors[0].data[0] = math.nan
+    wrong_shape = pack_actor(Actor(OBS_DIM + 1, 2, (16, 16)).state_dict(), 1, 7, "madpg_tdec", 0.0)
+    old_version = pack_actor(actor(3).state_dict(), 1, 4, "madpg_tdec", 0.0)
+    other_robot = pack_actor(actor(3).state_dict(), 2, 9, "madpg_tdec", 0.0)
+    for bad in (nan, wrong_shape, old_version, other_robot):
+        h.weights_pub.publish(bad)
+        answer = h.observe(x)
+        assert answer.policy_version == 5, f"weights version {bad.version} must be refused"
+        np.testing.assert_allclose(answer.data, good.act(x), rtol=1e-5, atol=1e-6)
+
+    newer = actor(4)
+    h.weights_pub.publish(pack_actor(newer.state_dict(), 1, 8, "madpg_tdec", 0.0))
+    probe.spin_until(lambda: h.observe(x).policy_version == 8, 30, "the valid newer weights to be used")
+    np.testing.assert_allclose(h.actions[-1].data, newer.act(x), rtol=1e-5, atol=1e-6)
+
+
+def test_agent_deploys_from_a_checkpoint_without_a_trainer(processes, probe, tmp_path):
+    trained = [actor(11), actor(12)]
+    save_atomic(tmp_path / "checkpoint.pt", {"meta": {"algo": "madpg_tdec"},
+                                             "actors": [a.state_dict() for a in trained]})
+    h = AgentHarness(probe)
+    processes.ros2_run("tdec_policy", "agent", "--id", "1", "--ros-args", "-p", "num_agents:=2",
+                       "-p", f"checkpoint:={tmp_path}")
+    probe.spin_until(lambda: h.obs_pub.get_subscription_count() > 0, 30, "the agent to subscribe")
+    x = np.full(OBS_DIM, 0.3)
+    answer = h.observe(x)
+    assert answer.policy_version == 0
+    np.testing.assert_allclose(answer.data, trained[0].act(x), rtol=1e-5, atol=1e-6)
