@@ -10,6 +10,8 @@ if [ ! -f "$_tdec_root/ros_ws/install/setup.sh" ]; then
   echo "env.sh: no build found; run 'make setup' in $_tdec_root first" >&2
   return 1 2>/dev/null || exit 1
 fi
+# colcon's and the venv's scripts read unset variables: relax `set -u` while sourcing them.
+case $- in *u*) _tdec_nounset=1; set +u ;; *) _tdec_nounset= ;; esac
 # shellcheck disable=SC1091
 . "$_tdec_root/.venv/bin/activate"
 # The venv is the underlay: the ROS 2 wheels install their ament index and CMake files there.
@@ -28,4 +30,5 @@ for _tdec_pkg in tdec_sim tdec_policy; do
   esac
 done
 export PATH TDEC_ROOT="$_tdec_root"
-unset _tdec_root _tdec_shell _tdec_pkg
+[ -n "$_tdec_nounset" ] && set -u
+unset _tdec_root _tdec_shell _tdec_pkg _tdec_nounset

@@ -21,7 +21,9 @@ req_hash=$(sha256sum requirements.txt | cut -d' ' -f1)
 if [ ! -x "$venv/bin/python" ] || [ "$(cat "$req_stamp" 2>/dev/null)" != "$req_hash" ]; then
   echo "setup: installing pinned dependencies into .venv (first run: about a minute)"
   "$python" -m venv "$venv"
-  "$venv/bin/python" -m pip install --quiet --no-input --disable-pip-version-check -r requirements.txt
+  # This machine's pip config names local wheel mirrors that may be absent; pip warns per package.
+  "$venv/bin/python" -m pip install --quiet --no-input --disable-pip-version-check -r requirements.txt 2>&1 \
+    | { grep -v "^WARNING: Location 'file:" || true; }
   "$venv/bin/python" scripts/fix_wheel_cmake.py
   echo "$req_hash" > "$req_stamp"
 else

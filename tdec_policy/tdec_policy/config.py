@@ -120,6 +120,7 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
                 buffer_size=100_000,
                 epsilon_init=0.1,
                 hidden_sizes=(16, 16),
+                team_reward=True,  # Remark 1: cooperative agents share one reward (see team_reward)
             ),
         )
     if scenario == "dynamic_targets":  # Table IV, simulation C

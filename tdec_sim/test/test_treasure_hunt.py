@@ -93,8 +93,8 @@ def test_target_rewards():
     np.testing.assert_array_equal(infos["robot1"][REWARD_VECTOR_KEY], [-1.5, -1.5])
 
 
-def test_success_terminates_the_episode():
-    env = _env([[1, 3], [4, 2]])
+def test_success_terminates_the_episode_when_asked():
+    env = _env([[1, 3], [4, 2]], terminate_on_success=True)
     _, rewards, terminations, truncations, infos = _step(env, UP, DOWN)
     assert _cells(env) == [[1, 4], [4, 1]]
     assert rewards == {"robot1": 4.0, "robot2": 4.0}
@@ -104,8 +104,8 @@ def test_success_terminates_the_episode():
     assert env.agents == []
 
 
-def test_success_without_termination_when_disabled():
-    env = _env([[1, 3], [4, 2]], terminate_on_success=False)
+def test_success_does_not_end_the_episode_by_default():
+    env = _env([[1, 3], [4, 2]])
     _, _, terminations, _, infos = _step(env, UP, DOWN)
     assert infos["robot1"][SUCCESS_KEY] and not any(terminations.values())
     _, rewards, _, _, infos = _step(env, WAIT, WAIT)

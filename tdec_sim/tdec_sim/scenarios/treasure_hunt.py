@@ -16,8 +16,12 @@ Team decisions where the paper is silent:
   swap of cells, block both movers; moving into the cell of an agent that stays (waiting or
   itself blocked by a wall) blocks the mover only. Following an agent that moves away is
   allowed. Every blocked mover gets ``r_penalty = -1``; waiting is never penalised.
-* The episode terminates with success when both agents stand on the two targets at once
-  (``terminate_on_success``), and is truncated after ``max_steps`` (20) steps otherwise.
+* Success: both agents stand on the two targets at once. By default the episode runs its
+  ``max_steps`` (20) steps and success is judged at the last one (the treasures found and
+  held), because eq. (36) pays +5 per step on a target: stopping at the first success would make
+  one agent parked on a target (+2 per step for the team) worth more than succeeding (+8 once),
+  so the return-maximising team would avoid success. ``terminate_on_success=True`` restores
+  the stop, for experiments that want it.
 * Coordinates: cell (x, y), x to the right, y up; action 0 up (+y), 1 down (-y), 2 left (-x),
   3 right (+x), 4 wait. ``snapshot()`` maps cell centres to metres, the grid centred on the
   origin, one step taking 1 s.
@@ -67,7 +71,7 @@ class TreasureHuntEnv(TaskDecomposedEnv):
         grid_size: int = 6,
         max_steps: int = 20,
         targets: Sequence[Sequence[int]] | None = None,
-        terminate_on_success: bool = True,
+        terminate_on_success: bool = False,
         cell_size: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
