@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import signal
 import subprocess
 import time
@@ -45,6 +46,12 @@ def test_graph_runs_world_agents_trainer_and_recorder_and_leaves_a_complete_run_
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/robot1/reward"] == counts["/robot2/action"] == 6 * 20
     assert survivors(out) == []
+    evaluation = subprocess.run([str(executable_path("tdec_policy", "tdec")), "eval", str(out / "checkpoints"),
+                                 "--episodes", "3"], capture_output=True, text=True, timeout=120)
+    assert evaluation.returncode == 0, evaluation.stderr
+    summary = json.loads(evaluation.stdout.strip().splitlines()[-1])
+    assert (summary["scenario"], summary["algo"], summary["episodes"]) == ("navigation", "madpg_tdec", 3)
+    assert len(summary["task_returns"]) == 2
 
 
 def test_ctrl_c_stops_every_process_of_the_graph(tmp_path: Path):

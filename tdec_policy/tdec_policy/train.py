@@ -74,42 +74,47 @@ def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
     )
 
 
-def run_metadata(run: Run) -> dict[str, Any]:
+def run_metadata(train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec) -> dict[str, Any]:
     """What a checkpoint needs to rebuild the run (primitives only)."""
     return {
-        "algo": run.train_cfg.algo,
-        "scenario": run.train_cfg.scenario if not run.train_cfg.env else run.train_cfg.env,
-        "spec": run.spec.to_dict(),
-        "train_config": to_dict(run.train_cfg),
-        "algo_config": to_dict(run.algo_cfg),
-        "task_names": list(run.spec.task_names),
+        "algo": train_cfg.algo,
+        "scenario": train_cfg.scenario if not train_cfg.env else train_cfg.env,
+        "spec": spec.to_dict(),
+        "train_config": to_dict(train_cfg),
+        "algo_config": to_dict(algo_cfg),
+        "task_names": list(spec.task_names),
         "torch_version": str(torch.__version__),
     }
 
 
-def save_run(run: Run, out_dir: Path, with_replay: bool) -> None:
-    """Write ``checkpoint.pt`` (and ``replay.pt``), each atomically."""
-    learner = run.learner
-    actors = learner.export_actors() or []
+def save_learner(out_dir: Path, train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec, learner: Learner,
+                 episode: int, wall_time: float, with_replay: bool) -> None:
+    """Write ``checkpoint.pt`` (and ``replay.pt``), each atomically: the one checkpoint format.
+
+    ``tdec train`` and the ROS trainer node both write it, so ``tdec eval``, ``--resume`` and the
+    agent node's ``checkpoint`` parameter read either.
+    """
     save_atomic(
         out_dir / CHECKPOINT_NAME,
         {
-            "meta": run_metadata(run),
+            "meta": run_metadata(train_cfg, algo_cfg, spec),
             "learner": learner.state_dict(include_replay=False),
-            "actors": actors,
-            "progress": {"episode": run.episode, "wall_time": run.wall_time},
+            "actors": learner.export_actors() or [],
+            "progress": {"episode": episode, "wall_time": wall_time},
             "torch_rng": torch.get_rng_state(),
         },
     )
     if with_replay:
         save_atomic(
             out_dir / REPLAY_NAME,
-            {
-                "episode": run.episode,
-                "replay": learner.buffer.state_dict(),
-                "stager": learner.stager.state_dict(),
-            },
+            {"episode": episode, "replay": learner.buffer.state_dict(), "stager": learner.stager.state_dict()},
         )
+
+
+def save_run(run: Run, out_dir: Path, with_replay: bool) -> None:
+    """Checkpoint a headless run."""
+    save_learner(out_dir, run.train_cfg, run.algo_cfg, run.spec, run.learner, run.episode, run.wall_time,
+                 with_replay)
 
 
 def load_run(path: str | Path, overrides: TrainConfig | None = None) -> tuple[Run, dict[str, Any]]:

@@ -29,9 +29,10 @@ from std_msgs.msg import UInt64
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
 from tdec_policy.algos import make_algo
 from tdec_policy.assembler import Transition, TransitionAssembler
-from tdec_policy.checkpoint import load_checkpoint, save_atomic
-from tdec_policy.config import AlgoConfig, field_docs, paper_defaults, to_dict
+from tdec_policy.checkpoint import CHECKPOINT_NAME, REPLAY_NAME, load_checkpoint
+from tdec_policy.config import AlgoConfig, TrainConfig, field_docs, paper_defaults
 from tdec_policy.spec import spec_from_env
+from tdec_policy.train import save_learner
 from tdec_policy.weights_msg import pack_actor
 from tdec_sim.qos import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS
 from tdec_sim.scenarios import make_env
@@ -77,14 +78,17 @@ class TrainerNode(Node):
         self.act_high = np.asarray(self.spec.act_high, np.float32)
         self.assembler = TransitionAssembler(self.spec.num_agents, self.spec.obs_dim, self.spec.act_dim,
                                              self.spec.num_tasks, max_lag=p["max_lag"])
-        self.checkpoint_path = Path(p["checkpoint_dir"]) / "checkpoint.pt" if p["checkpoint_dir"] else None
+        self.checkpoint_dir = Path(p["checkpoint_dir"]) if p["checkpoint_dir"] else None
+        self.train_cfg = TrainConfig(scenario=p["scenario"], algo=self.algo, episodes=self.episodes_planned,
+                                     max_steps=self.spec.max_steps or 50, num_agents=p["num_agents"], seed=p["seed"])
+        self.started = time.monotonic()
         self.episodes_seen = 0
         self.episode_returns: dict[int, np.ndarray] = {}
         self.last_returns = np.zeros(self.spec.num_tasks)
         self.published_version: int | None = None
         self.learned = 0  # transitions stored and learned from, as /trainer/progress reports them
         self.progress_sent = 0
-        if self.checkpoint_path is not None and p["resume"] and self.checkpoint_path.exists():
+        if self.checkpoint_dir is not None and p["resume"] and (self.checkpoint_dir / CHECKPOINT_NAME).exists():
             self._resume()
 
         for rid in self.robot_ids:
@@ -99,7 +103,7 @@ class TrainerNode(Node):
         # Periodic work runs from the learning path and from a timer, whichever comes first: under
         # a message backlog the executor may not get to timers for a long time.
         self.periods = {"weights": p["weights_period"], "stats": p["stats_period"],
-                        "checkpoint": p["checkpoint_period"] if self.checkpoint_path is not None else 0.0}
+                        "checkpoint": p["checkpoint_period"] if self.checkpoint_dir is not None else 0.0}
         self.last_done = dict.fromkeys(self.periods, time.monotonic())
         self.create_timer(0.1, self._periodic, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.publish_weights()
@@ -200,20 +204,21 @@ class TrainerNode(Node):
         self.stats_pub.publish(msg)
 
     def save(self) -> None:
-        if self.checkpoint_path is None:
+        """The checkpoint format of `tdec train`, so `tdec eval`, agents and a restarted trainer read it."""
+        if self.checkpoint_dir is None:
             return
-        meta = {"algo": self.algo, "scenario": self.scenario, "spec": self.spec.to_dict(),
-                "algo_config": to_dict(self.cfg), "episodes_seen": self.episodes_seen,
-                "transitions": self.assembler.emitted, "source": "trainer_node"}
-        save_atomic(self.checkpoint_path, {"meta": meta, "learner": self.learner.state_dict(include_replay=True),
-                                           "actors": self.learner.export_actors()})
+        save_learner(self.checkpoint_dir, self.train_cfg, self.cfg, self.spec, self.learner, self.episodes_seen,
+                     time.monotonic() - self.started, with_replay=True)
 
     def _resume(self) -> None:
-        ckpt = load_checkpoint(self.checkpoint_path)
+        ckpt = load_checkpoint(self.checkpoint_dir)
         self.learner.load_state_dict(ckpt["learner"])
-        self.episodes_seen = int(ckpt["meta"].get("episodes_seen", 0))
+        replay = load_checkpoint(self.checkpoint_dir, REPLAY_NAME)
+        self.learner.buffer.load_state_dict(replay["replay"])
+        self.learner.stager.load_state_dict(replay["stager"])
+        self.episodes_seen = int(ckpt["progress"]["episode"])
         self.get_logger().info(
-            f"resumed from {self.checkpoint_path}: {self.learner.updates} updates, {len(self.learner.buffer)} "
+            f"resumed from {self.checkpoint_dir}: {self.learner.updates} updates, {len(self.learner.buffer)} "
             f"transitions in replay, {self.episodes_seen} episodes")
 
 
