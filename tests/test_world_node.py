@@ -105,7 +105,7 @@ def test_lockstep_timeout_zero_fills_a_silent_robot_and_counts_it(processes, pro
     agents = FakeAgents(probe, 3, [0.3, 0.3])
     agents.answering.discard(2)
     world = processes.ros2_run("tdec_sim", "world", *world_args(
-        "navigation.yaml", action_timeout=0.1, episode_length=5, max_episodes=2))
+        "navigation.yaml", action_timeout=0.1, first_action_timeout=0.1, episode_length=5, max_episodes=2))
     probe.spin_until(lambda: len(agents.stats) >= 2, 30, "two episodes despite a silent robot")
     assert [s.missing_actions for s in agents.stats] == [5, 5]
     assert [s.steps for s in agents.stats] == [5, 5]

@@ -5,8 +5,11 @@
 * :func:`training_throughput` -- headless training (env step + acting + update at UTD 1) on
   navigation, and the projected wall time of a paper-budget run of simulation B.
 
-More benchmarks (e.g. the ROS-graph figures) plug in by adding a function that returns a
-dict and listing it in :data:`BENCHMARKS`.
+* :func:`ros_graph` -- the ROS 2 graph's lockstep steps/s and action round trip
+  (:mod:`tdec_policy.ros_bench`).
+
+More benchmarks plug in by adding a function that returns a dict and listing it in
+:data:`BENCHMARKS`.
 """
 
 from __future__ import annotations
@@ -109,10 +112,18 @@ def training_throughput(num_agents: int = 3, episodes: int = 12, algo: str = "ma
     }
 
 
+def ros_graph() -> dict[str, Any]:
+    """Lockstep steps/s of the ROS graph (N = 3, 8) beside the headless core, and the action round trip."""
+    from tdec_policy.ros_bench import ros_figures
+
+    return ros_figures()
+
+
 BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
     "updates": update_times,
     "threads": thread_comparison,
     "training": training_throughput,
+    "ros_graph": ros_graph,
 }
 
 
@@ -133,7 +144,8 @@ def format_results(results: dict[str, dict[str, Any]]) -> str:
         lines.append(f"training {t['algo']} on navigation N={t['num_agents']} (UTD 1): {t['steps_per_s']:.0f} steps/s"
                      f" ({t['ms_per_step']:.3f} ms/step)")
         lines.append(f"projected paper-budget simulation B run (20,000 x 50 steps): {t['paper_b_minutes']:.1f} min")
-    for name, res in results.items():
-        if name not in ("updates", "threads", "training"):
-            lines.append(f"{name}: {res}")
+    if "ros_graph" in results:
+        from tdec_policy.ros_bench import format_ros_figures
+
+        lines += format_ros_figures(results["ros_graph"])
     return "\n".join(lines)

@@ -105,9 +105,10 @@ def graph_steps_per_second(num_agents: int, episodes: int = 12, log_dir: str = "
                                        lambda _: arrivals.append(time.perf_counter()), STATS_QOS)
         for rid in range(1, num_agents + 1):
             group.ros2_run("tdec_policy", "agent", "--id", str(rid), "--ros-args", "-p", f"num_agents:={num_agents}",
-                           "-p", "status_period:=0.0", name=f"agent{rid}")
+                           "-p", "status_period:=0.0", "-p", "follow_peers:=false", name=f"agent{rid}")
         half_extent = max(1.0, (num_agents / 3) ** 0.5)
         group.ros2_run("tdec_sim", "world", "--ros-args", "-p", f"num_agents:={num_agents}", "-p", "marker_period:=0.0",
+                       "-p", "odom_period:=0.02",
                        "-p", f"max_episodes:={episodes}", "-p", "episode_length:=50", "-p",
                        f"half_extent:={half_extent}", name="world")
         bench.spin_until(lambda: len(arrivals) >= episodes, 300, f"{episodes} episodes of the N={num_agents} graph")
@@ -170,12 +171,13 @@ def ros_figures(agent_counts: tuple[int, ...] = (3, 8)) -> dict:
     return {"lockstep": rows, "round_trip": action_round_trip()}
 
 
-def print_ros_figures(figures: dict) -> None:
-    print("\nROS 2 graph, lockstep (world + N agent processes, Fast DDS), beside the headless core:")
-    print(f"{'N':>3} {'graph steps/s':>14} {'headless steps/s':>17} {'graph/headless':>15}")
+def format_ros_figures(figures: dict) -> list[str]:
+    lines = ["ROS 2 graph, lockstep (world + N agent processes over Fast DDS) beside the headless core:",
+             f"  {'N':>3} {'graph steps/s':>14} {'headless steps/s':>17} {'graph/headless':>15}"]
     for r in figures["lockstep"]:
-        print(f"{r['num_agents']:>3} {r['graph_steps_per_s']:>14.0f} {r['headless_steps_per_s']:>17.0f} "
-              f"{r['graph_over_headless']:>15.2f}")
+        lines.append(f"  {r['num_agents']:>3} {r['graph_steps_per_s']:>14.0f} {r['headless_steps_per_s']:>17.0f} "
+                     f"{r['graph_over_headless']:>15.2f}")
     rt = figures["round_trip"]
-    print(f"action round trip (observation published -> action received, {rt['pings']} pings): "
-          f"median {rt['median_us']:.0f} us, p99 {rt['p99_us']:.0f} us")
+    lines.append(f"action round trip (observation published -> action received, {rt['pings']} pings): "
+                 f"median {rt['median_us']:.0f} us, p99 {rt['p99_us']:.0f} us")
+    return lines
