@@ -171,3 +171,30 @@ def test_realtime_watchdog_stops_a_robot_whose_actions_stop(processes, probe):
     assert max(speed(m) for m in odom[driving:stopped]) > 0.2
     assert speed(odom[-1]) < 0.01, "the watchdog should zero the force so damping stops the robot"
     assert world.poll() is None, "the world keeps running"
+
+
+def test_step_and_reset_services_control_the_world(processes, probe):
+    from tdec_msgs.srv import ResetSimulation, StepSimulation
+
+    agents = FakeAgents(probe, 2, [0.0, 0.0])
+    agents.answering.clear()  # nobody acts: only the services move the world
+    processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", num_agents=2, episode_length=5,
+                                                        first_action_timeout=600.0, action_timeout=600.0))
+    step = probe.node.create_client(StepSimulation, "/world/step")
+    reset = probe.node.create_client(ResetSimulation, "/world/reset")
+
+    def call(client, request):
+        probe.spin_until(client.service_is_ready, 30, f"service {client.srv_name}")
+        future = client.call_async(request)
+        probe.spin_until(future.done, 30, f"the answer of {client.srv_name}")
+        return future.result().result
+
+    assert call(step, StepSimulation.Request(steps=3)).result == 1
+    probe.spin_until(lambda: len(agents.rewards(1)) == 3, 10, "three forced steps")
+    assert [r.step for r in agents.rewards(1)] == [0, 1, 2]
+    assert all(r.action_missing for r in agents.rewards(1)), "forced steps zero-fill and say so"
+    assert call(step, StepSimulation.Request(steps=0)).result == 4, "zero steps is refused"
+    assert call(reset, ResetSimulation.Request(scope=ResetSimulation.Request.SCOPE_ALL, seed=7)).result == 1
+    assert call(step, StepSimulation.Request(steps=1)).result == 1
+    probe.spin_until(lambda: len(agents.rewards(1)) == 4, 10, "a step after the reset")
+    assert (agents.rewards(1)[-1].episode, agents.rewards(1)[-1].step) == (0, 0), "SCOPE_ALL restarts at episode 0"
