@@ -31,7 +31,7 @@ from tdec_msgs.msg import Action, ActorWeights, Observation
 from tdec_policy.nets import Actor, load_actor
 from tdec_policy.weights_msg import WeightsRejected, unpack_actor
 from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
-from tdec_sim.spinning import spin
+from tdec_sim.spinning import run_node
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); topics live under /robot<id>"),
@@ -154,13 +154,7 @@ def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
     robot_id = parse_robot_id(argv)
     rclpy.init(args=argv)
-    node = AgentNode(robot_id)
-    try:
-        spin(node)
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    run_node(AgentNode(robot_id))
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from tdec_policy.train import save_learner
 from tdec_policy.weights_msg import pack_actor
 from tdec_sim.qos import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS
 from tdec_sim.scenarios import make_env
-from tdec_sim.spinning import spin
+from tdec_sim.spinning import run_node
 
 ALGORITHMS = ("madpg_tdec", "madpg")
 PROGRESS_EVERY = 10  # transitions between /trainer/progress messages (the world's flow control)
@@ -210,6 +210,12 @@ class TrainerNode(Node):
         save_learner(self.checkpoint_dir, self.train_cfg, self.cfg, self.spec, self.learner, self.episodes_seen,
                      time.monotonic() - self.started, with_replay=True)
 
+    def shutdown(self) -> None:
+        """Checkpoint and report once the node stops (Ctrl-C, SIGTERM)."""
+        self.save()
+        self.get_logger().info(f"stopped after {self.learner.updates} updates, {self.assembler.emitted} transitions, "
+                               f"{self.assembler.missing} missing, {self.assembler.misaligned} misaligned")
+
     def _resume(self) -> None:
         ckpt = load_checkpoint(self.checkpoint_dir)
         self.learner.load_state_dict(ckpt["learner"])
@@ -229,15 +235,7 @@ def _floats(data: array.array | list[float]) -> np.ndarray:
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = TrainerNode()
-    try:
-        spin(node)
-    finally:
-        node.save()
-        node.get_logger().info(f"stopped after {node.learner.updates} updates, {node.assembler.emitted} transitions, "
-                               f"{node.assembler.missing} missing, {node.assembler.misaligned} misaligned")
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    run_node(node, before_exit=node.shutdown)
 
 
 if __name__ == "__main__":

@@ -26,3 +26,16 @@ def spin(node: Node, until: Callable[[], bool] = lambda: False, slice_seconds: f
         pass
     finally:
         executor.shutdown()
+
+
+def run_node(node: Node, until: Callable[[], bool] = lambda: False,
+             before_exit: Callable[[], None] | None = None) -> None:
+    """A node's whole life after construction: spin, then ``before_exit`` (flush, checkpoint), then clean up."""
+    try:
+        spin(node, until)
+        if before_exit is not None:
+            before_exit()
+    finally:
+        node.destroy_node()
+        if rclpy.ok(context=node.context):
+            rclpy.shutdown(context=node.context)

@@ -36,7 +36,7 @@ from tdec_sim.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.qos import MARKER_QOS, STATE_QOS, STATS_QOS, TRAINING_QOS
 from tdec_sim.scenarios import make_env
 from tdec_sim.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
-from tdec_sim.spinning import spin
+from tdec_sim.spinning import run_node
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
@@ -446,14 +446,7 @@ class WorldNode(Node):
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args)
     node = WorldNode()
-    try:
-        spin(node, until=lambda: node.finished)
-        if node.finished:
-            node.flush()
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+    run_node(node, until=lambda: node.finished, before_exit=lambda: node.finished and node.flush())
 
 
 if __name__ == "__main__":

@@ -64,13 +64,7 @@ class Distillation(ValueLearner):
                 q = self.sub_q(self.online["q"], x)[:, self._teacher, 0]
             else:
                 q = self.online["student"](x)[:, 0]
-        actions = self._greedy(q)
-        if explore:
-            rand = self.rng.random(self.num_agents) < self.epsilon
-            if rand.any():
-                actions = actions.copy()
-                actions[rand] = self.rng.integers(0, self.num_actions, size=int(rand.sum()))
-        return actions
+        return self._epsilon_greedy(q, explore)
 
     def _loss(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         obs = batch.obs.transpose(0, 1)

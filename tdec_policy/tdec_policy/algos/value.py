@@ -102,18 +102,22 @@ class ValueLearner(Learner):
     def _greedy(self, q_sum: torch.Tensor) -> np.ndarray:
         """Own greedy action [N] from the task-summed Q values [N, outputs] at one state."""
 
-    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        """Epsilon-greedy (or greedy) own-action indices [N] on sum_k Q_k^i."""
-        with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).unsqueeze(1)
-            q_sum = self.sub_q(self.online["q"], x)[:, :, 0].sum(1)
-        actions = self._greedy(q_sum)
+    def _epsilon_greedy(self, q: torch.Tensor, explore: bool) -> np.ndarray:
+        """Greedy own actions [N] on ``q``; when exploring, each agent acts at random with prob. epsilon."""
+        actions = self._greedy(q)
         if explore:
             rand = self.rng.random(self.num_agents) < self.epsilon
             if rand.any():
                 actions = actions.copy()
                 actions[rand] = self.rng.integers(0, self.num_actions, size=int(rand.sum()))
         return actions
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """Epsilon-greedy (or greedy) own-action indices [N] on sum_k Q_k^i."""
+        with torch.no_grad():
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).unsqueeze(1)
+            q_sum = self.sub_q(self.online["q"], x)[:, :, 0].sum(1)
+        return self._epsilon_greedy(q_sum, explore)
 
     # ---- update -------------------------------------------------------------------------
 
