@@ -214,18 +214,21 @@ class WorldNode(Node):
         self.sim_time = self.episode_start_time + self.env.snapshot().time
         terminated = any(terminations.values())
         done = terminated or any(truncations.values())
-        self._publish_rewards(infos, done, terminated, missing)
         self.steps_done += 1
         for info in infos.values():
             self.tally.task_returns += info[REWARD_VECTOR_KEY]
             self.tally.collisions += int(info[COLLISIONS_KEY])
+        step = self.step_index
         self.step_index += 1
+        # The next observations go out first: agents compute while the rewards are being published.
         if done:
             self._publish_observations(done=True)
+            self._publish_rewards(step, infos, done, terminated, missing)
             self._finish_episode(success=bool(next(iter(infos.values()))[SUCCESS_KEY]))
         else:
             self.gate.open(self.episode, self.step_index)
             self._offer_next_step()
+            self._publish_rewards(step, infos, done, terminated, missing)
 
     def _offer_next_step(self) -> None:
         """Publish the observations that ask for the next actions, unless the trainer has fallen behind."""
@@ -353,7 +356,6 @@ class WorldNode(Node):
 
     def _publish_observations(self, done: bool) -> None:
         stamp = _stamp(self.sim_time)
-        self.clock_pub.publish(Clock(clock=stamp))
         now = time.monotonic()
         publish_odom = now - self.last_odom_wall >= self.odom_period
         if publish_odom:
@@ -379,11 +381,12 @@ class WorldNode(Node):
             odom.pose.pose.orientation.w = 1.0
             odom.twist.twist.linear.x, odom.twist.twist.linear.y = map(float, snap.robot_velocities[i])
             self.odom_pubs[rid].publish(odom)
+        self.clock_pub.publish(Clock(clock=stamp))
         if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
             self.last_marker_wall = time.monotonic()
             self.marker_pub.publish(self._markers(snap, stamp))
 
-    def _publish_rewards(self, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
+    def _publish_rewards(self, step: int, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
         stamp = _stamp(self.sim_time)
         for rid in self.robot_ids:
             vector = np.asarray(infos[agent_name(rid)][REWARD_VECTOR_KEY], np.float64)
@@ -392,7 +395,7 @@ class WorldNode(Node):
             msg.header.frame_id = f"robot{rid}/base_link"
             msg.robot_id = rid
             msg.episode = self.episode
-            msg.step = self.step_index
+            msg.step = step
             msg.rewards = array.array("d", vector.tobytes())
             msg.task_names = self.task_names
             msg.total = float(vector.sum())
