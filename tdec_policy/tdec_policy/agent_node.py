@@ -130,7 +130,8 @@ class AgentNode(Node):
 
     def _log_status(self) -> None:
         peers = ", ".join(f"{p}: ep {e} step {s}" for p, (e, s) in sorted(self.peer_steps.items())) or "none yet"
-        self.get_logger().info(f"policy v{self.version}, {self.counts}, peers last acted: {peers}")
+        policy = "no policy yet" if self.version is None else f"policy v{self.version}"
+        self.get_logger().info(f"{policy}, {self.counts}, peers last acted: {peers}")
 
     def _warn(self, text: str) -> None:
         """Rate-limited warning: bad input must not flood the log."""
