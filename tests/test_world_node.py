@@ -198,3 +198,25 @@ def test_step_and_reset_services_control_the_world(processes, probe):
     assert call(step, StepSimulation.Request(steps=1)).result == 1
     probe.spin_until(lambda: len(agents.rewards(1)) == 4, 10, "a step after the reset")
     assert (agents.rewards(1)[-1].episode, agents.rewards(1)[-1].step) == (0, 0), "SCOPE_ALL restarts at episode 0"
+
+
+def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it_catches_up(processes, probe):
+    from std_msgs.msg import UInt64
+
+    agents = FakeAgents(probe, 2, [0.1, 0.1])
+    progress = probe.node.create_publisher(UInt64, "/trainer/progress", TRAINING_QOS)
+    processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", num_agents=2, max_trainer_lag=5,
+                                                        episode_length=50))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 6, 30, "the first steps")
+    probe.spin_for(1.0)
+    held = len(agents.rewards(1))
+    # The trainer counts from the step at which the world first saw it (0 or 1 here): lag 5 allows 6 steps.
+    assert held in (6, 7), "a trainer that learned nothing holds the world 5 steps ahead (+1)"
+    probe.spin_for(1.0)
+    assert len(agents.rewards(1)) == held, "the world must stay held"
+    progress.publish(UInt64(data=4))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= held + 4, 10, "the world to resume")
+    probe.spin_for(1.0)
+    assert len(agents.rewards(1)) == held + 4, "4 transitions learned: exactly 4 more steps allowed"
+    probe.node.destroy_publisher(progress)
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 30, 20, "the world to run on once no trainer is connected")
