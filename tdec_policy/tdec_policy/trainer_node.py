@@ -129,9 +129,12 @@ class TrainerNode(Node):
         self._learn(self.assembler.add_observation(msg.robot_id, msg.episode, msg.step, _floats(msg.data)))
 
     def _on_action(self, msg: Action) -> None:
-        # The world clips out-of-range actions; store what it applied.
-        action = np.clip(_floats(msg.data), self.act_low, self.act_high) if len(msg.data) == self.spec.act_dim \
-            else _floats(msg.data)
+        action = _floats(msg.data)
+        if not np.isfinite(action).all():  # the world rejected it too; the robot's valid action may follow
+            self.assembler.misaligned += 1
+            return
+        if action.shape == self.act_low.shape:  # the world clips out-of-range actions: store what it applied
+            action = np.clip(action, self.act_low, self.act_high)
         self._learn(self.assembler.add_action(msg.robot_id, msg.episode, msg.step, action))
 
     def _on_reward(self, msg: RewardVector) -> None:

@@ -38,6 +38,8 @@ from tdec_sim.scenarios import make_env
 from tdec_sim.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
 from tdec_sim.spinning import run_node
 
+MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
+
 PARAMETERS: dict[str, tuple[object, str]] = {
     "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
     "num_agents": (3, "number of robots N (treasure_hunt: always 2); ids are 1..N"),
@@ -149,7 +151,7 @@ class WorldNode(Node):
         self._reset_episode(seed=self.seed)
         if self.mode == "lockstep":
             self.start_timer = self.create_timer(0.05, self._try_start)
-            self.create_timer(max(self.action_timeout / 5.0, 0.005), self._check_timeout)
+            self.create_timer(min(0.1, max(self.action_timeout / 5.0, 0.005)), self._check_timeout)
         else:
             self.running = True
             self._publish_observations(done=False)
@@ -340,9 +342,9 @@ class WorldNode(Node):
             response.result.result = SimulationResult.RESULT_INCORRECT_STATE
             response.result.error_message = "the world has finished its max_episodes"
             return response
-        if request.steps < 1:
+        if not 1 <= request.steps <= MAX_SERVICE_STEPS:
             response.result.result = SimulationResult.RESULT_OPERATION_FAILED
-            response.result.error_message = "steps must be at least 1"
+            response.result.error_message = f"steps must be in 1..{MAX_SERVICE_STEPS}"
             return response
         self.running = True
         for _ in range(request.steps):
