@@ -32,6 +32,7 @@ def test_graph_runs_world_agents_trainer_and_recorder_and_leaves_a_complete_run_
     result = subprocess.run(tdec_graph(out, 6), capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "0 missing, 0 misaligned" in result.stdout
+    assert "final policy without exploration (tdec eval, 20 episodes): return" in result.stdout
     with open(out / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["episode"]) for r in rows] == list(range(6))

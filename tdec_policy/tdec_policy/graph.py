@@ -256,6 +256,14 @@ def summarize(out: Path, monitor: Monitor, args: argparse.Namespace) -> int:
     if t is not None:
         print(f"trainer: {t.updates} updates on {t.transitions} transitions (update-to-data {t.update_to_data:.2f}), "
               f"{t.missing_transitions} missing, {t.misaligned_messages} misaligned, weights v{t.weights_version}")
-    print(f"learning curve: {png}\ncheckpoint: {out / 'checkpoints' / 'checkpoint.pt'}\n"
+    checkpoint = out / "checkpoints" / "checkpoint.pt"
+    if checkpoint.exists():
+        from tdec_policy.evaluate import evaluate_checkpoint
+
+        greedy = evaluate_checkpoint(checkpoint.parent, episodes=20)
+        tasks = ", ".join(f"{n} {r:.1f}" for n, r in zip(greedy["task_names"], greedy["task_returns"], strict=True))
+        print(f"final policy without exploration (tdec eval, 20 episodes): return {greedy['mean_return']:.1f} "
+              f"({tasks})")
+    print(f"learning curve: {png}\ncheckpoint: {checkpoint}\n"
           f"bag: {out / 'bag'}\nlogs: {out / 'logs'}")
     return 0
