@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
@@ -30,6 +29,7 @@ from rclpy.utilities import remove_ros_args
 from tdec_msgs.msg import Action, ActorWeights, Observation
 from tdec_policy.nets import Actor, load_actor
 from tdec_policy.weights_msg import WeightsRejected, unpack_actor
+from tdec_sim.params import declare_parameters
 from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
 from tdec_sim.spinning import run_node
 
@@ -51,8 +51,7 @@ class AgentNode(Node):
         overrides = [] if robot_id is None else [Parameter("robot_id", value=robot_id)]
         rid = robot_id if robot_id is not None else 1
         super().__init__("agent", namespace=f"/robot{rid}", parameter_overrides=overrides)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
+        declare_parameters(self, PARAMETERS)
         self.robot_id: int = self.get_parameter("robot_id").value
         if robot_id is None and self.robot_id != rid:
             raise ValueError("set the robot with `--id N` (it also picks the /robot<N> namespace)")

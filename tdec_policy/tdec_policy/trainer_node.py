@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import UInt64
@@ -34,6 +33,7 @@ from tdec_policy.config import AlgoConfig, TrainConfig, field_docs, paper_defaul
 from tdec_policy.spec import spec_from_env
 from tdec_policy.train import save_learner
 from tdec_policy.weights_msg import pack_actor
+from tdec_sim.params import declare_parameters
 from tdec_sim.qos import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS
 from tdec_sim.scenarios import make_env
 from tdec_sim.spinning import run_node
@@ -60,9 +60,7 @@ class TrainerNode(Node):
 
     def __init__(self) -> None:
         super().__init__("trainer")
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         if p["algo"] not in ALGORITHMS:
             raise ValueError(f"parameter algo must be one of {ALGORITHMS}, not {p['algo']!r}")
         self.algo: str = p["algo"]
@@ -114,14 +112,12 @@ class TrainerNode(Node):
     def _declare_algo_config(self, defaults: AlgoConfig) -> AlgoConfig:
         """Every learner hyper-parameter is a ROS parameter, defaulting to the paper's table."""
         docs = field_docs(AlgoConfig)
-        values = {}
-        for f in dataclasses.fields(AlgoConfig):
-            default = getattr(defaults, f.name)
-            declared = list(default) if isinstance(default, tuple) else default
-            value = self.declare_parameter(
-                f.name, declared, ParameterDescriptor(description=docs.get(f.name, ""), read_only=True)).value
-            values[f.name] = tuple(value) if isinstance(default, tuple) else type(default)(value)
-        return AlgoConfig(**values)
+        defaults_by_name = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(AlgoConfig)}
+        table = {name: (list(d) if isinstance(d, tuple) else d, docs.get(name, ""))
+                 for name, d in defaults_by_name.items()}
+        values = declare_parameters(self, table)
+        return AlgoConfig(**{name: tuple(values[name]) if isinstance(d, tuple) else type(d)(values[name])
+                             for name, d in defaults_by_name.items()})
 
     # -- experience ---------------------------------------------------------------------------
 

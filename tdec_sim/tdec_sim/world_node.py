@@ -23,7 +23,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -33,6 +32,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult
 from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.action_gate import ACCEPTED, CLIPPED, ActionGate
+from tdec_sim.params import declare_parameters
 from tdec_sim.qos import MARKER_QOS, STATE_QOS, STATS_QOS, TRAINING_QOS
 from tdec_sim.scenarios import make_env
 from tdec_sim.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
@@ -84,9 +84,7 @@ class WorldNode(Node):
 
     def __init__(self) -> None:
         super().__init__("world")
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        p = declare_parameters(self, PARAMETERS)
         if p["mode"] not in ("lockstep", "realtime"):
             raise ValueError(f"parameter mode must be 'lockstep' or 'realtime', not {p['mode']!r}")
         self.mode: str = p["mode"]
