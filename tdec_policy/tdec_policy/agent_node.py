@@ -21,7 +21,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
@@ -31,7 +30,7 @@ from tdec_policy.nets import Actor, load_actor
 from tdec_policy.weights_msg import WeightsRejected, unpack_actor
 from tdec_sim.params import declare_parameters
 from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
-from tdec_sim.spinning import run_node
+from tdec_sim.spinning import init, run_node
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); topics live under /robot<id>"),
@@ -153,7 +152,7 @@ def parse_robot_id(argv: list[str]) -> int | None:
 def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
     robot_id = parse_robot_id(argv)
-    rclpy.init(args=argv)
+    init(argv)
     run_node(AgentNode(robot_id))
 
 

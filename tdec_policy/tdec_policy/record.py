@@ -19,28 +19,22 @@ is its receive time, like its log time.
 
 from __future__ import annotations
 
-import signal
-import threading
 import time
 from pathlib import Path
 
-import rclpy
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
-from rclpy.task import Future
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from tdec_policy.bag import BagWriter, message_class, message_definition
+from tdec_sim.spinning import init, run_node
 
 # Topics every node offers: recording them by default would only add noise.
 _DEFAULT_EXCLUDED = frozenset({"/rosout", "/parameter_events"})
 _DISCOVERY_PERIOD_S = 0.25
 _REFRESH_PERIOD_S = 2.0
-_SPIN_SLICE_S = 0.2
 # Reader queue per topic: absorbs bursts and the pauses of chunk writes and metadata refreshes.
 _DEPTH = 1000
 
@@ -126,27 +120,9 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    # rclpy's signal handlers would raise KeyboardInterrupt in the middle of a write; these only ask
-    # the spin loop to stop, and the bag is closed after the last callback has returned.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        recorder = Recorder()
-        try:
-            executor = EventsExecutor()
-            executor.add_node(recorder)
-            # In rclpy 7.1.6 EventsExecutor.spin() (and any untimed spin) busy-loops without running
-            # timers, so spin in slices; that also checks for a stop request at least every slice.
-            never = Future()
-            while not stop.is_set():
-                executor.spin_until_future_complete(never, timeout_sec=_SPIN_SLICE_S)
-        finally:
-            recorder.close()
-            recorder.destroy_node()
-    finally:
-        rclpy.try_shutdown()
+    init(args)  # a signal only asks the spin loop to stop: the bag is closed after the last callback returned
+    recorder = Recorder()
+    run_node(recorder, before_exit=recorder.close)
 
 
 if __name__ == "__main__":

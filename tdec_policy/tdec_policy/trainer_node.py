@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import UInt64
@@ -36,7 +35,7 @@ from tdec_policy.weights_msg import pack_actor
 from tdec_sim.params import declare_parameters
 from tdec_sim.qos import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS
 from tdec_sim.scenarios import make_env
-from tdec_sim.spinning import run_node
+from tdec_sim.spinning import init, run_node
 
 ALGORITHMS = ("madpg_tdec", "madpg")
 PROGRESS_EVERY = 10  # transitions between /trainer/progress messages (the world's flow control)
@@ -232,7 +231,7 @@ def _floats(data: array.array | list[float]) -> np.ndarray:
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
+    init(args)
     node = TrainerNode()
     run_node(node, before_exit=node.shutdown)
 

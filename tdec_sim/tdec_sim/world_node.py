@@ -19,7 +19,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Odometry
@@ -36,7 +35,7 @@ from tdec_sim.params import declare_parameters
 from tdec_sim.qos import MARKER_QOS, STATE_QOS, STATS_QOS, TRAINING_QOS
 from tdec_sim.scenarios import make_env
 from tdec_sim.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
-from tdec_sim.spinning import run_node
+from tdec_sim.spinning import init, run_node
 
 MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
 
@@ -447,7 +446,7 @@ class WorldNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
+    init(args)
     node = WorldNode()
     run_node(node, until=lambda: node.finished, before_exit=lambda: node.finished and node.flush())
 
