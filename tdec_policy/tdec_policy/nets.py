@@ -18,6 +18,7 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -142,15 +143,26 @@ class Actor(nn.Module):
         self.obs_dim = obs_dim
         self.act_dim = act_dim
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        linears = [m for m in self.layers if isinstance(m, nn.Linear)]
+        self._numpy_layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.layers(obs)
 
-    @torch.no_grad()
-    def act(self, obs: Sequence[float] | torch.Tensor) -> list[float]:
-        """Action for one observation, as the plain floats an ``Action`` message carries."""
-        x = torch.as_tensor(obs, dtype=torch.float32).reshape(1, self.obs_dim)
-        return self.layers(x)[0].tolist()
+    def act(self, obs: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Action [act_dim] for one observation, computed in numpy on zero-copy views of the weights.
+
+        An agent acts once per lockstep step, after idling: torch's dispatch for six tiny ops took
+        ~200 us there (cold caches), numpy ~20 us. The views alias the parameters, which
+        ``load_state_dict`` overwrites in place, so they always hold the current weights.
+        """
+        h = np.asarray(obs, np.float32).reshape(self.obs_dim)
+        last = len(self._numpy_layers) - 1
+        for j, (weight, bias) in enumerate(self._numpy_layers):
+            h = weight @ h + bias
+            if j < last:
+                np.maximum(h, 0.0, out=h)
+        return np.tanh(h)
 
 
 def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tensor]:

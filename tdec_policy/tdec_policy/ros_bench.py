@@ -50,12 +50,12 @@ class _BenchNode:
     def __init__(self) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
 
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("bench", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
 
     def spin_until(self, condition, timeout: float, what: str) -> None:
@@ -63,7 +63,7 @@ class _BenchNode:
         while not condition():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"benchmark: timed out waiting for {what}")
-            self.executor.spin_once(timeout_sec=0.001)
+            self.executor.spin_once(timeout_sec=0.05)
 
     def publish_weights(self, num_agents: int, obs_dim: int) -> list:
         from tdec_msgs.msg import ActorWeights

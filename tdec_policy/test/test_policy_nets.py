@@ -147,3 +147,14 @@ def test_madpg_tdec_update_gradients_equal_an_autograd_reference() -> None:
     actor_loss.backward(inputs=list(actor0.parameters()))
     ref_actor = torch.cat([p.grad.reshape(-1) for p in actor0.parameters()])
     torch.testing.assert_close(grad[:n_actor], ref_actor, rtol=1e-4, atol=1e-5)
+
+
+def test_actor_act_in_numpy_equals_the_torch_forward_also_after_new_weights_are_loaded() -> None:
+    torch.manual_seed(0)
+    actor, other = Actor(14, 2, (32, 32)), Actor(14, 2, (32, 32))
+    obs = np.random.default_rng(0).normal(size=14).astype(np.float32)
+    with torch.no_grad():
+        np.testing.assert_allclose(actor.act(obs), actor(torch.from_numpy(obs)).numpy(), rtol=1e-5, atol=1e-6)
+        actor.load_state_dict(other.state_dict())  # how an agent takes a new policy version
+        np.testing.assert_allclose(actor.act(obs), other(torch.from_numpy(obs)).numpy(), rtol=1e-5, atol=1e-6)
+    assert actor.act(obs).shape == (2,)
