@@ -46,28 +46,34 @@ def _filled_learner(algo: str, num_agents: int, batch: int, hidden: tuple[int, .
     return learner
 
 
-def _time_updates(learner, iters: int, repeats: int = 3) -> float:
-    """Best-of-``repeats`` mean milliseconds per update (the minimum filters other load)."""
-    for _ in range(min(100, iters)):
-        learner.update()
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(iters):
+def _time_updates(learners: dict[str, Any], iters: int, rounds: int = 6) -> dict[str, float]:
+    """Best-of-``rounds`` mean milliseconds per update for each learner, the learners taking turns.
+
+    Alternating short blocks gives both the same machine state (frequency, other load), so their
+    ratio is measured in one run; the minimum per learner filters the blocks that other load hit.
+    """
+    for learner in learners.values():
+        for _ in range(min(100, iters)):
             learner.update()
-        best = min(best, (time.perf_counter() - start) / iters)
-    return 1e3 * best
+    best = dict.fromkeys(learners, float("inf"))
+    for _ in range(rounds):
+        for name, learner in learners.items():
+            start = time.perf_counter()
+            for _ in range(iters):
+                learner.update()
+            best[name] = min(best[name], (time.perf_counter() - start) / iters)
+    return {name: 1e3 * seconds for name, seconds in best.items()}
 
 
 def update_times(sizes: tuple[int, ...] = (3, 4), batch: int = 64, hidden: tuple[int, ...] = (32, 32),
-                 iters: int = 500) -> dict[str, Any]:
+                 iters: int = 200) -> dict[str, Any]:
     """Milliseconds per update of madpg_tdec (M = N sub-critics) and madpg, and their ratio."""
     torch.set_num_threads(1)
     rows = []
     for n in sizes:
-        tdec = _time_updates(_filled_learner("madpg_tdec", n, batch, hidden), iters)
-        holistic = _time_updates(_filled_learner("madpg", n, batch, hidden), iters)
-        rows.append({"N": n, "M": n, "madpg_tdec_ms": tdec, "madpg_ms": holistic, "ratio": tdec / holistic})
+        ms = _time_updates({algo: _filled_learner(algo, n, batch, hidden) for algo in ("madpg_tdec", "madpg")}, iters)
+        rows.append({"N": n, "M": n, "madpg_tdec_ms": ms["madpg_tdec"], "madpg_ms": ms["madpg"],
+                     "ratio": ms["madpg_tdec"] / ms["madpg"]})
     return {"batch": batch, "hidden": list(hidden), "rows": rows}
 
 
@@ -78,7 +84,8 @@ def thread_comparison(n: int = 3, iters: int = 300) -> dict[str, Any]:
     try:
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            out[f"threads_{threads}_ms"] = _time_updates(_filled_learner("madpg_tdec", n, 64, (32, 32)), iters)
+            learner = {"madpg_tdec": _filled_learner("madpg_tdec", n, 64, (32, 32))}
+            out[f"threads_{threads}_ms"] = _time_updates(learner, iters, rounds=3)["madpg_tdec"]
     finally:
         torch.set_num_threads(before)
     return out
