@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -108,9 +109,10 @@ def test_a_killed_trainer_resumes_from_its_checkpoint(processes, probe, tmp_path
     for rid in range(1, ROBOTS + 1):
         start_agent(processes, rid)
     start_world(processes, "action_timeout:=0.5", "episode_length:=20")
-    probe.spin_until(lambda: (ckpt / "checkpoint.pt").exists() and bool(probe.stats)
-                     and probe.stats[-1].updates > 100, 90, "a checkpoint after 100 updates")
-    probe.spin_for(0.6)  # one more checkpoint period, so the file holds >= 100 updates
+    probe.spin_until(lambda: bool(probe.stats) and probe.stats[-1].updates > 100, 90, "100 updates")
+    past_100 = time.time()  # a checkpoint written after this moment holds more than 100 updates
+    probe.spin_until(lambda: (ckpt / "checkpoint.pt").exists() and (ckpt / "checkpoint.pt").stat().st_mtime > past_100,
+                     60, "a checkpoint written after 100 updates")
     processes.stop(trainer, signal.SIGKILL)
     before = len(probe.stats)
     restarted = start_trainer(processes, f"checkpoint_dir:={ckpt}", "checkpoint_period:=0.5")
