@@ -11,6 +11,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
 
 from tdec_sim.qos import TRAINING_QOS
 
@@ -25,7 +26,7 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list] = defaultdict(list)
-        self._subs = []
+        self._subs: dict[str, Subscription] = {}
 
     def collect(self, msg_type: type, topic: str, qos: QoSProfile = TRAINING_QOS,
                 on_message: Callable | None = None) -> list:
@@ -37,8 +38,12 @@ class Probe:
             if on_message is not None:
                 on_message(msg)
 
-        self._subs.append(self.node.create_subscription(msg_type, topic, callback, qos))
+        self._subs[topic] = self.node.create_subscription(msg_type, topic, callback, qos)
         return store
+
+    def publishers_matched(self, topic: str) -> int:
+        """Publishers matched to this probe's subscription of ``topic``: wait on it before they publish."""
+        return self._subs[topic].get_publisher_count()
 
     def spin_until(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout

@@ -30,9 +30,9 @@ def start_world(processes, *extra: str, observers: int = 2, reward_observers: in
         f"min_observation_subscribers:={observers}", f"min_reward_subscribers:={reward_observers}", *extra))
 
 
-def start_agent(processes, rid: int):
+def start_agent(processes, rid: int, *extra: str):
     return processes.ros2_run("tdec_policy", "agent", "--id", str(rid), *ros_params(
-        f"num_agents:={ROBOTS}", "explore:=true"), name=f"agent{rid}")
+        f"num_agents:={ROBOTS}", "explore:=true", *extra), name=f"agent{rid}")
 
 
 def start_trainer(processes, *extra: str):
@@ -57,10 +57,10 @@ def test_lockstep_training_loses_no_transition_and_the_bag_holds_every_step(
     bag = tmp_path / "bag"
     processes.ros2_run("tdec_policy", "record", *ros_params(f"output:={bag}"), name="recorder")
     trainer = start_trainer(processes)
-    for rid in range(1, ROBOTS + 1):
-        start_agent(processes, rid)
+    for rid in range(1, ROBOTS + 1):  # the run takes under a second: each action's 5 observers are matched first
+        start_agent(processes, rid, "min_action_subscribers:=5")  # world, trainer, recorder, peer and this probe
     world = start_world(processes, f"episode_length:={length}", f"max_episodes:={episodes}",
-                        observers=3, reward_observers=2)
+                        "min_stats_subscribers:=2", observers=3, reward_observers=2)  # stats: probe and recorder
     probe.spin_until(lambda: world.poll() is not None, 120, "the world to finish its episodes")
     assert world.returncode == 0
     probe.spin_until(lambda: bool(probe.stats) and probe.stats[-1].transitions == steps, 60,
@@ -93,14 +93,16 @@ def test_weights_reach_the_agents_and_a_killed_agent_does_not_stop_the_world(pro
     probe.spin_until(lambda: all(a and a[-1].policy_version > 0 for a in probe.actions.values()), 90,
                      "both agents to act with trained weights")
     processes.stop(agents[2], signal.SIGKILL)
-    seen = len(probe.episodes)
-    probe.spin_until(lambda: len(probe.episodes) >= seen + 2, 60, "episodes without robot 2's agent")
-    assert probe.episodes[-1].missing_actions == 20, "the silent robot is zero-filled every step"
+    # Statistics still queued from before the kill may arrive first: wait for a whole episode without robot 2.
+    probe.spin_until(lambda: bool(probe.episodes) and probe.episodes[-1].missing_actions == 20, 60,
+                     "an episode in which the silent robot is zero-filled at every one of its 20 steps")
+    silent_episode = probe.episodes[-1].episode
     latest = probe.stats[-1].weights_version
-    before = len(probe.actions[2])
     start_agent(processes, 2)
-    probe.spin_until(lambda: len(probe.actions[2]) > before, 60, "the restarted agent to act")
-    assert probe.actions[2][-1].policy_version >= latest, "a restarted agent must start from the latest weights"
+    probe.spin_until(lambda: any(a.episode > silent_episode for a in probe.actions[2]), 60,
+                     "the restarted agent to act")
+    first = next(a for a in probe.actions[2] if a.episode > silent_episode)
+    assert first.policy_version >= latest, "a restarted agent must start from the latest weights"
 
 
 def test_a_killed_trainer_resumes_from_its_checkpoint(processes, probe, tmp_path: Path):

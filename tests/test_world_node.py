@@ -87,6 +87,16 @@ def test_world_starts_from_each_example_yaml_and_publishes_for_every_robot(proce
         assert reward.total == pytest.approx(sum(reward.rewards))
 
 
+def test_lockstep_starts_only_once_episode_stats_have_the_required_subscribers(processes, probe):
+    agents = FakeAgents(probe, 3, [0.2, 0.1])  # one subscriber of /world/episode_stats
+    processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", min_stats_subscribers=2))
+    probe.spin_until(lambda: probe.publishers_matched("/world/episode_stats") > 0, 30, "the world's stats publisher")
+    probe.spin_for(1.0)
+    assert agents.rewards(1) == [], "the world stepped with one of two required stats subscribers"
+    probe.node.create_subscription(EpisodeStats, "/world/episode_stats", lambda _: None, STATS_QOS)
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 3, 30, "the world to step once a second monitor subscribed")
+
+
 def test_lockstep_waits_for_every_robot_before_stepping(processes, probe):
     agents = FakeAgents(probe, 3, [0.2, 0.1])
     processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", action_timeout=60.0))

@@ -5,7 +5,9 @@ observation's (episode, step) -- in lockstep that is the one action per step the
 for, in realtime one per new observation. The policy comes from the trainer's latched weights
 topic (so a late or restarted agent is current at once) or, for deployment without a trainer,
 from a checkpoint file. Until a policy exists the newest observation is held and answered as
-soon as one arrives.
+soon as one arrives; with ``min_action_subscribers`` the first action also waits until that many
+subscribers (world, trainer, recorder, peers) are matched, since a reliable volatile topic gives a
+late subscriber nothing of what came before.
 
 It also listens to its peers' actions: agent i's sub-critics are defined on (s_i, a_i, a_-i),
 and the periodic status line reports which step each peer last acted on, which is the first
@@ -38,6 +40,8 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "checkpoint": ("", "tdec checkpoint (file or run directory) to act from; empty: wait for the trainer"),
     "explore": (False, "add Gaussian exploration noise with the sigma the trainer sends (training runs)"),
     "seed": (0, "seed of the exploration noise (offset by robot_id)"),
+    "min_action_subscribers": (0, "before the first action, wait until the action topic has this many matched "
+                                  "subscribers (world, trainer, recorder, peers), so none misses step 0"),
     "follow_peers": (True, "subscribe the peers' actions to report their progress in the status line"),
     "status_period": (10.0, "seconds between status log lines; 0 disables them"),
 }
@@ -81,6 +85,9 @@ class AgentNode(Node):
         period = self.get_parameter("status_period").value
         if period > 0:
             self.create_timer(period, self._log_status)
+        self.min_action_subscribers: int = self.get_parameter("min_action_subscribers").value
+        self.observers_ready = self.min_action_subscribers <= 0
+        self.observers_timer = None if self.observers_ready else self.create_timer(0.02, self._release_held)
 
     def _on_observation(self, obs: Observation) -> None:
         if obs.done:  # the episode's last observation: nothing to act on
@@ -88,10 +95,28 @@ class AgentNode(Node):
             return
         if self.answered is not None and (obs.episode, obs.step) <= self.answered:
             return  # already answered: exactly one action per step
-        if self.actor is None:
+        if self.actor is None or not self._observers_matched():
             self.held = obs
             return
         self._act(obs)
+
+    def _observers_matched(self) -> bool:
+        """Whether the action topic's required subscribers are matched (checked until they first are)."""
+        if not self.observers_ready:
+            matched = self.action_pub.get_subscription_count()
+            if matched >= self.min_action_subscribers:
+                self.observers_ready = True
+                self.observers_timer.cancel()
+            elif self.held is not None:
+                self._warn(f"holding step {self.held.step}: the action topic has {matched} of "
+                           f"{self.min_action_subscribers} required subscribers")
+        return self.observers_ready
+
+    def _release_held(self) -> None:
+        """Answer the held observation once a policy exists and the action's observers are matched."""
+        if self.held is not None and self.actor is not None and self._observers_matched():
+            held, self.held = self.held, None
+            self._on_observation(held)
 
     def _act(self, obs: Observation) -> None:
         x = np.frombuffer(obs.data, np.float32) if isinstance(obs.data, array.array) else np.asarray(obs.data)
@@ -119,9 +144,7 @@ class AgentNode(Node):
             return
         self.actor, self.version, self.sigma = actor, msg.version, float(msg.exploration_sigma)
         self.counts["weights_accepted"] += 1
-        if self.held is not None:
-            held, self.held = self.held, None
-            self._on_observation(held)
+        self._release_held()
 
     def _on_peer_action(self, peer: int, msg: Action) -> None:
         self.peer_steps[peer] = (msg.episode, msg.step)

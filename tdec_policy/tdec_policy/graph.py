@@ -48,7 +48,8 @@ def graph_parameters(args: argparse.Namespace) -> dict:
              "max_episodes": args.episodes, "action_timeout": 2.0, "wait_for_agents": True, "odom_period": 0.02,
              "max_trainer_lag": 200,
              "min_observation_subscribers": 2 if args.no_record else 3,
-             "min_reward_subscribers": 1 if args.no_record else 2}
+             "min_reward_subscribers": 1 if args.no_record else 2,
+             "min_stats_subscribers": 1 if args.no_record else 2}  # this process's monitor (and the recorder)
     if args.episode_length:
         world["episode_length"] = args.episode_length
     trainer = {"scenario": args.scenario, "num_agents": args.agents, "algo": args.algo, "seed": args.seed,
@@ -57,7 +58,9 @@ def graph_parameters(args: argparse.Namespace) -> dict:
     params = {"world": {"ros__parameters": world}, "trainer": {"ros__parameters": trainer}}
     for rid in range(1, args.agents + 1):
         params[f"/robot{rid}/agent"] = {"ros__parameters": {
-            "num_agents": args.agents, "explore": True, "seed": args.seed, "status_period": 30.0}}
+            "num_agents": args.agents, "explore": True, "seed": args.seed, "status_period": 30.0,
+            # world, trainer, the recorder and the peers (which follow each other's actions): the bag misses nothing
+            "min_action_subscribers": 2 + (0 if args.no_record else 1) + args.agents - 1}}
     if not args.no_record:
         params["recorder"] = {"ros__parameters": {"output": str(out / "bag")}}
     return params

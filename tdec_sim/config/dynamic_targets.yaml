@@ -11,6 +11,7 @@ world:
     wait_for_agents: true
     min_observation_subscribers: 1
     min_reward_subscribers: 0
+    min_stats_subscribers: 0
     max_episodes: 0
     odom_period: 0.02
     marker_period: 0.1

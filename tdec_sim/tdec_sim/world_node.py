@@ -56,6 +56,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "wait_for_agents": (True, "lockstep: start only when every robot's action topic has a publisher"),
     "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
     "min_reward_subscribers": (0, "lockstep: start when each reward topic has this many (trainer, recorder)"),
+    "min_stats_subscribers": (0, "lockstep: start when /world/episode_stats has this many (monitors, recorder)"),
     "max_trainer_lag": (0, "lockstep: pause while the trainer is more than this many steps behind (0: never)"),
     "max_episodes": (0, "stop and exit after this many episodes; 0 runs until shut down"),
     "odom_period": (0.0, "seconds of wall time between odometry messages; 0 publishes every step"),
@@ -95,6 +96,7 @@ class WorldNode(Node):
         self.wait_for_agents: bool = p["wait_for_agents"]
         self.min_obs_subscribers: int = p["min_observation_subscribers"]
         self.min_reward_subscribers: int = p["min_reward_subscribers"]
+        self.min_stats_subscribers: int = p["min_stats_subscribers"]
         self.max_trainer_lag: int = p["max_trainer_lag"]
         self.trainer_transitions = 0  # as the connected trainer reports them since it started
         self.trainer_baseline = 0  # steps_done when that trainer connected
@@ -193,6 +195,9 @@ class WorldNode(Node):
         ]
         if waiting:
             self._warn("waiting", f"waiting for agents/subscribers of robots {waiting}")
+            return
+        if self.stats_pub.get_subscription_count() < self.min_stats_subscribers:
+            self._warn("waiting", "waiting for subscribers of /world/episode_stats")
             return
         self.start_timer.cancel()
         self.running = True
