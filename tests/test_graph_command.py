@@ -54,6 +54,11 @@ def test_graph_runs_world_agents_trainer_and_recorder_and_leaves_a_complete_run_
     assert (summary["scenario"], summary["algo"], summary["episodes"]) == ("navigation", "madpg_tdec", 3)
     assert len(summary["task_returns"]) == 2
 
+    again = subprocess.run(tdec_graph(out, 2), capture_output=True, text=True, timeout=240)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert "trainer: 0 updates on 40 transitions" in again.stdout, "without --resume a second run starts afresh"
+    assert len(list(out.glob("checkpoints_*"))) == len(list(out.glob("bag_*"))) == 1, "the first run's data is kept"
+
 
 def test_ctrl_c_stops_every_process_of_the_graph(tmp_path: Path):
     out = tmp_path / "run"

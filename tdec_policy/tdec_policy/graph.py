@@ -36,6 +36,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--resume", action="store_true",
+                   help="continue training from DIR/checkpoints (otherwise an earlier run's checkpoints and bag "
+                        "are moved aside, with their time in the name)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="trainer hyper-parameter override, e.g. --set learning_starts=500 (repeatable)")
     p.set_defaults(func=run_graph)
@@ -53,7 +56,7 @@ def graph_parameters(args: argparse.Namespace) -> dict:
     if args.episode_length:
         world["episode_length"] = args.episode_length
     trainer = {"scenario": args.scenario, "num_agents": args.agents, "algo": args.algo, "seed": args.seed,
-               "episodes": args.episodes, "checkpoint_dir": str(out / "checkpoints")}
+               "episodes": args.episodes, "checkpoint_dir": str(out / "checkpoints"), "resume": args.resume}
     trainer.update(trainer_overrides(args.set))
     params = {"world": {"ros__parameters": world}, "trainer": {"ros__parameters": trainer}}
     for rid in range(1, args.agents + 1):
@@ -183,9 +186,10 @@ def run_graph(args: argparse.Namespace) -> int:
     out: Path = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     params = graph_parameters(args)
-    bag = out / "bag"
-    if bag.exists():
-        bag.rename(out / f"bag_{time.strftime('%Y%m%d_%H%M%S', time.localtime(bag.stat().st_mtime))}")
+    for earlier in (out / "bag", *(() if args.resume else (out / "checkpoints",))):
+        if earlier.exists():  # never overwrite an earlier run's data
+            stamp = time.strftime("%Y%m%d_%H%M%S", time.localtime(earlier.stat().st_mtime))
+            earlier.rename(out / f"{earlier.name}_{stamp}")
     params_file = out / "params.yaml"
     params_file.write_text(yaml.safe_dump(params, sort_keys=False))
     lease = acquire_domain()
