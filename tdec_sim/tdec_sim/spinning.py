@@ -51,11 +51,16 @@ def spin(node: Node, until: Callable[[], bool] = lambda: False, slice_seconds: f
 
 def run_node(node: Node, until: Callable[[], bool] = lambda: False,
              before_exit: Callable[[], None] | None = None) -> None:
-    """A node's whole life after construction: spin, then ``before_exit`` (flush, checkpoint), then clean up."""
+    """A node's whole life after construction: spin, then ``before_exit`` (flush, checkpoint), then clean up.
+
+    ``before_exit`` also runs when spinning fails, so a bag is closed and a checkpoint written either way.
+    """
     try:
         spin(node, until)
-        if before_exit is not None:
-            before_exit()
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=node.context)
+        try:
+            if before_exit is not None:
+                before_exit()
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=node.context)

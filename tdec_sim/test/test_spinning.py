@@ -7,6 +7,11 @@ import sys
 import textwrap
 
 import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+
+from tdec_sim.spinning import run_node
 
 # A node whose timer callback signals its own process and keeps working; `before_exit` then works too.
 # Under rclpy's own handlers the KeyboardInterrupt lands inside that callback (or inside before_exit),
@@ -50,3 +55,18 @@ def test_a_signal_lets_the_running_callback_and_the_shutdown_work_finish(ros_dom
     assert result.stdout.splitlines() == ["callback finished, stop requested: True", "before_exit finished",
                                           "exited cleanly"], result.stderr
     assert "KeyboardInterrupt" not in result.stderr
+
+
+def test_the_shutdown_work_runs_even_when_spinning_fails(ros_domain: int):
+    context = Context()
+    rclpy.init(context=context)
+    node = Node("failing", context=context)
+    finished: list[str] = []
+
+    def broken_stop_condition() -> bool:
+        raise RuntimeError("spinning failed")
+
+    with pytest.raises(RuntimeError, match="spinning failed"):
+        run_node(node, until=broken_stop_condition, before_exit=lambda: finished.append("bag closed"))
+    assert finished == ["bag closed"]
+    assert not context.ok(), "rclpy is shut down after the node's life"
