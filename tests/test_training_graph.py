@@ -116,8 +116,14 @@ def test_a_killed_trainer_resumes_from_its_checkpoint(processes, probe, tmp_path
     probe.spin_until(lambda: (ckpt / "checkpoint.pt").exists() and (ckpt / "checkpoint.pt").stat().st_mtime > past_100,
                      60, "a checkpoint written after 100 updates")
     processes.stop(trainer, signal.SIGKILL)
-    before = len(probe.stats)
+    killed_at = time.time()  # statistics stamped later come from the restarted trainer, not a queue of the old one
     restarted = start_trainer(processes, f"checkpoint_dir:={ckpt}", "checkpoint_period:=0.5")
-    probe.spin_until(lambda: len(probe.stats) > before, 60, "statistics of the restarted trainer")
-    assert probe.stats[before].updates >= 100, "the restarted trainer must continue its update count"
-    assert "resumed from" in processes.log_of(restarted)
+    probe.spin_until(lambda: any(stamp_seconds(s) > killed_at for s in probe.stats), 60,
+                     "statistics of the restarted trainer")
+    first = next(s for s in probe.stats if stamp_seconds(s) > killed_at)
+    assert first.updates >= 100, "the restarted trainer must continue its update count"
+    probe.spin_until(lambda: "resumed from" in processes.log_of(restarted), 10, "the trainer to log its resume")
+
+
+def stamp_seconds(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
