@@ -1,7 +1,7 @@
 """Fixtures shared by every test directory: ROS domain isolation and `ros2 run`-style processes.
 
 Each test that starts ROS holds an exclusive ROS_DOMAIN_ID for its whole duration (an flock
-lease from ``tdec_policy.launching``), so two suites on one machine never share a domain, and its
+lease from ``tdec_policy.ros.launching``), so two suites on one machine never share a domain, and its
 child processes are started exactly the way `ros2 run` resolves them. No test waits on a fixed
 sleep for discovery: waits are on matched endpoints or on the messages themselves.
 """
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tdec_policy.launching import ProcessGroup, acquire_domain
+from tdec_policy.ros.launching import ProcessGroup, acquire_domain
 
 
 @pytest.fixture

@@ -23,9 +23,9 @@ setup(
     entry_points={
         "console_scripts": [
             "tdec = tdec_policy.cli:main",
-            "agent = tdec_policy.agent_node:main",
-            "trainer = tdec_policy.trainer_node:main",
-            "record = tdec_policy.record:main",
+            "agent = tdec_policy.ros.agent_node:main",
+            "trainer = tdec_policy.ros.trainer_node:main",
+            "record = tdec_policy.ros.record:main",
         ],
     },
 )

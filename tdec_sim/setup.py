@@ -21,7 +21,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "world = tdec_sim.world_node:main",
+            "world = tdec_sim.ros.world_node:main",
         ],
     },
 )

@@ -13,7 +13,7 @@ import rclpy
 from rclpy.duration import Duration
 
 from tdec_msgs.msg import ActorWeights, RewardVector, Tensor
-from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
+from tdec_sim.ros.plumbing import TRAINING_QOS, WEIGHTS_QOS
 
 
 def reward(i: int) -> RewardVector:

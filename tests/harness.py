@@ -13,7 +13,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.subscription import Subscription
 
-from tdec_sim.qos import TRAINING_QOS
+from tdec_sim.ros.plumbing import TRAINING_QOS
 
 
 class Probe:

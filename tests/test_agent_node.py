@@ -11,10 +11,10 @@ import torch
 
 from harness import Probe
 from tdec_msgs.msg import Action, ActorWeights, Observation
-from tdec_policy.checkpoint import save_atomic
-from tdec_policy.nets import Actor
-from tdec_policy.weights_msg import pack_actor
-from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
+from tdec_policy.core.checkpoint import save_atomic
+from tdec_policy.core.nets import Actor
+from tdec_policy.ros.weights_msg import pack_actor
+from tdec_sim.ros.plumbing import TRAINING_QOS, WEIGHTS_QOS
 
 OBS_DIM = 10
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import yaml
 from rosbags.rosbag2 import Reader
 
-from tdec_policy.launching import executable_path
+from tdec_policy.ros.launching import executable_path
 
 
 def tdec_graph(out: Path, episodes: int, *extra: str) -> list[str]:

@@ -33,8 +33,8 @@ from std_msgs.msg import String
 
 from harness import Probe
 from tdec_msgs.msg import RewardVector
-from tdec_policy.bag import message_definition
-from tdec_policy.launching import ProcessGroup
+from tdec_policy.ros.bag import message_definition
+from tdec_policy.ros.launching import ProcessGroup
 
 DISCOVERY_TIMEOUT = 20.0
 # The recorder rewrites metadata.yaml every 2 s; a count it shows is on disk in complete chunks.

@@ -11,7 +11,7 @@ from rosbags.rosbag2 import Reader
 
 from harness import Probe
 from tdec_msgs.msg import Action, EpisodeStats, TrainingStats
-from tdec_sim.qos import STATS_QOS, TRAINING_QOS
+from tdec_sim.ros.plumbing import STATS_QOS, TRAINING_QOS
 
 ROBOTS = 2
 FAST_TRAINER = ["learning_starts:=64", "batch_size:=32", "weights_period:=0.2", "stats_period:=0.2"]

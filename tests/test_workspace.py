@@ -14,8 +14,8 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 
 from harness import Probe
 from tdec_msgs.msg import ActorWeights, RewardVector
-from tdec_policy.launching import executable_path
-from tdec_sim.qos import TRAINING_QOS, WEIGHTS_QOS
+from tdec_policy.ros.launching import executable_path
+from tdec_sim.ros.plumbing import TRAINING_QOS, WEIGHTS_QOS
 
 ROOT = Path(__file__).resolve().parents[1]
 PYTHON_PACKAGES = {"tdec_sim": "tdec-sim", "tdec_policy": "tdec-policy"}

@@ -13,7 +13,7 @@ from nav_msgs.msg import Odometry
 
 from harness import Probe
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector
-from tdec_sim.qos import STATE_QOS, STATS_QOS, TRAINING_QOS
+from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TRAINING_QOS
 
 
 def world_args(config: str, **overrides: object) -> list[str]:

@@ -5,7 +5,7 @@ and sets ``func``; a new subcommand (e.g. ``tdec graph``) is one more such funct
 to that list, nothing else changes.
 
 Hyper-parameters: the paper's table for the scenario is the starting point
-(:func:`tdec_policy.config.paper_defaults`), then ``--set key=value`` (repeatable), then
+(:func:`tdec_policy.core.config.paper_defaults`), then ``--set key=value`` (repeatable), then
 per-field flags (``--lr-actor 0.001``, one for every field of TrainConfig and AlgoConfig).
 """
 
@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
 
-from tdec_policy.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
+from tdec_policy.core.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
 
 # Flags with their own dedicated option; every other config field gets a generated --flag.
 _DEDICATED = {"scenario", "algo", "episodes", "seed", "env", "num_agents"}
@@ -95,7 +95,7 @@ def build_configs(args: argparse.Namespace) -> tuple[TrainConfig, AlgoConfig]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from tdec_policy.train import train
+    from tdec_policy.core.train import train
 
     train_cfg, algo_cfg = build_configs(args)
     seeds = args.seeds if args.seeds else [args.seed]
@@ -118,7 +118,7 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from tdec_policy.evaluate import evaluate_checkpoint, format_table
+    from tdec_policy.core.evaluate import evaluate_checkpoint, format_table
 
     result = evaluate_checkpoint(args.dir, args.episodes)
     print(format_table(result))
@@ -136,7 +136,7 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from tdec_policy.plotting import plot
+    from tdec_policy.core.plotting import plot
 
     print(plot(args.dirs, args.out, args.title))
     return 0
@@ -150,7 +150,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from tdec_policy.bench import BENCHMARKS, format_results
+    from tdec_policy.core.bench import BENCHMARKS, format_results
 
     names = args.only or list(BENCHMARKS)
     unknown = [n for n in names if n not in BENCHMARKS]
@@ -164,7 +164,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _add_graph(sub: argparse._SubParsersAction) -> None:
-    from tdec_policy.graph import add_parser
+    from tdec_policy.ros.graph import add_parser
 
     add_parser(sub)
 

@@ -6,7 +6,7 @@ import random
 
 import numpy as np
 
-from tdec_policy.assembler import TransitionAssembler
+from tdec_policy.core.assembler import TransitionAssembler
 
 N, D, A, M = 2, 3, 2, 2
 

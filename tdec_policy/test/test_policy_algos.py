@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from tdec_policy.algos import ALGORITHMS, make_algo
-from tdec_policy.config import paper_defaults
-from tdec_policy.rollout import EnvRunner, env_factory, episode_seed
-from tdec_policy.spec import spec_from_env
+from tdec_policy.core.algos import ALGORITHMS, make_algo
+from tdec_policy.core.config import paper_defaults
+from tdec_policy.core.rollout import EnvRunner, env_factory, episode_seed
+from tdec_policy.core.spec import spec_from_env
 
 CONTINUOUS_ONLY = {"madpg", "madpg_tdec"}
 SCENARIOS = {"treasure_hunt": {}, "navigation": {"num_agents": 2}, "dynamic_targets": {"num_agents": 2}}

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from tdec_policy.checkpoint import CheckpointError, load_checkpoint, save_atomic
-from tdec_policy.config import paper_defaults
-from tdec_policy.nets import load_actor
-from tdec_policy.train import load_run, train
+from tdec_policy.core.checkpoint import CheckpointError, load_checkpoint, save_atomic
+from tdec_policy.core.config import paper_defaults
+from tdec_policy.core.nets import load_actor
+from tdec_policy.core.train import load_run, train
 
 
 def _cfg(algo: str = "madpg_tdec", episodes: int = 4, scenario: str = "navigation"):

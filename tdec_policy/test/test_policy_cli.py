@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from tdec_policy import bench
-from tdec_policy.checkpoint import load_checkpoint
 from tdec_policy.cli import main
+from tdec_policy.core import bench
+from tdec_policy.core.checkpoint import load_checkpoint
 
 FAST = ["--eval-interval", "2", "--eval-episodes", "2", "--learning-starts", "50", "--batch-size", "16",
         "--progress", "false", "--tensorboard", "false"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tdec_policy.cli import build_configs, build_parser, parse_seeds
-from tdec_policy.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
+from tdec_policy.core.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
 
 
 def test_paper_tables() -> None:

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from tdec_policy.config import paper_defaults
-from tdec_policy.rollout import EnvRunner, evaluate
-from tdec_policy.train import build_run, train
+from tdec_policy.core.config import paper_defaults
+from tdec_policy.core.rollout import EnvRunner, evaluate
+from tdec_policy.core.train import build_run, train
 
 
 class RandomPolicy:

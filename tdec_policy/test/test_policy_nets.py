@@ -8,9 +8,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tdec_policy.algos import make_algo
-from tdec_policy.config import AlgoConfig
-from tdec_policy.nets import (
+from tdec_policy.core.algos import make_algo
+from tdec_policy.core.config import AlgoConfig
+from tdec_policy.core.nets import (
     Actor,
     EnsembleLinear,
     EnsembleMLP,
@@ -20,7 +20,7 @@ from tdec_policy.nets import (
     forward_cached,
     load_actor_state_dict,
 )
-from tdec_policy.spec import EnvSpec
+from tdec_policy.core.spec import EnvSpec
 
 
 def test_ensemble_linear_equals_looped_linear_layers() -> None:

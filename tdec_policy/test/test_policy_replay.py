@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tdec_policy.replay import ReplayBuffer, TransitionStager
+from tdec_policy.core.replay import ReplayBuffer, TransitionStager
 
 
 def _transition(i: int, n: int = 2, d: int = 3, m: int = 2, a: int = 2):

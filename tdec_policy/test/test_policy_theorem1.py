@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tdec_sim.scenarios import make_env
+from tdec_sim.core.scenarios import make_env
 
 
 def test_exact_policy_evaluation_decomposes_on_a_random_mdp() -> None:

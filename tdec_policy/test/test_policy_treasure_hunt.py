@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tdec_policy.config import paper_defaults
-from tdec_policy.evaluate import evaluate_checkpoint
-from tdec_policy.train import train
+from tdec_policy.core.config import paper_defaults
+from tdec_policy.core.evaluate import evaluate_checkpoint
+from tdec_policy.core.train import train
 
 
 def test_tabular_maq_tdec_reaches_95_percent_success(tmp_path: Path) -> None:

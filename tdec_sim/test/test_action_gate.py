@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
-from tdec_sim.action_gate import ActionGate
+from tdec_sim.core.action_gate import ActionGate
 
 BOX = spaces.Box(-1.0, 1.0, (2,), np.float32)
 

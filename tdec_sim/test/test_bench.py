@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tdec_sim import bench
+from tdec_sim.core import bench
 
 
 def test_bench_prints_the_table(capsys):

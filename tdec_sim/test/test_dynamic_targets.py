@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tdec_sim.scenarios import REWARD_VECTOR_KEY, DynamicTargetsEnv, NavigationEnv
+from tdec_sim.core.scenarios import REWARD_VECTOR_KEY, DynamicTargetsEnv, NavigationEnv
 
 TR = 0.05  # target radius
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tdec_sim.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, NavigationEnv
+from tdec_sim.core.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, NavigationEnv
 
 R = 0.15
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from tdec_sim.scenarios import (
+from tdec_sim.core.scenarios import (
     COLLISIONS_KEY,
     REWARD_VECTOR_KEY,
     SCENARIOS,

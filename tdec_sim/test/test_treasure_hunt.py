@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tdec_sim.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, TreasureHuntEnv
-from tdec_sim.scenarios.treasure_hunt import DOWN, LEFT, RIGHT, UP, WAIT
+from tdec_sim.core.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, TreasureHuntEnv
+from tdec_sim.core.scenarios.treasure_hunt import DOWN, LEFT, RIGHT, UP, WAIT
 
 MISS_MISS = [-1.0, -1.0]  # r_target1, r_target2 for an agent on neither target
 

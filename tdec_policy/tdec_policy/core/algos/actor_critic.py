@@ -1,0 +1,213 @@
+"""MADPG-TDec (Algorithm 2, eqs. 30-33) and its holistic baseline MADPG (eqs. 22-27).
+
+Per agent i: a deterministic actor pi_i(s_i) (tanh output) and M sub-critics
+Q_k^i(s_i, a_i, a_-i). The critic sees the agent's own observation and the joint action with
+its own action first, then the peers' in robot order; it never sees the peers' observations.
+
+* Critic targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i),
+  where a'_-i are the peers' next actions as taken (stored in the replay as ``next_act``); for
+  the last transition of a truncated episode the trainer stores the peers' actor outputs at s'_T.
+* Actor loss (eq. 30): -sum_k Q_k^i(s_i, pi_i(s_i), a_-i), a_-i from the batch.
+* Soft target updates with tau (``torch._foreach_lerp_``), Gaussian exploration whose std decays
+  linearly from ``sigma_init`` to ``sigma_final``.
+
+MADPG is the identical code with M = 1 trained on the holistic reward R^i = sum_k r_k^i.
+
+All N*M sub-critics form ONE :class:`EnsembleMLP` (member i*M + k) and all N actors another,
+so an update is a few batched matmuls whatever N and M are; the losses are summed over
+members (each member still gets exactly its own MSE gradient). The update runs without
+autograd: :func:`~tdec_policy.core.nets.backward` applies the same chain rule by hand into one
+flat gradient buffer, Adam and the soft update are a few ops on flat parameter tensors, and
+the critic inputs are assembled in preallocated buffers. That halves the update time, which
+is what bounds training throughput here (the test suite checks it against autograd).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from tdec_policy.core.algos.base import Learner, seeded_torch
+from tdec_policy.core.config import AlgoConfig
+from tdec_policy.core.nets import EnsembleMLP, actor_state_dict, backward, forward_cached
+from tdec_policy.core.optim import FlatAdam, flatten_into, grad_views
+from tdec_policy.core.spec import EnvSpec
+
+
+class ActorCritic(Learner):
+    """Multi-agent DPG with M sub-critics per agent (M = 1 for the holistic baseline)."""
+
+    discrete = False
+
+    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
+        if not spec.continuous:
+            raise ValueError("madpg/madpg_tdec need a continuous (Box) action space")
+        super().__init__(spec, cfg, seed, holistic)
+        n, m, d, a = self.num_agents, self.num_tasks, spec.obs_dim, spec.act_dim
+        with seeded_torch(seed):
+            self.actor = EnsembleMLP(n, d, a, cfg.hidden_sizes, tanh_output=True)
+            self.critic = EnsembleMLP(n * m, d + n * a, 1, cfg.hidden_sizes)
+            self.actor_target = EnsembleMLP(n, d, a, cfg.hidden_sizes, tanh_output=True).requires_grad_(False)
+            self.critic_target = EnsembleMLP(n * m, d + n * a, 1, cfg.hidden_sizes).requires_grad_(False)
+        online = [*self.actor.parameters(), *self.critic.parameters()]
+        self._theta = flatten_into(online)
+        self._theta_target = flatten_into([*self.actor_target.parameters(), *self.critic_target.parameters()])
+        self._theta_target.copy_(self._theta)
+        self._actor_np = [(layer.weight.detach().numpy(), layer.bias.detach().numpy()) for layer in self.actor.layers]
+        # Plain lists: indexing an nn.ModuleList costs more than the tiny ops it feeds.
+        self._layers = {
+            name: list(net.layers)
+            for name, net in (("actor", self.actor), ("critic", self.critic),
+                              ("actor_target", self.actor_target), ("critic_target", self.critic_target))
+        }
+        self._grad = torch.zeros_like(self._theta)
+        n_actor = sum(p.numel() for p in self.actor.parameters())
+        views = grad_views(self._grad, online)
+        self._actor_grads, self._critic_grads = views[: 2 * len(self.actor.layers)], views[2 * len(self.actor.layers) :]
+        self._actor_slice, self._critic_slice = slice(0, n_actor), slice(n_actor, None)
+        self.actor_opt = FlatAdam(self._theta[self._actor_slice], cfg.lr_actor)
+        self.critic_opt = FlatAdam(self._theta[self._critic_slice], cfg.lr_critic)
+        # Column indices, in the flattened joint action [N*A], of agent i's peers in robot order:
+        # the critic input of agent i is [s_i, a_i, a_peers].
+        peers = [[j * a + c for j in range(n) if j != i for c in range(a)] for i in range(n)]
+        self._peer_cols = torch.tensor(peers, dtype=torch.long).reshape(-1)
+        self._own_cols = slice(d, d + a)
+        b = cfg.batch_size
+        self._x = torch.zeros(n, m, b, d + n * a)  # critic input, online and actor passes
+        self._x_next = torch.zeros_like(self._x)  # critic input of the target pass
+        self._dq_actor = torch.full((n * m, b, 1), -1.0 / b)  # d(-mean_b sum_k Q)/dQ
+        self._last_losses = (torch.zeros(n, m), torch.zeros(n))
+
+    # ---- acting -------------------------------------------------------------------------
+
+    @property
+    def sigma(self) -> float:
+        return self._decayed(self.cfg.sigma_init, self.cfg.sigma_final)
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """Actor outputs in [-1, 1] (plus clipped Gaussian noise when exploring), shape [N, A].
+
+        One observation per agent is far too small for torch's per-op overhead, so acting runs
+        in numpy on zero-copy views of the actor weights (they alias the flat parameters and
+        so always hold the current values).
+        """
+        h = np.asarray(obs, np.float32)[:, None, :]
+        last = len(self._actor_np) - 1
+        for j, (w, b) in enumerate(self._actor_np):
+            h = np.matmul(h, w) + b
+            if j < last:
+                np.maximum(h, 0.0, out=h)
+        a = np.tanh(h[:, 0])
+        if explore:
+            a = np.clip(a + self.rng.normal(0.0, self.sigma, size=a.shape), -1.0, 1.0).astype(np.float32)
+        return a
+
+    # ---- update -------------------------------------------------------------------------
+
+    def _fill_input(self, x: torch.Tensor, obs_e: torch.Tensor, own: torch.Tensor, acts: torch.Tensor) -> None:
+        """Write [s_i, own_i, peers' actions] for every agent i into ``x`` [N, M, B, F]."""
+        n, d = self.num_agents, self.spec.obs_dim
+        b = obs_e.shape[1]
+        x[:, :, :, :d].copy_(obs_e.unsqueeze(1))
+        x[:, :, :, self._own_cols].copy_(own.unsqueeze(1))
+        peers = acts.reshape(b, -1).index_select(1, self._peer_cols).view(b, n, -1).transpose(0, 1)
+        x[:, :, :, d + self.spec.act_dim :].copy_(peers.unsqueeze(1))
+
+    @torch.no_grad()
+    def update(self) -> dict[str, float]:
+        n, m, cfg = self.num_agents, self.num_tasks, self.cfg
+        batch = self.sample()
+        b = batch.obs.shape[0]
+        if b != self._x.shape[2]:
+            raise ValueError(f"batch size changed from {self._x.shape[2]} to {b}")
+        obs_e = batch.obs.transpose(0, 1)  # [N, B, D]
+        next_obs_e = batch.next_obs.transpose(0, 1)
+        reward = batch.reward.permute(1, 2, 0)  # [N, M, B]
+        not_done = (1.0 - batch.terminated).t().unsqueeze(1)  # [N, 1, B]
+        x, x_next = self._x, self._x_next
+        nm = n * m
+
+        # Targets (eq. 33): y_k = r_k + gamma * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers as taken).
+        next_pi = torch.tanh(forward_cached(self._layers["actor_target"], next_obs_e, []))
+        self._fill_input(x_next, next_obs_e, next_pi, batch.next_act)
+        q_next = forward_cached(self._layers["critic_target"], x_next.view(nm, b, -1), []).view(n, m, b)
+        y = reward.addcmul(not_done, q_next, value=cfg.gamma)
+
+        # Critics (eq. 32): each sub-critic regresses its own target, mean over the batch.
+        self._fill_input(x, obs_e, batch.act.transpose(0, 1), batch.act)
+        xc = x.view(nm, b, -1)
+        acts: list[torch.Tensor] = []
+        td = forward_cached(self._layers["critic"], xc, acts).view(n, m, b).sub_(y)
+        critic_loss = td.square().mean(-1)  # [N, M]
+        backward(self._layers["critic"], xc, acts, td.view(nm, b, 1).mul(2.0 / b), self._critic_grads)
+        self._clip(self._grad[self._critic_slice])
+        self.critic_opt.step(self._grad[self._critic_slice])
+
+        # Actors (eq. 30): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_peers) with the updated critics.
+        actor_acts: list[torch.Tensor] = []
+        pi = torch.tanh(forward_cached(self._layers["actor"], obs_e, actor_acts))
+        x[:, :, :, self._own_cols].copy_(pi.unsqueeze(1))
+        acts = []
+        q_pi = forward_cached(self._layers["critic"], xc, acts).view(n, m, b)
+        actor_loss = q_pi.sum(1).mean(-1).neg_()  # [N]
+        d_own = backward(self._layers["critic"], xc, acts, self._dq_actor, input_cols=self._own_cols)
+        d_pi = d_own.view(n, m, b, -1).sum(1)  # type: ignore[union-attr]
+        d_pre = d_pi.mul_(1.0 - pi.square())  # tanh'
+        backward(self._layers["actor"], obs_e, actor_acts, d_pre, self._actor_grads)
+        self._clip(self._grad[self._actor_slice])
+        self.actor_opt.step(self._grad[self._actor_slice])
+
+        self._theta_target.lerp_(self._theta, cfg.tau)
+        self._last_losses = (critic_loss, actor_loss)
+        return {"critic_loss": float(critic_loss.sum()), "actor_loss": float(actor_loss.sum())}
+
+    def _clip(self, grad: torch.Tensor) -> None:
+        """Scale ``grad`` down to norm ``max_grad_norm`` when that is set (off in the paper)."""
+        limit = self.cfg.max_grad_norm
+        if limit > 0:
+            norm = float(grad.norm())
+            if norm > limit:
+                grad.mul_(limit / norm)
+
+    def loss_breakdown(self) -> dict[str, list[float]]:
+        """Last update's critic loss per task (mean over agents) and actor loss per agent."""
+        critic, actor = self._last_losses
+        return {"critic_losses": critic.mean(0).tolist(), "actor_losses": actor.tolist()}
+
+    # ---- export and state ---------------------------------------------------------------
+
+    def export_actors(self) -> list[dict[str, torch.Tensor]]:
+        return [actor_state_dict(self.actor, i) for i in range(self.num_agents)]
+
+    def _modules_state(self) -> dict:
+        return {
+            "theta": self._theta.clone(),
+            "theta_target": self._theta_target.clone(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+        }
+
+    def _load_modules_state(self, state: dict) -> None:
+        if state["theta"].shape != self._theta.shape:
+            raise ValueError(
+                f"checkpoint has {state['theta'].numel()} parameters, this {self.name} has {self._theta.numel()}"
+                " (different agent count, tasks or hidden sizes?)"
+            )
+        self._theta.copy_(state["theta"])
+        self._theta_target.copy_(state["theta_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+
+
+def madpg_tdec(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> ActorCritic:
+    """MADPG-TDec: one sub-critic per task, trained on r_k (Algorithm 2)."""
+    learner = ActorCritic(spec, cfg, seed, holistic=False)
+    learner.name = "madpg_tdec"
+    return learner
+
+
+def madpg(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> ActorCritic:
+    """MADPG: one critic per agent on the holistic reward."""
+    learner = ActorCritic(spec, cfg, seed, holistic=True)
+    learner.name = "madpg"
+    return learner

@@ -1,0 +1,93 @@
+"""Distillation baseline (Omidshafiei et al., 2017, as the paper's "Distillation").
+
+Design, adapted to tasks that are reward components of one environment:
+
+* Phase 1 (the first ``distill_fraction`` of the episodes): M task-specific teachers per agent,
+  Q_k^i(s_i, a_i) over the agent's own actions, each learned by independent DQN on its own
+  reward r_k^i alone: y = r_k^i + gamma * max_a Q_k^i'(s'_i, a). Episode e is driven by teacher
+  k = e mod M (each agent epsilon-greedy on its Q_k^i), so every teacher collects the data
+  of its task-specific policy; all teachers learn off-policy from the shared replay.
+* Phase 2: one student Q^i per agent is regressed onto the teachers by policy distillation
+  (Rusu et al.): minimise mean_k KL(softmax(Q_k^i(s_i)/T) || softmax(Q^i(s_i))) on replayed
+  states, T = ``distill_temperature``. The student acts (epsilon-greedy) and is what
+  evaluation runs in both phases (it is untrained in phase 1, so only the final
+  performance is comparable, as in the paper).
+
+The N*M teachers are one ensemble and the N students another; one Adam optimises both (each
+phase's loss touches only its own networks).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from tdec_policy.core.algos.value import ValueLearner
+from tdec_policy.core.config import AlgoConfig
+from tdec_policy.core.nets import EnsembleMLP
+from tdec_policy.core.replay import Batch
+from tdec_policy.core.spec import EnvSpec
+
+
+class Distillation(ValueLearner):
+    """Task-specific teachers (phase 1), then KL distillation into one student per agent."""
+
+    name = "distillation"
+
+    def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int) -> None:
+        super().__init__(spec, cfg, seed, holistic=False)
+        self._teacher = 0
+
+    @property
+    def phase(self) -> int:
+        return 1 if self.progress < self.cfg.distill_fraction else 2
+
+    def _build_networks(self) -> dict[str, nn.Module]:
+        d, a, h = self.spec.obs_dim, self.num_actions, self.cfg.hidden_sizes
+        return {
+            "q": EnsembleMLP(self.num_agents * self.num_tasks, d, a, h),  # teachers Q_k^i
+            "student": EnsembleMLP(self.num_agents, d, a, h),
+        }
+
+    def begin_episode(self, episode: int) -> None:
+        self._teacher = episode % self.num_tasks
+
+    def _greedy(self, q_sum: torch.Tensor) -> np.ndarray:
+        return q_sum.argmax(-1).numpy()
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """Phase 1 exploration follows the episode's teacher; otherwise the student acts."""
+        with torch.no_grad():
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).unsqueeze(1)
+            if explore and self.phase == 1:
+                q = self.sub_q(self.online["q"], x)[:, self._teacher, 0]
+            else:
+                q = self.online["student"](x)[:, 0]
+        return self._epsilon_greedy(q, explore)
+
+    def _loss(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        obs = batch.obs.transpose(0, 1)
+        if self.phase == 1:
+            n, m = self.num_agents, self.num_tasks
+            b = obs.shape[1]
+            q = self.sub_q(self.online["q"], obs)
+            idx = batch.act.t().reshape(n, 1, b, 1).expand(n, m, b, 1)
+            q_taken = q.gather(-1, idx).squeeze(-1)
+            with torch.no_grad():
+                q_next = self.sub_q(self.target["q"], batch.next_obs.transpose(0, 1)).amax(-1)
+                not_done = (1.0 - batch.terminated).t().unsqueeze(1)
+                y = batch.reward.permute(1, 2, 0) + self.cfg.gamma * not_done * q_next
+            per_member = (q_taken - y).square().mean(-1)
+            return per_member.sum(), per_member.mean(0)
+        with torch.no_grad():
+            teacher = torch.softmax(self.sub_q(self.online["q"], obs) / self.cfg.distill_temperature, -1)
+        log_student = torch.log_softmax(self.online["student"](obs), -1).unsqueeze(1)  # [N, 1, B, A]
+        kl = (teacher * (teacher.clamp_min(1e-12).log() - log_student)).sum(-1)  # [N, M, B]
+        per_task = kl.mean(-1).sum(0)
+        return per_task.mean(), per_task
+
+
+def distillation(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> Distillation:
+    """Omidshafiei et al.'s two-phase distillation baseline."""
+    return Distillation(spec, cfg, seed)

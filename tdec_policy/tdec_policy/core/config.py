@@ -1,0 +1,243 @@
+"""Hyper-parameters: one dataclass for the run, one for the learner, paper defaults per simulation.
+
+Each field is documented by the string below it (CleanRL style); the CLI turns every field into
+``--field-name`` and also accepts ``--set field=value``. Defaults are the paper's Table I
+(simulation A, treasure_hunt), Table III (B, navigation) and Table IV (C, dynamic_targets);
+fields the paper does not give are ours and say so.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import itertools
+import textwrap
+import typing
+from dataclasses import dataclass, fields, replace
+
+
+@dataclass
+class TrainConfig:
+    """The training run: environment, budget, seeding, evaluation and logging."""
+
+    scenario: str = "navigation"
+    """tdec scenario name (treasure_hunt, navigation, dynamic_targets); ignored when env is set"""
+    env: str = ""
+    """a user ParallelEnv factory as "module:callable" (called with num_agents= if given)"""
+    env_kwargs: str = ""
+    """extra constructor arguments of the env as a JSON object, e.g. '{"terminate_on_success": false}'"""
+    algo: str = "madpg_tdec"
+    """learner name, see `tdec_policy.core.algos.ALGORITHMS`"""
+    episodes: int = 20_000
+    """number of training episodes N_e"""
+    max_steps: int = 50
+    """max trajectory length T: an episode is truncated after this many steps"""
+    num_agents: int = 0
+    """number of robots N passed to the scenario (0: the scenario's default)"""
+    seed: int = 1
+    """seed of every random stream of the run (networks, exploration, replay, env episodes)"""
+    eval_interval: int = 100
+    """evaluate the deterministic policy every this many episodes (0: never)"""
+    eval_episodes: int = 10
+    """episodes per evaluation, with fixed seeds so that evaluations are comparable"""
+    checkpoint_interval: int = 1000
+    """write checkpoint.pt every this many episodes (and always at the end)"""
+    save_replay: bool = True
+    """also save the replay buffer so that --resume continues bit-for-bit"""
+    num_threads: int = 1
+    """torch intra-op threads; 1 is fastest for these small networks (see `tdec bench`)"""
+    tensorboard: bool = True
+    """write TensorBoard event files next to the CSV logs"""
+    progress: bool = True
+    """show a tqdm progress bar"""
+
+
+@dataclass
+class AlgoConfig:
+    """Learner hyper-parameters shared by all algorithms (each reads the ones it uses)."""
+
+    gamma: float = 0.95
+    """discount factor gamma"""
+    lr: float = 1e-3
+    """learning rate alpha of value-based learners (maq, vdn, qmix, distillation)"""
+    lr_actor: float = 1e-2
+    """actor learning rate alpha_a (madpg, madpg_tdec)"""
+    lr_critic: float = 1e-3
+    """critic learning rate alpha_c (madpg, madpg_tdec)"""
+    tau: float = 1e-3
+    """soft target-update factor tau (madpg, madpg_tdec)"""
+    batch_size: int = 64
+    """mini-batch size N_batch"""
+    buffer_size: int = 100_000
+    """replay buffer capacity"""
+    hidden_sizes: tuple[int, ...] = (32, 32)
+    """hidden layer widths of every network (two ReLU layers in the paper)"""
+    sigma_init: float = 0.3
+    """initial std of the Gaussian exploration noise (the paper's "exploration variance")"""
+    sigma_final: float = 0.05
+    """final exploration std after the decay (ours: the paper does not give it)"""
+    epsilon_init: float = 0.1
+    """initial epsilon of epsilon-greedy (the paper's "initialized greedy rate")"""
+    epsilon_final: float = 0.01
+    """final epsilon after the decay (ours)"""
+    explore_decay_fraction: float = 0.5
+    """fraction of the run's episodes over which sigma/epsilon decay linearly (ours)"""
+    learning_starts: int = 1000
+    """transitions collected before the first update (ours; at least one batch is needed)"""
+    utd: float = 1.0
+    """update-to-data ratio: gradient updates per environment step (Algorithms 1-2 use 1)"""
+    target_update_interval: int = 200
+    """C of Algorithm 1: updates between hard target-network copies (value-based; ours)"""
+    max_grad_norm: float = 0.0
+    """clip each update's gradient norm to this (0: no clipping, as in the paper)"""
+    tabular: bool = False
+    """maq/maq_tdec: exact Q-tables over state_index(agent) instead of the MLP (simulation A)"""
+    team_reward: bool = False
+    """maq/maq_tdec: learn every agent's sub-Q on the team task reward sum_j r_k^j (Remark 1's shared
+    cooperative reward) instead of the agent's own r_k^i"""
+    tabular_lr: float = 0.1
+    """step size alpha of the tabular update (eqs. 9 and 12; ours)"""
+    tabular_init: float = 0.0
+    """initial value of every tabular sub-Q entry; optimistic values drive systematic exploration (ours)"""
+    mixer_embed: int = 32
+    """hidden width of the QMIX mixing network (Rashid et al.)"""
+    distill_fraction: float = 0.5
+    """distillation: fraction of episodes spent learning the task-specific teachers (phase 1)"""
+    distill_temperature: float = 0.01
+    """distillation: softmax temperature of the teachers' Q values (Rusu et al. use 0.01)"""
+
+
+def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
+    """Defaults of the paper's table for ``scenario`` (Table III for unknown/user environments)."""
+    if scenario == "treasure_hunt":  # Table I, simulation A
+        return (
+            TrainConfig(scenario=scenario, algo="maq_tdec", episodes=25_000, max_steps=20, eval_interval=50),
+            AlgoConfig(
+                gamma=0.99,
+                lr=1e-3,
+                batch_size=64,
+                buffer_size=100_000,
+                epsilon_init=0.1,
+                hidden_sizes=(16, 16),
+                team_reward=True,  # Remark 1: cooperative agents share one reward (see team_reward)
+            ),
+        )
+    if scenario == "dynamic_targets":  # Table IV, simulation C
+        return (
+            TrainConfig(scenario=scenario, episodes=35_000, max_steps=50),
+            AlgoConfig(
+                gamma=0.95,
+                lr=1e-3,
+                lr_critic=1e-3,
+                lr_actor=1e-3,
+                tau=1e-3,
+                batch_size=256,
+                buffer_size=200_000,
+                sigma_init=0.2,
+                hidden_sizes=(64, 64),
+            ),
+        )
+    # Table III, simulation B (also the starting point for users' own environments).
+    return (
+        TrainConfig(scenario=scenario, episodes=20_000, max_steps=50),
+        AlgoConfig(
+            gamma=0.95,
+            lr=1e-3,
+            lr_critic=1e-3,
+            lr_actor=1e-2,
+            tau=1e-3,
+            batch_size=64,
+            buffer_size=100_000,
+            sigma_init=0.3,
+            hidden_sizes=(32, 32),
+        ),
+    )
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring written under each dataclass field, for ``--help`` texts."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs: dict[str, str] = {}
+    for node, nxt in itertools.pairwise(body):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = nxt.value.value.strip()
+    return docs
+
+
+def parse_value(cls: type, name: str, text: str) -> object:
+    """Convert the CLI text ``text`` to the declared type of field ``name`` of ``cls``."""
+    hints = typing.get_type_hints(cls)
+    if name not in hints:
+        raise KeyError(name)
+    kind = hints[name]
+    if kind is bool:
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{name}: expected a boolean, got {text!r}")
+    if kind is int:
+        return int(float(text)) if "e" in text.lower() else int(text)
+    if kind is float:
+        return float(text)
+    if typing.get_origin(kind) is tuple:
+        parts = [p for p in text.replace(" ", "").split(",") if p]
+        return tuple(int(p) for p in parts)
+    return text
+
+
+def apply_overrides(
+    train: TrainConfig, algo: AlgoConfig, overrides: dict[str, str]
+) -> tuple[TrainConfig, AlgoConfig]:
+    """Return copies with ``overrides`` (field name -> CLI text) applied to whichever owns the field."""
+    train_fields = {f.name for f in fields(TrainConfig)}
+    algo_fields = {f.name for f in fields(AlgoConfig)}
+    t_changes: dict[str, object] = {}
+    a_changes: dict[str, object] = {}
+    for raw_name, text in overrides.items():
+        name = raw_name.replace("-", "_")
+        if name in algo_fields:
+            a_changes[name] = parse_value(AlgoConfig, name, text)
+        elif name in train_fields:
+            t_changes[name] = parse_value(TrainConfig, name, text)
+        else:
+            known = ", ".join(sorted(train_fields | algo_fields))
+            raise KeyError(f"unknown hyper-parameter {raw_name!r}; known: {known}")
+    return replace(train, **t_changes), replace(algo, **a_changes)
+
+
+def to_dict(cfg: object) -> dict:
+    """A config as JSON-able primitives (tuples become lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg).items()}  # type: ignore[arg-type]
+
+
+def from_dict(cls: type, d: dict) -> typing.Any:
+    """Rebuild a config saved by :func:`to_dict`, ignoring fields this version does not know."""
+    known = {f.name: f for f in fields(cls)}
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for k, v in d.items():
+        if k in known:
+            kwargs[k] = tuple(v) if typing.get_origin(hints[k]) is tuple else v
+    return cls(**kwargs)
+
+
+__all__ = [
+    "AlgoConfig",
+    "TrainConfig",
+    "apply_overrides",
+    "field_docs",
+    "from_dict",
+    "paper_defaults",
+    "parse_value",
+    "to_dict",
+]

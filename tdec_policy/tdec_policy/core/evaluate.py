@@ -1,0 +1,70 @@
+"""Evaluating saved runs: deterministic episodes from a checkpoint, summarised for humans and tools."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError
+from tdec_policy.core.rollout import evaluate
+from tdec_policy.core.train import load_run
+
+TEST_SEED_BASE = 20_000_000  # `tdec eval` seeds: disjoint from the evaluation seeds used in training
+
+
+def run_dirs(path: str | Path) -> list[Path]:
+    """The run directories under ``path``: itself if it holds a checkpoint, else its ``seed_*``."""
+    path = Path(path)
+    if (path / CHECKPOINT_NAME).is_file() or path.is_file():
+        return [path]
+    runs = sorted(p for p in path.glob("seed_*") if (p / CHECKPOINT_NAME).is_file())
+    if not runs:
+        raise CheckpointError(f"{path} holds no {CHECKPOINT_NAME} and no seed_*/{CHECKPOINT_NAME}")
+    return runs
+
+
+def evaluate_checkpoint(path: str | Path, episodes: int) -> dict[str, Any]:
+    """Deterministic evaluation of the run(s) at ``path``; several seeds are pooled.
+
+    Returns ``success_rate`` (None when the env reports no success), ``mean_return`` and
+    ``task_returns`` (per task, summed over agents and steps, averaged over episodes), the
+    run identity and a per-seed breakdown.
+    """
+    per_run = []
+    meta: dict[str, Any] = {}
+    for run_dir in run_dirs(path):
+        run, ckpt = load_run(run_dir)
+        meta = ckpt["meta"]
+        stats = evaluate(run.eval_runner, episodes, seed_base=TEST_SEED_BASE)
+        per_run.append({"run": str(run_dir), "seed": run.train_cfg.seed, "episode": run.episode, **stats})
+    rates = [r["success_rate"] for r in per_run]
+    return {
+        "scenario": meta["scenario"],
+        "algo": meta["algo"],
+        "episodes": episodes * len(per_run),
+        "seeds": [r["seed"] for r in per_run],
+        "success_rate": None if any(x is None for x in rates) else float(np.mean(rates)),
+        "mean_return": float(np.mean([r["mean_return"] for r in per_run])),
+        "std_return": float(np.mean([r["std_return"] for r in per_run])),
+        "task_returns": np.mean([r["task_returns"] for r in per_run], axis=0).tolist(),
+        "task_names": meta["task_names"],
+        "trained_episodes": [r["episode"] for r in per_run],
+        "runs": per_run,
+    }
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """A plain-text summary table of :func:`evaluate_checkpoint`'s result."""
+    rows = [
+        ("scenario", result["scenario"]),
+        ("algorithm", result["algo"]),
+        ("seeds", ", ".join(str(s) for s in result["seeds"])),
+        ("episodes", str(result["episodes"])),
+        ("success rate", "n/a" if result["success_rate"] is None else f"{100 * result['success_rate']:.1f} %"),
+        ("mean return", f"{result['mean_return']:.3f} (std {result['std_return']:.3f})"),
+    ]
+    rows += [(f"  {name}", f"{x:.3f}") for name, x in zip(result["task_names"], result["task_returns"], strict=True)]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

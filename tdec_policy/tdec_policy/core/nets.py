@@ -1,0 +1,221 @@
+"""Batched network ensembles and the plain per-robot ``Actor``.
+
+Every learner in tdec keeps its many small networks (the N*M sub-critics of MADPG-TDec, the N
+actors, the N*M sub-Q networks of MAQ-TDec, ...) as ONE ensemble whose weights are stacked
+along a leading member axis E. A layer is a single ``torch.baddbmm`` over all members, so a
+forward/backward pass costs a handful of fused kernels instead of E Python-level module calls —
+on a small CPU that per-call overhead, not the arithmetic, is what bounds training speed.
+
+The robot side never sees an ensemble: ``actor_state_dict`` cuts member i out as the state dict
+of a plain :class:`Actor` (layer names ``layers.0.weight`` ... as sent in ``ActorWeights``), and
+``load_actor`` rebuilds that ``Actor`` from a checkpoint.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+
+class EnsembleLinear(nn.Module):
+    """E independent affine maps ``x[e] @ weight[e] + bias[e]`` evaluated by one ``baddbmm``."""
+
+    def __init__(self, ensemble_size: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.ensemble_size = ensemble_size
+        self.in_features = in_features
+        self.out_features = out_features
+        self.weight = nn.Parameter(torch.empty(ensemble_size, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(ensemble_size, 1, out_features))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Initialise each member exactly as ``nn.Linear`` would (Kaiming-uniform, fan-in bound)."""
+        bound = 1.0 / math.sqrt(self.in_features) if self.in_features > 0 else 0.0
+        # nn.Linear's kaiming_uniform_(a=sqrt(5)) reduces to U(-1/sqrt(fan_in), 1/sqrt(fan_in)).
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Map ``x`` of shape [E, B, in] to [E, B, out]."""
+        return torch.baddbmm(self.bias, x, self.weight)
+
+    def extra_repr(self) -> str:
+        return f"ensemble_size={self.ensemble_size}, in={self.in_features}, out={self.out_features}"
+
+
+class EnsembleMLP(nn.Module):
+    """E independent MLPs with ReLU hidden layers and an optional tanh output, batched on axis 0."""
+
+    def __init__(
+        self,
+        ensemble_size: int,
+        in_features: int,
+        out_features: int,
+        hidden_sizes: Sequence[int] = (64, 64),
+        tanh_output: bool = False,
+    ) -> None:
+        super().__init__()
+        sizes = [in_features, *hidden_sizes, out_features]
+        self.layers = nn.ModuleList(
+            EnsembleLinear(ensemble_size, a, b) for a, b in itertools.pairwise(sizes)
+        )
+        self.ensemble_size = ensemble_size
+        self.in_features = in_features
+        self.out_features = out_features
+        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        self.tanh_output = tanh_output
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Map [E, B, in] to [E, B, out] (differentiable; see :func:`forward_cached` for no-grad)."""
+        last = len(self.layers) - 1
+        for j, layer in enumerate(self.layers):
+            x = layer(x)
+            if j < last:
+                x = torch.relu(x)
+        return torch.tanh(x) if self.tanh_output else x
+
+
+def forward_cached(layers: Sequence[EnsembleLinear], x: torch.Tensor, acts: list[torch.Tensor]) -> torch.Tensor:
+    """Forward pass without autograd that keeps the hidden activations for :func:`backward`.
+
+    Returns the last layer's pre-activation [E, B, out]; ``acts`` receives each post-ReLU
+    hidden activation. Call under ``torch.no_grad()`` (ReLU runs in place).
+    """
+    h = x
+    last = len(layers) - 1
+    for j, layer in enumerate(layers):
+        h = torch.baddbmm(layer.bias, h, layer.weight)
+        if j < last:
+            h = h.relu_()
+            acts.append(h)
+    return h
+
+
+def backward(
+    layers: Sequence[EnsembleLinear],
+    x: torch.Tensor,
+    acts: Sequence[torch.Tensor],
+    d_out: torch.Tensor,
+    grads: Sequence[torch.Tensor] | None = None,
+    input_cols: slice | None = None,
+) -> torch.Tensor | None:
+    """Hand-written backward pass of :func:`forward_cached` (the same ops autograd would run).
+
+    ``d_out`` is the loss gradient w.r.t. the last pre-activation. Parameter gradients are
+    written into ``grads`` (weight, bias, weight, bias, ... views, e.g. of a flat buffer);
+    with ``input_cols`` the gradient w.r.t. those input columns is returned. Doing this by
+    hand skips autograd's graph bookkeeping, which dominates updates of networks this small.
+    """
+    d = d_out
+    for j in range(len(layers) - 1, -1, -1):
+        inp = acts[j - 1] if j > 0 else x
+        if grads is not None:
+            torch.bmm(inp.transpose(1, 2), d, out=grads[2 * j])
+            torch.sum(d, dim=1, keepdim=True, out=grads[2 * j + 1])
+        if j > 0:
+            w_t = layers[j].weight.transpose(1, 2)
+            # A scalar output (critics) makes this an outer product: a broadcast beats bmm.
+            d = d * w_t if d.shape[-1] == 1 else torch.bmm(d, w_t)
+            d = torch.ops.aten.threshold_backward(d, acts[j - 1], 0.0)
+        elif input_cols is not None:
+            return torch.bmm(d, layers[0].weight[:, input_cols].transpose(1, 2))
+    return None
+
+
+class Actor(nn.Module):
+    """One robot's deterministic policy pi_i(s_i): 2 ReLU hidden layers, tanh output in [-1, 1]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64)) -> None:
+        super().__init__()
+        sizes = [obs_dim, *hidden_sizes, act_dim]
+        modules: list[nn.Module] = []
+        for j, (a, b) in enumerate(itertools.pairwise(sizes)):
+            modules.append(nn.Linear(a, b))
+            modules.append(nn.ReLU() if j < len(sizes) - 2 else nn.Tanh())
+        self.layers = nn.Sequential(*modules)
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        linears = [m for m in self.layers if isinstance(m, nn.Linear)]
+        self._numpy_layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.layers(obs)
+
+    def act(self, obs: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Action [act_dim] for one observation, computed in numpy on zero-copy views of the weights.
+
+        An agent acts once per lockstep step, after idling: torch's dispatch for six tiny ops took
+        ~200 us there (cold caches), numpy ~20 us. The views alias the parameters, which
+        ``load_state_dict`` overwrites in place, so they always hold the current weights.
+        """
+        h = np.asarray(obs, np.float32).reshape(self.obs_dim)
+        last = len(self._numpy_layers) - 1
+        for j, (weight, bias) in enumerate(self._numpy_layers):
+            h = weight @ h + bias
+            if j < last:
+                np.maximum(h, 0.0, out=h)
+        return np.tanh(h)
+
+
+def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tensor]:
+    """Member ``member`` of an actor ensemble as the state dict of an equivalent :class:`Actor`.
+
+    ``nn.Linear`` stores weight as [out, in]; the ensemble stores [in, out], hence the transpose.
+    The tensors are fresh contiguous copies, safe to publish while training continues.
+    """
+    out: dict[str, torch.Tensor] = {}
+    for j, layer in enumerate(ensemble.layers):
+        out[f"layers.{2 * j}.weight"] = layer.weight[member].detach().t().contiguous().clone()
+        out[f"layers.{2 * j}.bias"] = layer.bias[member, 0].detach().clone()
+    return out
+
+
+@torch.no_grad()
+def load_actor_state_dict(ensemble: EnsembleMLP, member: int, state: dict[str, torch.Tensor]) -> None:
+    """Write an :class:`Actor` state dict into member ``member`` of an actor ensemble."""
+    expected = 2 * len(ensemble.layers)
+    if len(state) != expected:
+        raise ValueError(f"actor state dict has {len(state)} tensors, expected {expected}")
+    for j, layer in enumerate(ensemble.layers):
+        layer.weight[member].copy_(torch.as_tensor(state[f"layers.{2 * j}.weight"]).t())
+        layer.bias[member, 0].copy_(torch.as_tensor(state[f"layers.{2 * j}.bias"]))
+
+
+def actor_from_state_dict(state: dict[str, torch.Tensor]) -> Actor:
+    """Build an :class:`Actor` whose architecture is read off the tensor shapes, and load it."""
+    weights = sorted(
+        (k for k in state if k.startswith("layers.") and k.endswith(".weight")),
+        key=lambda k: int(k.split(".")[1]),
+    )
+    if not weights:
+        raise ValueError("not an Actor state dict: no layers.<j>.weight tensors")
+    shapes = [tuple(state[k].shape) for k in weights]
+    obs_dim, act_dim = shapes[0][1], shapes[-1][0]
+    actor = Actor(obs_dim, act_dim, [s[0] for s in shapes[:-1]])
+    actor.load_state_dict(state)
+    return actor.eval()
+
+
+def load_actor(checkpoint: str | Path, robot_id: int) -> Actor:
+    """The trained :class:`Actor` of robot ``robot_id`` (1-based) from a tdec checkpoint.
+
+    ``checkpoint`` is a checkpoint file or a run directory holding ``checkpoint.pt``; only
+    actor-critic checkpoints (madpg, madpg_tdec) carry actors.
+    """
+    from tdec_policy.core.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    actors = ckpt.get("actors")
+    if not actors:
+        raise ValueError(f"{checkpoint}: algorithm {ckpt['meta'].get('algo')!r} has no actor networks")
+    if not 1 <= robot_id <= len(actors):
+        raise ValueError(f"robot_id {robot_id} out of range 1..{len(actors)}")
+    return actor_from_state_dict(actors[robot_id - 1])

@@ -1,0 +1,100 @@
+"""Learning curves like the paper's Figs. 4, 7 and 10: holistic and per-task team return.
+
+Each input directory is a run (``eval.csv``) or a directory of ``seed_*`` runs. Runs are grouped
+by algorithm (from their checkpoint, else the directory name); each group is drawn as its mean
+over seeds with a 95 % confidence band (normal approximation, mean +- 1.96 standard errors) on
+the episodes that all its seeds evaluated.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint
+
+
+def _runs(path: Path) -> list[Path]:
+    if (path / "eval.csv").is_file():
+        return [path]
+    runs = sorted(p for p in path.glob("seed_*") if (p / "eval.csv").is_file())
+    if not runs:
+        raise FileNotFoundError(f"{path} has no eval.csv and no seed_*/eval.csv")
+    return runs
+
+
+def _label(run: Path) -> str:
+    try:
+        return str(load_checkpoint(run / CHECKPOINT_NAME)["meta"]["algo"])
+    except CheckpointError:
+        return run.parent.name if run.name.startswith("seed_") else run.name
+
+
+def read_eval(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(episodes, {"return": ..., "task_<name>": ...}) from a run's eval.csv."""
+    with (run / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{run / 'eval.csv'} has no evaluations yet")
+    episodes = np.array([int(r["episode"]) for r in rows])
+    series = {"return": np.array([float(r["mean_return"]) for r in rows])}
+    for key in rows[0]:
+        if key.startswith("task_"):
+            series[key] = np.array([float(r[key]) for r in rows])
+    return episodes, series
+
+
+def curves(paths: list[str | Path]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]]]:
+    """{algo: {series: (episodes, mean, half-width of the 95 % band, seeds)}}."""
+    grouped: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
+    for p in paths:
+        for run in _runs(Path(p)):
+            grouped[_label(run)].append(read_eval(run))
+    out: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]]] = {}
+    for label, runs in grouped.items():
+        common = set(runs[0][0].tolist())
+        for eps, _ in runs[1:]:
+            common &= set(eps.tolist())
+        episodes = np.array(sorted(common))
+        out[label] = {}
+        for key in runs[0][1]:
+            stack = np.stack([s[key][np.isin(eps, episodes)] for eps, s in runs if key in s])
+            mean = stack.mean(0)
+            half = 1.96 * stack.std(0, ddof=1) / np.sqrt(len(stack)) if len(stack) > 1 else np.zeros_like(mean)
+            out[label][key] = (episodes, mean, half, len(stack))
+    return out
+
+
+def plot(paths: list[str | Path], out: str | Path, title: str = "") -> Path:
+    """Draw holistic + per-task panels for all algorithms into one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = curves(paths)
+    keys = ["return", *sorted({k for series in data.values() for k in series if k != "return"})]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=True):
+        for label, series in sorted(data.items()):
+            if key not in series:
+                continue
+            episodes, mean, half, seeds = series[key]
+            (line,) = ax.plot(episodes, mean, label=f"{label} ({seeds} seeds)")
+            ax.fill_between(episodes, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+        ax.set_title("holistic task" if key == "return" else key.removeprefix("task_"))
+        ax.set_xlabel("episode")
+        ax.set_ylabel("team return")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out

@@ -1,0 +1,149 @@
+"""Running a learner in any PettingZoo ParallelEnv: env construction, episodes, returns.
+
+Reward convention for every reported return: the per-task return of an episode is
+sum over agents and steps of r_k^i (the paper's "team performance" on a subtask); the
+holistic return is the sum of those over tasks, i.e. sum over agents and steps of R^i.
+An env without reward vectors reports one task, "holistic".
+
+Episode success is the env's ``infos[agent]["success"]`` of the last step for every agent
+(``None`` when the env reports no success flag).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tdec_policy.core.algos.base import Learner
+from tdec_policy.core.spec import REWARD_VECTOR_KEY, ActionAdapter, EnvSpec
+from tdec_sim.core.scenarios.base import SUCCESS_KEY
+
+EVAL_SEED_BASE = 10_000_000  # evaluation episodes use seeds EVAL_SEED_BASE + j in every run
+
+
+def env_factory(
+    scenario: str, env: str = "", num_agents: int = 0, max_steps: int = 0, env_kwargs: str = ""
+) -> Callable[[], Any]:
+    """A zero-argument constructor of the run's env.
+
+    ``env`` = "module:callable" builds a user ParallelEnv (called with ``num_agents=`` when
+    that is set); otherwise ``scenario`` is a tdec scenario name, given ``num_agents`` (where
+    the scenario has that parameter) and ``max_steps``. ``env_kwargs`` (a JSON object) adds
+    further constructor arguments in both cases.
+    """
+    extra = json.loads(env_kwargs) if env_kwargs else {}
+    if not isinstance(extra, dict):
+        raise ValueError(f"env_kwargs must be a JSON object, got {env_kwargs!r}")
+    if env:
+        module_name, _, attr = env.partition(":")
+        if not module_name or not attr:
+            raise ValueError(f"--env must look like 'package.module:callable', got {env!r}")
+        factory = getattr(importlib.import_module(module_name), attr)
+        user_kwargs = {"num_agents": num_agents, **extra} if num_agents > 0 else extra
+        return lambda: factory(**user_kwargs)
+
+    from tdec_sim.core.scenarios import make_env
+
+    kwargs: dict[str, Any] = dict(extra)
+    if num_agents > 0:
+        if scenario == "treasure_hunt":
+            if num_agents != 2:
+                raise ValueError("treasure_hunt has exactly 2 agents")
+        else:
+            kwargs["num_agents"] = num_agents
+    if max_steps > 0:
+        kwargs["max_steps"] = max_steps
+    return lambda: make_env(scenario, **kwargs)
+
+
+@dataclass
+class EpisodeResult:
+    """Returns of one episode under the module's reward convention."""
+
+    task_returns: np.ndarray  # [M_env], summed over agents and steps
+    steps: int
+    success: bool | None
+
+    @property
+    def holistic_return(self) -> float:
+        return float(self.task_returns.sum())
+
+
+class EnvRunner:
+    """Steps one env with one learner; stacks per-agent dicts into [N, ...] arrays and back."""
+
+    def __init__(self, env: Any, spec: EnvSpec, learner: Learner, max_steps: int) -> None:
+        self.env = env
+        self.spec = spec
+        self.learner = learner
+        self.max_steps = max_steps if max_steps > 0 else (spec.max_steps or 10**9)
+        self.adapter = ActionAdapter(spec, discrete_learner=learner.discrete)
+        self.agents = spec.agents
+
+    def _observe(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if self.learner.uses_state_index:
+            return np.array([[self.env.state_index(a)] for a in self.agents], np.float32)
+        return np.stack([np.asarray(obs[a], np.float32) for a in self.agents])
+
+    def _rewards(self, rewards: dict[str, float], infos: dict[str, dict]) -> np.ndarray:
+        if not self.spec.reward_vector:
+            return np.array([[float(rewards[a])] for a in self.agents])
+        return np.stack([np.asarray(infos[a][REWARD_VECTOR_KEY], np.float64) for a in self.agents])
+
+    def run_episode(self, seed: int, explore: bool, train: bool) -> EpisodeResult:
+        """One episode from ``reset(seed=seed)``; with ``train`` every transition is learned from."""
+        learner = self.learner
+        obs_dict, _ = self.env.reset(seed=seed)
+        obs = self._observe(obs_dict)
+        returns = np.zeros(self.spec.num_tasks)
+        infos: dict[str, dict] = {}
+        steps = 0
+        for t in range(self.max_steps):
+            act = learner.act(obs, explore)
+            if train:
+                learner.stager.complete(act)
+            next_obs_dict, rewards, terms, truncs, infos = self.env.step(self.adapter.to_env(act))
+            reward = self._rewards(rewards, infos)
+            returns += reward.sum(0)
+            next_obs = self._observe(next_obs_dict)
+            terminated = np.array([bool(terms[a]) for a in self.agents], np.float32)
+            done = bool(terminated.any() or any(truncs.values()) or not self.env.agents or t == self.max_steps - 1)
+            steps = t + 1
+            if train:
+                # A cut episode (time limit, or some agents still running) bootstraps from the
+                # policy's own actions at s'_T: no a_{t+1} will ever be taken.
+                boot = learner.act(next_obs, explore=False) if done and not terminated.all() else None
+                learner.stager.stage(obs, act, reward, next_obs, terminated, bootstrap_act=boot)
+                learner.train_step()
+            obs = next_obs
+            if done:
+                break
+        flags = [infos.get(a, {}).get(SUCCESS_KEY) for a in self.agents]
+        success = None if any(f is None for f in flags) else all(bool(f) for f in flags)
+        return EpisodeResult(returns, steps, success)
+
+
+def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE) -> dict[str, Any]:
+    """Deterministic episodes on fixed seeds ``seed_base + j``; means under the reward convention."""
+    results = [runner.run_episode(seed_base + j, explore=False, train=False) for j in range(episodes)]
+    task = np.stack([r.task_returns for r in results])
+    holistic = task.sum(1)
+    flags = [r.success for r in results]
+    return {
+        "episodes": episodes,
+        "mean_return": float(holistic.mean()),
+        "std_return": float(holistic.std()),
+        "task_returns": task.mean(0).tolist(),
+        "success_rate": None if any(f is None for f in flags) else float(np.mean(flags)),
+        "mean_steps": float(np.mean([r.steps for r in results])),
+    }
+
+
+def episode_seed(run_seed: int, episode: int) -> int:
+    """Env seed of training episode ``episode`` of a run: fixed per (run seed, episode) for resume."""
+    return int(np.random.SeedSequence([run_seed, episode]).generate_state(1)[0])

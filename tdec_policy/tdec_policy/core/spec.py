@@ -1,0 +1,150 @@
+"""What a learner needs to know about an environment, read off any PettingZoo ParallelEnv.
+
+The learners never touch PettingZoo themselves: they are built from an :class:`EnvSpec` (agent
+count, observation size, action kind, number of tasks M) and exchange plain stacked numpy
+arrays [N, ...]. This keeps them usable from the ROS trainer node, where transitions arrive
+as messages, and from :mod:`tdec_policy.core.train`, where they come from ``env.step``.
+
+An environment whose infos carry no ``reward_vector`` is a single task (M = 1) whose reward is
+the holistic one, so users' own envs train through exactly the same code path.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from tdec_sim.core.scenarios.base import REWARD_VECTOR_KEY, TASK_NAMES_KEY
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Shapes and kinds of a multi-agent environment, as primitives so it can go in a checkpoint."""
+
+    agents: tuple[str, ...]
+    obs_dim: int
+    num_tasks: int
+    task_names: tuple[str, ...]
+    continuous: bool
+    act_dim: int  # continuous: size of the action vector; discrete: 1
+    num_actions: int  # discrete: |A| of each agent; continuous: 0
+    act_low: tuple[float, ...] = ()
+    act_high: tuple[float, ...] = ()
+    max_steps: int | None = None
+    reward_vector: bool = True  # False: the env gave no vector and M = 1 is the holistic reward
+    tabular: bool = False  # the env offers state_index(agent) for exact tabular methods
+
+    @property
+    def num_agents(self) -> int:
+        return len(self.agents)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EnvSpec:
+        d = dict(d)
+        for key in ("agents", "task_names", "act_low", "act_high"):
+            d[key] = tuple(d[key])
+        return cls(**d)
+
+
+def spec_from_env(env, seed: int = 0) -> EnvSpec:
+    """Probe a ParallelEnv with one reset and one random step and describe it.
+
+    The probe consumes env randomness; callers reset with their own seed afterwards.
+    """
+    agents = tuple(env.possible_agents)
+    obs_spaces = [env.observation_space(a) for a in agents]
+    act_spaces = [env.action_space(a) for a in agents]
+    obs_shapes = {tuple(s.shape) for s in obs_spaces}
+    if len(obs_shapes) != 1 or len(next(iter(obs_shapes))) != 1:
+        raise ValueError(f"all agents need flat observations of one size, got shapes {sorted(obs_shapes)}")
+    obs_dim = int(next(iter(obs_shapes))[0])
+
+    first = act_spaces[0]
+    if isinstance(first, spaces.Box):
+        if any(not isinstance(s, spaces.Box) or s.shape != first.shape for s in act_spaces):
+            raise ValueError("all agents need the same Box action space")
+        if len(first.shape) != 1:
+            raise ValueError(f"Box actions must be flat vectors, got shape {first.shape}")
+        continuous, act_dim, num_actions = True, int(first.shape[0]), 0
+        low, high = tuple(float(x) for x in first.low), tuple(float(x) for x in first.high)
+    elif isinstance(first, spaces.Discrete):
+        if any(not isinstance(s, spaces.Discrete) or s.n != first.n for s in act_spaces):
+            raise ValueError("all agents need the same Discrete action space")
+        continuous, act_dim, num_actions, low, high = False, 1, int(first.n), (), ()
+    else:
+        raise ValueError(f"unsupported action space {first!r} (Box or Discrete only)")
+
+    env.reset(seed=seed)
+    for i, space in enumerate(act_spaces):
+        space.seed(seed + i)
+    _, rewards, _, _, infos = env.step({a: s.sample() for a, s in zip(agents, act_spaces, strict=True)})
+    info = infos.get(agents[0], {})
+    vec = info.get(REWARD_VECTOR_KEY)
+    if vec is None:
+        num_tasks, names, has_vector = 1, ("holistic",), False
+    else:
+        num_tasks = len(vec)
+        names = tuple(info.get(TASK_NAMES_KEY) or (f"task{k + 1}" for k in range(num_tasks)))
+        has_vector = True
+        total = float(np.sum(vec))
+        if not np.isclose(total, float(rewards[agents[0]]), rtol=1e-6, atol=1e-6):
+            raise ValueError(f"reward {rewards[agents[0]]} of {agents[0]} is not the sum of its vector {vec}")
+
+    max_steps = getattr(env.unwrapped if hasattr(env, "unwrapped") else env, "max_steps", None)
+    return EnvSpec(
+        agents=agents,
+        obs_dim=obs_dim,
+        num_tasks=num_tasks,
+        task_names=names,
+        continuous=continuous,
+        act_dim=act_dim,
+        num_actions=num_actions,
+        act_low=low,
+        act_high=high,
+        max_steps=int(max_steps) if max_steps is not None else None,
+        reward_vector=has_vector,
+        tabular=callable(getattr(env, "state_index", None)),
+    )
+
+
+class ActionAdapter:
+    """Maps a learner's action (index or vector) to what the env expects.
+
+    Value-based learners on a continuous world use the paper's discretisation: each action
+    dimension takes {low, centre, high} — for Box(-1, 1, (2,)) the 9 actions {-1, 0, 1}^2.
+    Actor-critic learners output [-1, 1] (tanh), mapped affinely onto the Box bounds.
+    """
+
+    def __init__(self, spec: EnvSpec, discrete_learner: bool) -> None:
+        self.spec = spec
+        self.table: np.ndarray | None = None
+        if discrete_learner and spec.continuous:
+            levels = [
+                (lo, 0.5 * (lo + hi), hi) for lo, hi in zip(spec.act_low, spec.act_high, strict=True)
+            ]
+            self.table = np.array(list(itertools.product(*levels)), np.float32)
+        elif not discrete_learner and not spec.continuous:
+            raise ValueError("continuous-action algorithms (madpg, madpg_tdec) need a Box action space")
+        low, high = np.asarray(spec.act_low, np.float32), np.asarray(spec.act_high, np.float32)
+        self._scale, self._mid = (high - low) / 2.0, (high + low) / 2.0
+
+    @property
+    def num_actions(self) -> int:
+        """Size of the discrete action set the learner chooses from."""
+        return len(self.table) if self.table is not None else self.spec.num_actions
+
+    def to_env(self, actions: np.ndarray) -> dict[str, np.ndarray | int]:
+        """Per-agent env actions from the learner's stacked [N] indices or [N, A] vectors."""
+        if self.table is not None:
+            vecs = self.table[actions]
+            return {a: vecs[i] for i, a in enumerate(self.spec.agents)}
+        if self.spec.continuous:
+            scaled = actions * self._scale + self._mid
+            return {a: scaled[i] for i, a in enumerate(self.spec.agents)}
+        return {a: int(actions[i]) for i, a in enumerate(self.spec.agents)}

@@ -1,0 +1,238 @@
+"""The `trainer` node: learns the decomposed critics from experience streamed over DDS.
+
+`ros2 run tdec_policy trainer --ros-args --params-file trainer.yaml`. It subscribes every robot's
+observation, action and RewardVector, aligns them by (episode, step) into joint transitions
+(``TransitionAssembler``), and trains ``madpg_tdec`` (or the holistic ``madpg``) with the same
+learner the headless ``tdec train`` uses. Every ``weights_period`` seconds it sends each agent
+its actor (versioned, latched), publishes TrainingStats, and every ``checkpoint_period`` seconds
+(and at shutdown) writes a checkpoint it resumes from after a restart.
+
+Updates follow the update-to-data ratio ``utd``: each assembled transition owes ``utd`` updates,
+done before the next message is taken, so the achieved ratio equals the parameter; a trainer
+slower than the world builds a backlog in the KEEP_ALL queues instead of losing data.
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import UInt64
+
+from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
+from tdec_policy.core.algos import make_algo
+from tdec_policy.core.assembler import Transition, TransitionAssembler
+from tdec_policy.core.checkpoint import CHECKPOINT_NAME, REPLAY_NAME, load_checkpoint
+from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, paper_defaults
+from tdec_policy.core.spec import spec_from_env
+from tdec_policy.core.train import save_learner
+from tdec_policy.ros.weights_msg import pack_actor
+from tdec_sim.core.scenarios import make_env
+from tdec_sim.ros.plumbing import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS, declare_parameters, init, run_node
+
+ALGORITHMS = ("madpg_tdec", "madpg")
+PROGRESS_EVERY = 10  # transitions between /trainer/progress messages (the world's flow control)
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "scenario": ("navigation", "scenario the world serves (navigation or dynamic_targets): fixes the shapes"),
+    "num_agents": (3, "number of robots N"),
+    "algo": ("madpg_tdec", "madpg_tdec (M sub-critics per agent) or madpg (one holistic critic)"),
+    "seed": (1, "seed of the networks, the replay sampler and the exploration schedule"),
+    "episodes": (200, "planned episodes of the run: the exploration noise decays over it"),
+    "weights_period": (1.0, "seconds between actor-weight publications"),
+    "stats_period": (1.0, "seconds between TrainingStats messages"),
+    "checkpoint_dir": ("", "directory of checkpoint.pt; empty: no checkpoints"),
+    "checkpoint_period": (30.0, "seconds between checkpoints (one is always written at shutdown)"),
+    "resume": (True, "continue from checkpoint_dir/checkpoint.pt when it exists"),
+    "max_lag": (5000, "messages after which an incomplete step counts as missing"),
+}
+
+
+class TrainerNode(Node):
+    """Experience in, actor weights and statistics out."""
+
+    def __init__(self) -> None:
+        super().__init__("trainer")
+        p = declare_parameters(self, PARAMETERS)
+        if p["algo"] not in ALGORITHMS:
+            raise ValueError(f"parameter algo must be one of {ALGORITHMS}, not {p['algo']!r}")
+        self.algo: str = p["algo"]
+        self.scenario: str = p["scenario"]
+        self.episodes_planned: int = max(int(p["episodes"]), 1)
+        self.cfg = self._declare_algo_config(paper_defaults(p["scenario"])[1])
+
+        env = make_env(p["scenario"], num_agents=p["num_agents"])
+        self.spec = spec_from_env(env, seed=p["seed"])
+        self.learner = make_algo(self.algo, self.spec, self.cfg, p["seed"])
+        self.robot_ids = tuple(range(1, self.spec.num_agents + 1))
+        self.act_low = np.asarray(self.spec.act_low, np.float32)
+        self.act_high = np.asarray(self.spec.act_high, np.float32)
+        self.assembler = TransitionAssembler(self.spec.num_agents, self.spec.obs_dim, self.spec.act_dim,
+                                             self.spec.num_tasks, max_lag=p["max_lag"])
+        self.checkpoint_dir = Path(p["checkpoint_dir"]) if p["checkpoint_dir"] else None
+        self.train_cfg = TrainConfig(scenario=p["scenario"], algo=self.algo, episodes=self.episodes_planned,
+                                     max_steps=self.spec.max_steps or 50, num_agents=p["num_agents"], seed=p["seed"])
+        self.started = time.monotonic()
+        self.episodes_seen = 0
+        self.episode_returns: dict[int, np.ndarray] = {}
+        self.last_returns = np.zeros(self.spec.num_tasks)
+        self.published_version: int | None = None
+        self.learned = 0  # transitions stored and learned from, as /trainer/progress reports them
+        self.progress_sent = 0
+        if self.checkpoint_dir is not None and p["resume"] and (self.checkpoint_dir / CHECKPOINT_NAME).exists():
+            self._resume()
+
+        for rid in self.robot_ids:
+            ns = f"/robot{rid}"
+            self.create_subscription(Observation, f"{ns}/observation", self._on_observation, TRAINING_QOS)
+            self.create_subscription(Action, f"{ns}/action", self._on_action, TRAINING_QOS)
+            self.create_subscription(RewardVector, f"{ns}/reward", self._on_reward, TRAINING_QOS)
+        self.weight_pubs = {rid: self.create_publisher(ActorWeights, f"/robot{rid}/actor_weights", WEIGHTS_QOS)
+                            for rid in self.robot_ids}
+        self.stats_pub = self.create_publisher(TrainingStats, "/trainer/stats", STATS_QOS)
+        self.progress_pub = self.create_publisher(UInt64, "/trainer/progress", TRAINING_QOS)
+        # Periodic work runs from the learning path and from a timer, whichever comes first: under
+        # a message backlog the executor may not get to timers for a long time.
+        self.periods = {"weights": p["weights_period"], "stats": p["stats_period"],
+                        "checkpoint": p["checkpoint_period"] if self.checkpoint_dir is not None else 0.0}
+        self.last_done = dict.fromkeys(self.periods, time.monotonic())
+        self.create_timer(0.1, self._periodic, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.publish_weights()
+        self.get_logger().info(
+            f"trainer: {self.algo} on {p['scenario']} with {self.spec.num_agents} robots and "
+            f"{self.learner.num_tasks} critic(s) per robot, utd {self.cfg.utd}")
+
+    def _declare_algo_config(self, defaults: AlgoConfig) -> AlgoConfig:
+        """Every learner hyper-parameter is a ROS parameter, defaulting to the paper's table."""
+        docs = field_docs(AlgoConfig)
+        defaults_by_name = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(AlgoConfig)}
+        table = {name: (list(d) if isinstance(d, tuple) else d, docs.get(name, ""))
+                 for name, d in defaults_by_name.items()}
+        values = declare_parameters(self, table)
+        return AlgoConfig(**{name: tuple(values[name]) if isinstance(d, tuple) else type(d)(values[name])
+                             for name, d in defaults_by_name.items()})
+
+    # -- experience ---------------------------------------------------------------------------
+
+    def _on_observation(self, msg: Observation) -> None:
+        self._learn(self.assembler.add_observation(msg.robot_id, msg.episode, msg.step, _floats(msg.data)))
+
+    def _on_action(self, msg: Action) -> None:
+        action = _floats(msg.data)
+        if not np.isfinite(action).all():  # the world rejected it too; the robot's valid action may follow
+            self.assembler.misaligned += 1
+            return
+        if action.shape == self.act_low.shape:  # the world clips out-of-range actions: store what it applied
+            action = np.clip(action, self.act_low, self.act_high)
+        self._learn(self.assembler.add_action(msg.robot_id, msg.episode, msg.step, action))
+
+    def _on_reward(self, msg: RewardVector) -> None:
+        rewards = np.frombuffer(msg.rewards, np.float64) if isinstance(msg.rewards, array.array) \
+            else np.asarray(msg.rewards, np.float64)
+        if rewards.shape == (self.spec.num_tasks,):
+            sums = self.episode_returns.setdefault(msg.episode, np.zeros(self.spec.num_tasks))
+            sums += rewards
+        self._learn(self.assembler.add_reward(msg.robot_id, msg.episode, msg.step, rewards, msg.done,
+                                              msg.terminated, msg.action_missing))
+
+    def _learn(self, transitions: list[Transition]) -> None:
+        for t in transitions:
+            next_act = t.next_act
+            if next_act is None:  # truncated: the peers' next actions are their policies' outputs at s'_T
+                next_act = self.learner.act(t.next_obs, explore=False)
+            self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act,
+                                        np.full(len(self.robot_ids), t.terminated))
+            self.learner.train_step()
+            self.learned += 1
+            if t.done or self.learned - self.progress_sent >= PROGRESS_EVERY:
+                self.progress_pub.publish(UInt64(data=self.learned))
+                self.progress_sent = self.learned
+            if t.done:
+                self.episodes_seen += 1
+                self.learner.set_progress(self.episodes_seen / self.episodes_planned)
+                self.last_returns = self.episode_returns.pop(t.episode, self.last_returns)
+                for old in [e for e in self.episode_returns if e < t.episode]:
+                    del self.episode_returns[old]
+        if transitions:
+            self._periodic()
+
+    def _periodic(self) -> None:
+        """Weights, statistics and checkpoints, each when its period has passed."""
+        now = time.monotonic()
+        for kind, action in (("weights", self.publish_weights), ("stats", self.publish_stats),
+                             ("checkpoint", self.save)):
+            if self.periods[kind] > 0 and now - self.last_done[kind] >= self.periods[kind]:
+                self.last_done[kind] = now
+                action()
+
+    # -- outputs ------------------------------------------------------------------------------
+
+    def publish_weights(self) -> None:
+        """Send every agent its actor, when it changed since the last publication."""
+        version = self.learner.updates
+        if version == self.published_version:
+            return
+        sigma = float(self.learner.sigma)
+        for rid, state in zip(self.robot_ids, self.learner.export_actors(), strict=True):
+            msg = pack_actor(state, rid, version, self.algo, sigma)
+            msg.header.stamp = self.get_clock().now().to_msg()
+            self.weight_pubs[rid].publish(msg)
+        self.published_version = version
+
+    def publish_stats(self) -> None:
+        msg = TrainingStats(algo=self.algo, updates=self.learner.updates, transitions=self.assembler.emitted,
+                            buffer_size=len(self.learner.buffer),
+                            missing_transitions=self.assembler.missing,
+                            misaligned_messages=self.assembler.misaligned,
+                            weights_version=self.published_version or 0)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.update_to_data = self.learner.updates / max(self.learner.env_steps, 1)
+        if self.learner.updates:
+            losses = self.learner.loss_breakdown()
+            msg.critic_losses = [float(v) for v in losses["critic_losses"]]
+            msg.actor_loss = float(sum(losses["actor_losses"]) / len(losses["actor_losses"]))
+        msg.task_returns = [float(v) for v in self.last_returns]
+        msg.task_names = list(self.spec.task_names)
+        self.stats_pub.publish(msg)
+
+    def save(self) -> None:
+        """The checkpoint format of `tdec train`, so `tdec eval`, agents and a restarted trainer read it."""
+        if self.checkpoint_dir is None:
+            return
+        save_learner(self.checkpoint_dir, self.train_cfg, self.cfg, self.spec, self.learner, self.episodes_seen,
+                     time.monotonic() - self.started, with_replay=True)
+
+    def shutdown(self) -> None:
+        """Checkpoint and report once the node stops (Ctrl-C, SIGTERM)."""
+        self.save()
+        self.get_logger().info(f"stopped after {self.learner.updates} updates, {self.assembler.emitted} transitions, "
+                               f"{self.assembler.missing} missing, {self.assembler.misaligned} misaligned")
+
+    def _resume(self) -> None:
+        ckpt = load_checkpoint(self.checkpoint_dir)
+        self.learner.load_state_dict(ckpt["learner"])
+        replay = load_checkpoint(self.checkpoint_dir, REPLAY_NAME)
+        self.learner.buffer.load_state_dict(replay["replay"])
+        self.learner.stager.load_state_dict(replay["stager"])
+        self.episodes_seen = int(ckpt["progress"]["episode"])
+        self.get_logger().info(
+            f"resumed from {self.checkpoint_dir}: {self.learner.updates} updates, {len(self.learner.buffer)} "
+            f"transitions in replay, {self.episodes_seen} episodes")
+
+
+def _floats(data: array.array | list[float]) -> np.ndarray:
+    return np.frombuffer(data, np.float32) if isinstance(data, array.array) else np.asarray(data, np.float32)
+
+
+def main(args: list[str] | None = None) -> None:
+    init(args)
+    node = TrainerNode()
+    run_node(node, before_exit=node.shutdown)
+
+
+if __name__ == "__main__":
+    main()

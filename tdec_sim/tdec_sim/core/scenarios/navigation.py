@@ -1,0 +1,418 @@
+"""Simulation B of the paper: N holonomic robots cooperatively covering M static targets.
+
+The world mimics MPE's ``simple_spread`` (the paper's environment [6]) in SI units on pymunk:
+circular robots of radius 0.15 m and mass 1 kg, a force of ``force_gain * action`` N (MPE's
+sensitivity 5), velocity damping of 25 % per 0.1 s step, M = N targets spawned uniformly. Unlike
+MPE the room has walls (static pymunk segments at x, y = +-half_extent) and robot contacts are
+resolved by pymunk's rigid-body solver instead of MPE's soft penalty force.
+
+Rewards, eqs. (37)-(38): robot i's sub-reward for target k is
+``r_k^i = -min_j dis(T_k, A_j) + rho^i`` with ``rho^i = collision_penalty`` (-1) when robot i
+touched another robot at any physics substep of this step, else 0. The holistic reward is the
+sum over k, so it contains M * rho^i.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+import pymunk
+import pymunk.batch as pmb
+from gymnasium import spaces
+
+from tdec_sim.core.scenarios.base import (
+    TASK_NAMES_KEY,
+    StepResult,
+    TaskDecomposedEnv,
+    WorldSnapshot,
+    agent_name,
+)
+
+ROBOT_COLLISION_TYPE = 1
+# Speeds below this are flushed to zero: with damping and no force a velocity decays
+# geometrically into denormal floats (and sticks at 5e-324), making each pymunk step ~1.7x slower.
+IDLE_SPEED = 1e-9
+_SPAWN_TRIES = 2_000  # per disc; a room this full is a configuration error
+
+
+def room_space(half_extent: float, damping_per_second: float, slop: float) -> pymunk.Space:
+    """A pymunk space enclosed by four thick, frictionless, perfectly elastic static walls.
+
+    Each wall is a segment of radius ``half_extent`` whose inner face lies on x, y = +-half_extent,
+    so nothing can tunnel through it in one substep. ``collision_slop`` must be set in metres:
+    pymunk's default of 0.1 assumes pixels and lets robots of radius 0.15 sink visibly into
+    each other, bleeding energy.
+    """
+    space = pymunk.Space()
+    space.damping = damping_per_second
+    space.collision_slop = slop
+    thickness = half_extent
+    c = half_extent + thickness
+    corners = [(-c, -c), (c, -c), (c, c), (-c, c)]
+    for a, b in zip(corners, corners[1:] + corners[:1], strict=True):
+        wall = pymunk.Segment(space.static_body, a, b, thickness)
+        wall.elasticity = 1.0
+        wall.friction = 0.0
+        space.add(wall)
+    return space
+
+
+def add_discs(
+    space: pymunk.Space,
+    positions: np.ndarray,
+    velocities: np.ndarray | None,
+    radius: float,
+    mass: float,
+    elasticity: float,
+    collision_type: int,
+) -> list[pymunk.Shape]:
+    """Add one non-rotating frictionless disc body per row of ``positions``; returns their shapes."""
+    shapes = []
+    for k, p in enumerate(positions.tolist()):
+        body = pymunk.Body(mass, math.inf)
+        body.position = (p[0], p[1])
+        if velocities is not None:
+            body.velocity = (float(velocities[k, 0]), float(velocities[k, 1]))
+        shape = pymunk.Circle(body, radius)
+        shape.elasticity = elasticity
+        shape.friction = 0.0
+        shape.collision_type = collision_type
+        space.add(body, shape)
+        shapes.append(shape)
+    return shapes
+
+
+class BodyBatch:
+    """Reads and writes the dynamic bodies of a space with a single native call each (pymunk.batch).
+
+    Per-body attribute access costs about a microsecond per call from Python; with 32 robots
+    that alone would dominate a step. One BodyBatch lives as long as its env and is re-bound to
+    each episode's new space: pymunk 7.4 never frees a ``batch.Buffer``'s native arrays, so
+    creating buffers per episode would leak. The batch iterator also visits the static body,
+    so record rows are mapped to our body order at every ``bind``.
+    """
+
+    _FIELDS = pmb.BodyFields.POSITION | pmb.BodyFields.VELOCITY
+
+    def __init__(self) -> None:
+        layout = pmb.get_body_layout(self._FIELDS)
+        self._stride = layout.float_stride
+        pos, vel = layout[pmb.BodyFields.POSITION][0], layout[pmb.BodyFields.VELOCITY][0]
+        self._pos, self._vel = slice(pos, pos + 2), slice(vel, vel + 2)
+        self._read = pmb.Buffer()
+        self._force_buf = pmb.Buffer()
+        self._velocity_buf = pmb.Buffer()
+        self._count = -1
+        self._rows = np.zeros(0, dtype=np.intp)
+
+    def bind(self, space: pymunk.Space, bodies: list[pymunk.Body]) -> None:
+        """Serve ``bodies``, all dynamic bodies of ``space`` in our order; forces start at zero."""
+        self._space = space
+        self._read.clear()
+        pmb.get_space_bodies(space, pmb.BodyFields.BODY_ID, self._read)
+        ids = np.frombuffer(self._read.int_buf(), dtype=np.uintp).tolist()
+        self._rows = np.array([ids.index(b.id) for b in bodies], dtype=np.intp)
+        if len(ids) - len(bodies) != ids.count(space.static_body.id):
+            raise ValueError("a BodyBatch must serve every dynamic body of its space")
+        if len(ids) != self._count:
+            self._count = len(ids)
+            self._forces = np.zeros((self._count, 2))
+            self._force_buf.set_float_buf(self._forces)
+            self._velocities = np.zeros((self._count, 2))
+            self._velocity_buf.set_float_buf(self._velocities)
+        self._forces.fill(0.0)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Fresh [K, 2] position and velocity arrays, in body order."""
+        self._read.clear()
+        pmb.get_space_bodies(self._space, self._FIELDS, self._read)
+        records = np.frombuffer(self._read.float_buf()).reshape(self._count, self._stride)[self._rows]
+        return records[:, self._pos], records[:, self._vel]
+
+    def set_forces(self, forces: np.ndarray) -> None:
+        """Remember the [K, 2] forces that ``apply_forces`` writes before each substep."""
+        self._forces[self._rows] = forces
+
+    def apply_forces(self) -> None:
+        """Write the remembered forces; needed before every substep because pymunk zeroes forces."""
+        pmb.set_space_bodies(self._space, pmb.BodyFields.FORCE, self._force_buf)
+
+    def set_velocities(self, velocities: np.ndarray) -> None:
+        """Overwrite the [K, 2] velocities (the static body's record stays zero)."""
+        self._velocities[self._rows] = velocities
+        pmb.set_space_bodies(self._space, pmb.BodyFields.VELOCITY, self._velocity_buf)
+
+
+def sample_separated(rng: np.random.Generator, count: int, limit: float, min_distance: float) -> np.ndarray:
+    """``count`` points uniform in [-limit, limit]^2, pairwise more than ``min_distance`` apart.
+
+    Rejection sampling, one point at a time, so a seed always yields the same layout.
+    """
+    points = np.empty((count, 2))
+    for k in range(count):
+        for _ in range(_SPAWN_TRIES):
+            p = rng.uniform(-limit, limit, 2)
+            d = points[:k] - p
+            if k == 0 or np.einsum("ij,ij->i", d, d).min() > min_distance * min_distance:
+                points[k] = p
+                break
+        else:
+            raise ValueError(
+                f"cannot place {count} discs {min_distance} m apart in a {2 * limit:.2f} m square; enlarge half_extent"
+            )
+    return points
+
+
+def option_array(options: dict[str, Any], key: str, rows: int, limit: float) -> np.ndarray | None:
+    """A validated [rows, 2] float array from ``options[key]`` inside [-limit, limit]^2, or None."""
+    if key not in options:
+        return None
+    value = np.array(options[key], dtype=np.float64)
+    if value.shape != (rows, 2) or not np.isfinite(value).all():
+        raise ValueError(f"reset option {key!r} must be a finite [{rows}, 2] array, got shape {value.shape}")
+    if np.abs(value).max(initial=0.0) > limit:
+        raise ValueError(f"reset option {key!r} must lie within +-{limit:.4f} m (inside the walls)")
+    return value
+
+
+class NavigationEnv(TaskDecomposedEnv):
+    """Simulation B: cooperative navigation with the decomposed rewards of eqs. (37)-(38).
+
+    Observation of robot i (float32), in this order (see ``observation_layout``):
+    own position (2), own velocity (2), target positions relative to robot i (T_k - A_i,
+    2 per target, k = 1..M), relative positions of the other robots (A_j - A_i, 2 each, j in
+    increasing id, skipping i). Action: Box(-1, 1, (2,)) force direction x, y; values outside
+    [-1, 1] are clipped, the applied force is ``force_gain * action``. Every step is ``dt``
+    seconds made of ``substeps`` pymunk steps; episodes are truncated after ``max_steps``.
+    Success: every target has some robot centre within ``success_distance`` (default: the
+    robot radius, i.e. the target lies under a robot).
+
+    Reset options (for tests and scripted starts; other keys are ignored, as Gymnasium allows):
+    ``robot_positions`` [N, 2] and ``target_positions`` [M, 2] in metres, replacing the
+    random spawn. Robots spawn without touching each other; targets spawn independently.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"name": "tdec_navigation", "render_modes": []}
+    _target_velocities_observed = False
+
+    def __init__(
+        self,
+        num_agents: int = 3,
+        num_targets: int | None = None,
+        max_steps: int = 50,
+        half_extent: float = 1.0,
+        robot_radius: float = 0.15,
+        robot_mass: float = 1.0,
+        damping: float = 0.25,
+        max_speed: float | None = None,
+        force_gain: float = 5.0,
+        robot_elasticity: float = 0.5,
+        target_radius: float = 0.05,
+        success_distance: float | None = None,
+        collision_penalty: float = -1.0,
+        dt: float = 0.1,
+        substeps: int = 4,
+        render_mode: str | None = None,
+    ) -> None:
+        """``damping`` is MPE's: the fraction of velocity lost per ``dt`` when no force acts."""
+        if num_agents < 1 or max_steps < 1 or substeps < 1:
+            raise ValueError("num_agents, max_steps and substeps must be positive")
+        if not 0.0 <= damping < 1.0:
+            raise ValueError(f"damping must be in [0, 1), got {damping}")
+        if min(half_extent, robot_radius, robot_mass, dt, target_radius) <= 0.0:
+            raise ValueError("half_extent, robot_radius, robot_mass, dt and target_radius must be positive")
+        if max_speed is not None and max_speed <= 0.0:
+            raise ValueError(f"max_speed must be positive or None, got {max_speed}")
+        if robot_radius >= half_extent:
+            raise ValueError("the robots do not fit in the room")
+        if render_mode is not None:
+            raise ValueError("tdec worlds render through ROS markers or snapshot(); render_mode must be None")
+        self.render_mode = render_mode
+        self.num_robots = num_agents
+        self.num_targets = num_agents if num_targets is None else num_targets
+        if self.num_targets < 1:
+            raise ValueError("num_targets must be positive")
+        self.max_steps = max_steps
+        self.half_extent = half_extent
+        self.robot_radius = robot_radius
+        self.robot_mass = robot_mass
+        self.damping = damping
+        self.max_speed = max_speed
+        self._top_speed = math.inf if max_speed is None else max_speed
+        self.force_gain = force_gain
+        self.robot_elasticity = robot_elasticity
+        self.target_radius = target_radius
+        self.success_distance = robot_radius if success_distance is None else success_distance
+        self.collision_penalty = collision_penalty
+        self.dt = dt
+        self.substeps = substeps
+        self._substep_dt = dt / substeps
+        # pymunk's space.damping is the velocity fraction kept per second; MPE's is lost per dt.
+        self._damping_per_second = (1.0 - damping) ** (1.0 / dt)
+
+        self.possible_agents = [agent_name(i + 1) for i in range(num_agents)]
+        self.agents = []
+        self.task_names = tuple(f"target{k + 1}" for k in range(self.num_targets))
+        self._obs_dim = sum(size for _, size in self.observation_layout())
+        self._observation_spaces = {
+            a: spaces.Box(-np.inf, np.inf, (self._obs_dim,), np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents}
+        n = num_agents
+        self._others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.intp)
+        self._touched = np.zeros((n, n), dtype=bool)
+        self._rng = np.random.default_rng()
+        self._steps = 0
+        self._robot_pos = np.zeros((n, 2))
+        self._robot_vel = np.zeros((n, 2))
+        self._target_pos = np.zeros((self.num_targets, 2))
+        self._target_vel = np.zeros((self.num_targets, 2))
+        self._space: pymunk.Space | None = None
+        self._shape_index: dict[pymunk.Shape, int] = {}
+        self._robots = BodyBatch()
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[agent]
+
+    def observation_layout(self) -> list[tuple[str, int]]:
+        layout = [
+            ("own_position", 2),
+            ("own_velocity", 2),
+            ("target_relative_positions", 2 * self.num_targets),
+        ]
+        if self._target_velocities_observed:
+            layout.append(("target_velocities", 2 * self.num_targets))
+        layout.append(("other_robot_relative_positions", 2 * (self.num_robots - 1)))
+        return layout
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Rebuild the pymunk world from scratch so that a seed fixes the whole trajectory."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        options = options or {}
+        limit = self.half_extent - self.robot_radius
+        positions = option_array(options, "robot_positions", self.num_robots, limit)
+        if positions is None:
+            positions = sample_separated(self._rng, self.num_robots, limit, 2.0 * self.robot_radius)
+        self._space = room_space(self.half_extent, self._damping_per_second, 0.01 * self.robot_radius)
+        shapes = add_discs(
+            self._space,
+            positions,
+            None,
+            self.robot_radius,
+            self.robot_mass,
+            self.robot_elasticity,
+            ROBOT_COLLISION_TYPE,
+        )
+        self._shape_index = {shape: i for i, shape in enumerate(shapes)}
+        self._space.on_collision(ROBOT_COLLISION_TYPE, ROBOT_COLLISION_TYPE, pre_solve=self._on_robot_contact)
+        self._robots.bind(self._space, [s.body for s in shapes])
+        self._reset_targets(options)
+        self._steps = 0
+        self._touched.fill(False)
+        self.agents = list(self.possible_agents)
+        self._robot_pos, self._robot_vel = self._robots.state()
+        rel_targets = self._target_pos[None, :, :] - self._robot_pos[:, None, :]
+        obs = self._observe(rel_targets)
+        return (
+            dict(zip(self.possible_agents, obs, strict=True)),
+            {a: {TASK_NAMES_KEY: self.task_names} for a in self.possible_agents},
+        )
+
+    def _reset_targets(self, options: dict[str, Any]) -> None:
+        """Static targets are plain points: they take part in no physics."""
+        limit = self.half_extent - self.target_radius
+        positions = option_array(options, "target_positions", self.num_targets, limit)
+        if positions is None:
+            positions = self._rng.uniform(-limit, limit, (self.num_targets, 2))
+        self._target_pos = positions
+        self._target_vel = np.zeros((self.num_targets, 2))
+
+    def _on_robot_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        """pre_solve runs on every substep in which two robot discs overlap, and only then."""
+        a, b = arbiter.shapes
+        i, j = self._shape_index[a], self._shape_index[b]
+        self._touched[i, j] = True
+        self._touched[j, i] = True
+
+    def _advance(self, h: float) -> None:
+        """One physics substep of ``h`` seconds (subclasses add their own bodies)."""
+        self._space.step(h)
+
+    def step(self, actions: dict[str, np.ndarray]) -> StepResult:
+        self._require_episode()
+        act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        if act.shape != (self.num_robots, 2) or not np.isfinite(act).all():
+            raise ValueError(f"expected a finite 2-vector action for each of {self.possible_agents}")
+        np.clip(act, -1.0, 1.0, out=act)
+        robots = self._robots
+        robots.set_forces(act * self.force_gain)
+        self._touched.fill(False)
+        h = self._substep_dt
+        for _ in range(self.substeps):
+            robots.apply_forces()
+            self._advance(h)
+        self._robot_pos, self._robot_vel = robots.state()
+        self._settle_robot_velocities()
+        self._steps += 1
+
+        rel_targets = self._target_pos[None, :, :] - self._robot_pos[:, None, :]
+        obs = self._observe(rel_targets)
+        min_distances = np.hypot(rel_targets[..., 0], rel_targets[..., 1]).min(axis=0)
+        contacts = self._touched.sum(axis=1)
+        vectors = self._reward_vectors(min_distances, contacts)
+        success = bool((min_distances <= self.success_distance).all())
+        return self._pack(obs, vectors, contacts, success, False, self._steps >= self.max_steps)
+
+    def _reward_vectors(self, min_distances: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+        """Eq. (38) for every robot at once: [N, M] with r_k^i = -min_j dis(T_k, A_j) + rho^i."""
+        rho = np.where(contacts > 0, self.collision_penalty, 0.0)
+        return rho[:, None] - min_distances[None, :]
+
+    def _settle_robot_velocities(self) -> None:
+        """Clamp to ``max_speed`` and flush idle speeds to zero, writing back only when needed."""
+        v = self._robot_vel
+        speed = np.hypot(v[:, 0], v[:, 1])
+        idle = (speed > 0.0) & (speed < IDLE_SPEED)
+        if speed.max() <= self._top_speed and not idle.any():
+            return
+        factor = np.minimum(1.0, self._top_speed / np.maximum(speed, IDLE_SPEED))
+        factor[idle] = 0.0
+        self._robot_vel = v * factor[:, None]
+        self._robots.set_velocities(self._robot_vel)
+
+    def _observe(self, rel_targets: np.ndarray) -> np.ndarray:
+        """All robots' observations as one fresh [N, D] float32 array (layout in the class docstring)."""
+        n, m = self.num_robots, self.num_targets
+        p = self._robot_pos
+        obs = np.empty((n, self._obs_dim), dtype=np.float32)
+        obs[:, 0:2] = p
+        obs[:, 2:4] = self._robot_vel
+        end = 4 + 2 * m
+        obs[:, 4:end] = rel_targets.reshape(n, 2 * m)
+        if self._target_velocities_observed:
+            obs[:, end : end + 2 * m] = self._target_vel.reshape(1, 2 * m)
+            end += 2 * m
+        obs[:, end:] = (p[self._others] - p[:, None, :]).reshape(n, 2 * (n - 1))
+        return obs
+
+    def snapshot(self) -> WorldSnapshot:
+        if self._space is None:
+            raise RuntimeError("no world yet: call reset() first")
+        return WorldSnapshot(
+            robot_positions=self._robot_pos.copy(),
+            robot_velocities=self._robot_vel.copy(),
+            robot_radius=self.robot_radius,
+            target_positions=self._target_pos.copy(),
+            target_velocities=self._target_vel.copy(),
+            target_radius=self.target_radius,
+            half_extent=self.half_extent,
+            time=self._steps * self.dt,
+        )

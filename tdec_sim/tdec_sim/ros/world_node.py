@@ -1,0 +1,458 @@
+"""The `world` node: serves a tdec scenario over ROS 2 (`ros2 run tdec_sim world`).
+
+A thin adapter: the scenario (physics, observations, reward decomposition) is the ROS-free
+``tdec_sim.core.scenarios`` environment; the ``ActionGate`` decides which actions count. This node
+only moves their inputs and outputs over topics, services and ``/clock``.
+
+Modes:
+- ``lockstep``: step t is simulated once every robot's action for step t has arrived; after
+  ``action_timeout`` seconds the missing robots get a zero action (counted and logged). Runs as
+  fast as the agents answer and is reproducible.
+- ``realtime``: steps at ``rate`` Hz on each robot's latest action; a robot whose actions stop for
+  longer than ``watchdog_timeout`` seconds gets a zero action until they resume.
+"""
+
+from __future__ import annotations
+
+import array
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import UInt64
+from visualization_msgs.msg import Marker, MarkerArray
+
+from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult
+from tdec_msgs.srv import ResetSimulation, StepSimulation
+from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
+from tdec_sim.core.scenarios import make_env
+from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
+from tdec_sim.ros.plumbing import MARKER_QOS, STATE_QOS, STATS_QOS, TRAINING_QOS, declare_parameters, init, run_node
+
+MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
+
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
+    "num_agents": (3, "number of robots N (treasure_hunt: always 2); ids are 1..N"),
+    "seed": (0, "seed of the first reset; later episodes continue the world's random stream"),
+    "episode_length": (0, "steps per episode; 0 keeps the scenario's paper value (50, or 20 for the grid)"),
+    "physics_dt": (0.0, "seconds of simulated time per step; 0 keeps the scenario default (0.1)"),
+    "substeps": (0, "physics substeps per step; 0 keeps the scenario default"),
+    "half_extent": (0.0, "continuous worlds: walls at +-half_extent metres; 0 keeps the default (1.0)"),
+    "target_speed": (0.0, "dynamic_targets: target speed in m/s; 0 keeps the default"),
+    "mode": ("lockstep", "lockstep (step when every action arrived) or realtime (fixed rate)"),
+    "rate": (10.0, "realtime: steps per second"),
+    "action_timeout": (1.0, "lockstep: seconds to wait for all actions before zero-filling the missing"),
+    "first_action_timeout": (30.0, "lockstep: the same for the very first step, while agents load their policies"),
+    "watchdog_timeout": (0.5, "realtime: seconds without actions after which a robot's command is zeroed"),
+    "wait_for_agents": (True, "lockstep: start only when every robot's action topic has a publisher"),
+    "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
+    "min_reward_subscribers": (0, "lockstep: start when each reward topic has this many (trainer, recorder)"),
+    "min_stats_subscribers": (0, "lockstep: start when /world/episode_stats has this many (monitors, recorder)"),
+    "max_trainer_lag": (0, "lockstep: pause while the trainer is more than this many steps behind (0: never)"),
+    "max_episodes": (0, "stop and exit after this many episodes; 0 runs until shut down"),
+    "odom_period": (0.0, "seconds of wall time between odometry messages; 0 publishes every step"),
+    "marker_period": (0.1, "seconds of wall time between MarkerArray updates; 0 disables markers"),
+}
+
+
+@dataclass
+class EpisodeTally:
+    """Running sums for the episode's EpisodeStats message."""
+
+    task_returns: np.ndarray
+    collisions: int = 0
+    missing_actions: int = 0
+    rejected_actions: int = 0
+
+
+def _stamp(sim_seconds: float) -> Time:
+    nanos = round(sim_seconds * 1e9)
+    return Time(sec=nanos // 1_000_000_000, nanosec=nanos % 1_000_000_000)
+
+
+class WorldNode(Node):
+    """Steps a scenario and publishes, per robot, odometry, observation and reward vector."""
+
+    def __init__(self) -> None:
+        super().__init__("world")
+        p = declare_parameters(self, PARAMETERS)
+        if p["mode"] not in ("lockstep", "realtime"):
+            raise ValueError(f"parameter mode must be 'lockstep' or 'realtime', not {p['mode']!r}")
+        self.mode: str = p["mode"]
+        self.max_episodes: int = p["max_episodes"]
+        self.action_timeout: float = p["action_timeout"]
+        self.first_action_timeout: float = p["first_action_timeout"]
+        self.steps_done = 0
+        self.watchdog_timeout: float = p["watchdog_timeout"]
+        self.wait_for_agents: bool = p["wait_for_agents"]
+        self.min_obs_subscribers: int = p["min_observation_subscribers"]
+        self.min_reward_subscribers: int = p["min_reward_subscribers"]
+        self.min_stats_subscribers: int = p["min_stats_subscribers"]
+        self.max_trainer_lag: int = p["max_trainer_lag"]
+        self.trainer_transitions = 0  # as the connected trainer reports them since it started
+        self.trainer_baseline = 0  # steps_done when that trainer connected
+        self.trainer_connected = False
+        self.held_for_trainer = False
+
+        self.env = make_env(p["scenario"], **self._scenario_kwargs(p))
+        self.seed: int = p["seed"]
+        self.robot_ids = tuple(range(1, len(self.env.possible_agents) + 1))
+        self.agent_names = [agent_name(rid) for rid in self.robot_ids]
+        self.task_names = list(self.env.task_names)
+        self.gate = ActionGate(self.robot_ids, self.env.action_space(self.agent_names[0]),
+                               latest_wins=self.mode == "realtime")
+
+        self.clock_pub = self.create_publisher(Clock, "/clock", STATE_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, "/world/markers", MARKER_QOS)
+        self.stats_pub = self.create_publisher(EpisodeStats, "/world/episode_stats", STATS_QOS)
+        self.obs_pubs = {}
+        self.reward_pubs = {}
+        self.odom_pubs = {}
+        self.action_subs = {}
+        for rid in self.robot_ids:
+            ns = f"/robot{rid}"
+            self.obs_pubs[rid] = self.create_publisher(Observation, f"{ns}/observation", TRAINING_QOS)
+            self.reward_pubs[rid] = self.create_publisher(RewardVector, f"{ns}/reward", TRAINING_QOS)
+            self.odom_pubs[rid] = self.create_publisher(Odometry, f"{ns}/odom", STATE_QOS)
+            self.action_subs[rid] = self.create_subscription(
+                Action, f"{ns}/action", lambda msg, rid=rid: self._on_action(rid, msg), TRAINING_QOS)
+        self.progress_sub = self.create_subscription(UInt64, "/trainer/progress", self._on_trainer_progress,
+                                                     TRAINING_QOS) if self.max_trainer_lag > 0 else None
+        self.create_service(ResetSimulation, "/world/reset", self._on_reset)
+        self.create_service(StepSimulation, "/world/step", self._on_step)
+
+        self.episode = 0
+        self.step_index = 0
+        self.episodes_done = 0
+        self.sim_time = 0.0  # seconds since the world started, across episodes
+        self.episode_start_time = 0.0
+        self.running = False
+        self.finished = False
+        self.last_action_wall: dict[int, float] = {}
+        self.step_opened_wall = time.monotonic()
+        self.warned_at: dict[str, float] = {}
+        self.observations: dict[str, np.ndarray] = {}
+        self.tally = EpisodeTally(np.zeros(len(self.task_names)))
+        self.marker_period: float = p["marker_period"]
+        self.odom_period: float = p["odom_period"]
+        self.last_odom_wall = 0.0
+        self.last_marker_wall = 0.0
+
+        self._reset_episode(seed=self.seed)
+        if self.mode == "lockstep":
+            self.start_timer = self.create_timer(0.05, self._try_start)
+            self.create_timer(min(0.1, max(self.action_timeout / 5.0, 0.005)), self._check_timeout)
+        else:
+            self.running = True
+            self._publish_observations(done=False)
+            self.create_timer(1.0 / p["rate"], self._realtime_tick)
+        self.get_logger().info(
+            f"world: {p['scenario']} with {len(self.robot_ids)} robots, tasks {self.task_names}, mode {self.mode}")
+
+    @staticmethod
+    def _scenario_kwargs(p: dict) -> dict:
+        kwargs: dict = {}
+        if p["scenario"] != "treasure_hunt":
+            kwargs["num_agents"] = p["num_agents"]
+        if p["episode_length"] > 0:
+            kwargs["max_steps"] = p["episode_length"]
+        if p["physics_dt"] > 0 and p["scenario"] != "treasure_hunt":
+            kwargs["dt"] = p["physics_dt"]
+        if p["substeps"] > 0 and p["scenario"] != "treasure_hunt":
+            kwargs["substeps"] = p["substeps"]
+        if p["half_extent"] > 0 and p["scenario"] != "treasure_hunt":
+            kwargs["half_extent"] = p["half_extent"]
+        if p["target_speed"] > 0 and p["scenario"] == "dynamic_targets":
+            kwargs["target_speed"] = p["target_speed"]
+        return kwargs
+
+    # -- episode flow -------------------------------------------------------------------------
+
+    def _reset_episode(self, seed: int | None = None) -> None:
+        self.observations, _ = self.env.reset(seed=seed)
+        self.step_index = 0
+        self.episode_start_time = self.sim_time
+        self.tally = EpisodeTally(np.zeros(len(self.task_names)))
+        self.gate.open(self.episode, 0)
+        self.step_opened_wall = time.monotonic()
+
+    def _try_start(self) -> None:
+        """Lockstep starts once every robot's agent (and the trainer, if asked) is matched."""
+        waiting = [
+            rid for rid in self.robot_ids
+            if (self.wait_for_agents and self.action_subs[rid].get_publisher_count() < 1)
+            or self.obs_pubs[rid].get_subscription_count() < self.min_obs_subscribers
+            or self.reward_pubs[rid].get_subscription_count() < self.min_reward_subscribers
+        ]
+        if waiting:
+            self._warn("waiting", f"waiting for agents/subscribers of robots {waiting}")
+            return
+        if self.stats_pub.get_subscription_count() < self.min_stats_subscribers:
+            self._warn("waiting", "waiting for subscribers of /world/episode_stats")
+            return
+        self.start_timer.cancel()
+        self.running = True
+        self.step_opened_wall = time.monotonic()
+        self.get_logger().info("all robots matched: lockstep starts")
+        self._publish_observations(done=False)
+
+    def _advance(self, forced: bool = False) -> None:
+        """Simulate the current step with the gate's actions (zero for the missing) and publish."""
+        actions, missing = self.gate.take()
+        if missing:
+            self.tally.missing_actions += len(missing)
+            why = "forced step" if forced else ("watchdog" if self.mode == "realtime" else "timeout")
+            self._warn("missing", f"{why}: robots {missing} had no action for episode {self.episode} "
+                                  f"step {self.step_index}; they get a zero action")
+        env_actions = {agent_name(rid): a for rid, a in actions.items()}
+        self.observations, _, terminations, truncations, infos = self.env.step(env_actions)
+        self.sim_time = self.episode_start_time + self.env.snapshot().time
+        terminated = any(terminations.values())
+        done = terminated or any(truncations.values())
+        self.steps_done += 1
+        for info in infos.values():
+            self.tally.task_returns += info[REWARD_VECTOR_KEY]
+            self.tally.collisions += int(info[COLLISIONS_KEY])
+        step = self.step_index
+        self.step_index += 1
+        # The next observations go out first: agents compute while the rewards are being published.
+        if done:
+            self._publish_observations(done=True)
+            self._publish_rewards(step, infos, done, terminated, missing)
+            self._finish_episode(success=bool(next(iter(infos.values()))[SUCCESS_KEY]))
+        else:
+            self.gate.open(self.episode, self.step_index)
+            self._offer_next_step()
+            self._publish_rewards(step, infos, done, terminated, missing)
+
+    def _offer_next_step(self) -> None:
+        """Publish the observations that ask for the next actions, unless the trainer has fallen behind."""
+        if self.mode == "lockstep" and self._trainer_lag() > self.max_trainer_lag:
+            self.held_for_trainer = True
+            self._warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps behind",
+                       period=10.0)
+            return
+        self.held_for_trainer = False
+        self.step_opened_wall = time.monotonic()
+        self._publish_observations(done=False)
+
+    def _trainer_lag(self) -> int:
+        """Steps the connected trainer has not learned from yet (0 without flow control or trainer).
+
+        A (re)started trainer counts from the step at which it connected, so a restart never
+        deadlocks the world; while no trainer is connected the world does not wait.
+        """
+        if self.progress_sub is None:
+            return 0
+        connected = self.progress_sub.get_publisher_count() > 0
+        if connected and not self.trainer_connected:
+            self.trainer_baseline, self.trainer_transitions = self.steps_done, 0
+        self.trainer_connected = connected
+        return self.steps_done - self.trainer_baseline - self.trainer_transitions if connected else 0
+
+    def _on_trainer_progress(self, msg: UInt64) -> None:
+        self.trainer_transitions = msg.data
+        if self.held_for_trainer and self.running:
+            self._offer_next_step()
+
+    def _finish_episode(self, success: bool) -> None:
+        stats = EpisodeStats()
+        stats.header.stamp = _stamp(self.sim_time)
+        stats.episode = self.episode
+        stats.steps = self.step_index
+        stats.task_returns = self.tally.task_returns.tolist()
+        stats.task_names = self.task_names
+        stats.holistic_return = float(self.tally.task_returns.sum())
+        stats.success = success
+        stats.collisions = self.tally.collisions
+        stats.missing_actions = self.tally.missing_actions
+        stats.rejected_actions = self.tally.rejected_actions
+        self.stats_pub.publish(stats)
+        self.episodes_done += 1
+        if self.max_episodes and self.episodes_done >= self.max_episodes:
+            self.get_logger().info(f"finished {self.episodes_done} episodes; stopping")
+            self.running = False
+            self.finished = True
+            return
+        self.episode += 1
+        self._reset_episode()
+        self._offer_next_step()
+
+    # -- inputs -------------------------------------------------------------------------------
+
+    def _on_action(self, topic_robot: int, msg: Action) -> None:
+        if msg.robot_id != topic_robot:
+            verdict = "unknown_robot"
+            self.gate.counts[verdict] += 1
+        else:
+            verdict = self.gate.offer(topic_robot, msg.episode, msg.step, np.frombuffer(msg.data, np.float32)
+                                      if isinstance(msg.data, array.array) else np.asarray(msg.data))
+        if verdict not in (ACCEPTED, CLIPPED):
+            self.tally.rejected_actions += 1
+            self._warn(f"reject-{verdict}", f"rejected action of robot {topic_robot} "
+                       f"(episode {msg.episode} step {msg.step}): {verdict}; total {dict(self.gate.counts)}")
+            return
+        self.last_action_wall[topic_robot] = time.monotonic()
+        if self.mode == "lockstep" and self.running and self.gate.complete:
+            self._advance()
+
+    def _check_timeout(self) -> None:
+        if self.held_for_trainer and self.running:  # the trainer may have gone: look again
+            self._offer_next_step()
+            return
+        timeout = self.action_timeout if self.steps_done else self.first_action_timeout
+        if self.running and not self.held_for_trainer and time.monotonic() - self.step_opened_wall > timeout:
+            self._advance()
+
+    def _realtime_tick(self) -> None:
+        if not self.running:
+            return
+        now = time.monotonic()
+        for rid in self.robot_ids:
+            if now - self.last_action_wall.get(rid, -np.inf) > self.watchdog_timeout:
+                self.gate.drop(rid)
+        self._advance()
+
+    def _on_reset(self, request: ResetSimulation.Request, response: ResetSimulation.Response):
+        if request.scope == ResetSimulation.Request.SCOPE_ALL:
+            self.episode = 0
+            self.episodes_done = 0
+            self.sim_time = 0.0
+            seed = request.seed if request.seed >= 0 else None
+        else:
+            self.episode += 1
+            seed = None
+        self.finished = False
+        self._reset_episode(seed=seed)
+        if self.running or self.mode == "realtime":
+            self.running = True
+            self._publish_observations(done=False)
+        response.result.result = SimulationResult.RESULT_OK
+        return response
+
+    def _on_step(self, request: StepSimulation.Request, response: StepSimulation.Response):
+        if self.finished:
+            response.result.result = SimulationResult.RESULT_INCORRECT_STATE
+            response.result.error_message = "the world has finished its max_episodes"
+            return response
+        if not 1 <= request.steps <= MAX_SERVICE_STEPS:
+            response.result.result = SimulationResult.RESULT_OPERATION_FAILED
+            response.result.error_message = f"steps must be in 1..{MAX_SERVICE_STEPS}"
+            return response
+        self.running = True
+        for _ in range(request.steps):
+            self._advance(forced=True)
+            if self.finished:
+                break
+        response.result.result = SimulationResult.RESULT_OK
+        return response
+
+    # -- outputs ------------------------------------------------------------------------------
+
+    def _publish_observations(self, done: bool) -> None:
+        stamp = _stamp(self.sim_time)
+        now = time.monotonic()
+        publish_odom = now - self.last_odom_wall >= self.odom_period
+        if publish_odom:
+            self.last_odom_wall = now
+        snap = self.env.snapshot()
+        for i, rid in enumerate(self.robot_ids):
+            obs = Observation()
+            obs.header.stamp = stamp
+            obs.header.frame_id = f"robot{rid}/odom"
+            obs.robot_id = rid
+            obs.episode = self.episode
+            obs.step = self.step_index
+            obs.data = array.array("f", np.asarray(self.observations[agent_name(rid)], np.float32).tobytes())
+            obs.done = done
+            self.obs_pubs[rid].publish(obs)
+            if not publish_odom:
+                continue
+            odom = Odometry()
+            odom.header.stamp = stamp
+            odom.header.frame_id = f"robot{rid}/odom"
+            odom.child_frame_id = f"robot{rid}/base_link"
+            odom.pose.pose.position.x, odom.pose.pose.position.y = map(float, snap.robot_positions[i])
+            odom.pose.pose.orientation.w = 1.0
+            odom.twist.twist.linear.x, odom.twist.twist.linear.y = map(float, snap.robot_velocities[i])
+            self.odom_pubs[rid].publish(odom)
+        self.clock_pub.publish(Clock(clock=stamp))
+        if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
+            self.last_marker_wall = time.monotonic()
+            self.marker_pub.publish(self._markers(snap, stamp))
+
+    def _publish_rewards(self, step: int, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
+        stamp = _stamp(self.sim_time)
+        for rid in self.robot_ids:
+            vector = np.asarray(infos[agent_name(rid)][REWARD_VECTOR_KEY], np.float64)
+            msg = RewardVector()
+            msg.header.stamp = stamp
+            msg.header.frame_id = f"robot{rid}/base_link"
+            msg.robot_id = rid
+            msg.episode = self.episode
+            msg.step = step
+            msg.rewards = array.array("d", vector.tobytes())
+            msg.task_names = self.task_names
+            msg.total = float(vector.sum())
+            msg.action_missing = rid in missing
+            msg.done = done
+            msg.terminated = terminated
+            self.reward_pubs[rid].publish(msg)
+
+    def _markers(self, snap: WorldSnapshot, stamp: Time) -> MarkerArray:
+        """Robots (blue discs), targets (green discs) and the walls (grey line strip), frame `world`."""
+        markers = []
+        for ns, positions, radius, rgb in (("robots", snap.robot_positions, snap.robot_radius, (0.2, 0.4, 1.0)),
+                                           ("targets", snap.target_positions, snap.target_radius, (0.1, 0.8, 0.2))):
+            for k, (x, y) in enumerate(np.asarray(positions, dtype=float)):
+                m = Marker(ns=ns, id=k + 1, type=Marker.CYLINDER, action=Marker.ADD)
+                m.header.frame_id = "world"
+                m.header.stamp = stamp
+                m.pose.position.x, m.pose.position.y = float(x), float(y)
+                m.pose.orientation.w = 1.0
+                m.scale.x = m.scale.y = 2.0 * radius
+                m.scale.z = 0.05
+                m.color.r, m.color.g, m.color.b = rgb
+                m.color.a = 1.0
+                markers.append(m)
+        h = float(snap.half_extent)
+        walls = Marker(ns="walls", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
+        walls.header.frame_id = "world"
+        walls.header.stamp = stamp
+        walls.pose.orientation.w = 1.0
+        walls.scale.x = 0.02
+        walls.color.r = walls.color.g = walls.color.b = 0.6
+        walls.color.a = 1.0
+        walls.points = [Point(x=x, y=y) for x, y in ((-h, -h), (h, -h), (h, h), (-h, h), (-h, -h))]
+        markers.append(walls)
+        return MarkerArray(markers=markers)
+
+    def flush(self, timeout: float = 2.0) -> None:
+        """Wait until subscribers acknowledged what was published, so nothing is lost at exit."""
+        deadline = Duration(seconds=timeout)
+        for pub in (*self.obs_pubs.values(), *self.reward_pubs.values(), self.stats_pub):
+            pub.wait_for_all_acked(deadline)
+
+    def _warn(self, key: str, text: str, period: float = 2.0) -> None:
+        """Log at most once per ``period`` seconds per kind, so a flood of bad input cannot flood the log."""
+        now = time.monotonic()
+        if now - self.warned_at.get(key, -np.inf) >= period:
+            self.warned_at[key] = now
+            self.get_logger().warning(text)
+
+
+def main(args: list[str] | None = None) -> None:
+    init(args)
+    node = WorldNode()
+    run_node(node, until=lambda: node.finished, before_exit=lambda: node.finished and node.flush())
+
+
+if __name__ == "__main__":
+    main()
