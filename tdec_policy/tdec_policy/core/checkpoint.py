@@ -10,6 +10,10 @@ Files of a run directory:
 * ``checkpoint.pt`` -- run metadata (algo, scenario, spec, configs), learner state, and each
   robot's plain ``Actor`` state dict (actor-critic algorithms); small, what agents load.
 * ``replay.pt`` -- the replay buffer, so that ``--resume`` continues exactly (optional).
+
+:func:`save_learner` writes both and :func:`restore_learner` reads them back; ``tdec train`` and
+the ROS trainer node both use them, so ``tdec eval``, ``--resume`` and the agent node's
+``checkpoint`` parameter read either's files.
 """
 
 from __future__ import annotations
@@ -17,9 +21,15 @@ from __future__ import annotations
 import os
 import pickle
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
+
+from tdec_policy.core.config import AlgoConfig, TrainConfig, to_dict
+from tdec_policy.core.spec import EnvSpec
+
+if TYPE_CHECKING:
+    from tdec_policy.core.algos.base import Learner
 
 FORMAT = "tdec-checkpoint"
 VERSION = 1
@@ -75,3 +85,59 @@ def load_checkpoint(path: str | Path, name: str = CHECKPOINT_NAME) -> dict[str, 
     if int(data.get("version", 0)) > VERSION:
         raise CheckpointError(f"{file} has checkpoint version {data['version']}, this tdec reads <= {VERSION}")
     return data
+
+
+def run_metadata(train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec) -> dict[str, Any]:
+    """What a checkpoint needs to rebuild the run (primitives only)."""
+    return {
+        "algo": train_cfg.algo,
+        "scenario": train_cfg.scenario if not train_cfg.env else train_cfg.env,
+        "spec": spec.to_dict(),
+        "train_config": to_dict(train_cfg),
+        "algo_config": to_dict(algo_cfg),
+        "task_names": list(spec.task_names),
+        "torch_version": str(torch.__version__),
+    }
+
+
+def save_learner(out_dir: Path, train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec, learner: Learner,
+                 episode: int, wall_time: float, with_replay: bool, name: str = CHECKPOINT_NAME) -> None:
+    """Write ``name`` (and ``replay.pt``), each atomically: the one checkpoint format."""
+    save_atomic(
+        Path(out_dir) / name,
+        {
+            "meta": run_metadata(train_cfg, algo_cfg, spec),
+            "learner": learner.state_dict(include_replay=False),
+            "actors": learner.export_actors() or [],
+            "progress": {"episode": episode, "wall_time": wall_time},
+            "torch_rng": torch.get_rng_state(),
+        },
+    )
+    if with_replay:
+        save_atomic(
+            Path(out_dir) / REPLAY_NAME,
+            {"episode": episode, "replay": learner.buffer.state_dict(), "stager": learner.stager.state_dict()},
+        )
+
+
+def restore_learner(learner: Learner, checkpoint: dict[str, Any], run_dir: str | Path | None = None) -> bool:
+    """Load ``checkpoint``'s learner state (and torch's RNG) into ``learner``; the replay too if it matches.
+
+    The replay in ``run_dir/replay.pt`` is restored only when it was written at the same episode as
+    the checkpoint (a crash between the two writes must not pair a learner with another replay).
+    Returns whether it was.
+    """
+    learner.load_state_dict(checkpoint["learner"])
+    torch.set_rng_state(checkpoint["torch_rng"])
+    replay_file = None
+    if run_dir is not None:
+        run_dir = Path(run_dir)
+        replay_file = (run_dir if run_dir.is_dir() else run_dir.parent) / REPLAY_NAME
+    if replay_file is None or not replay_file.is_file():
+        return False
+    replay = load_checkpoint(replay_file)
+    if int(replay["episode"]) != int(checkpoint["progress"]["episode"]):
+        return False
+    learner.buffer.load_state_dict(replay["replay"])
+    learner.stager.load_state_dict(replay["stager"])
+    return True

@@ -1,4 +1,4 @@
-"""The seeded training loop over any ParallelEnv, with logs, evaluation and resumable checkpoints.
+"""The seeded training loop over any ParallelEnv: episodes, evaluations, resumable checkpoints.
 
 Output directory of a run::
 
@@ -17,7 +17,6 @@ so it continues exactly where the interrupted one stopped.
 
 from __future__ import annotations
 
-import csv
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -30,14 +29,9 @@ from tqdm import tqdm
 
 from tdec_policy.core.algos import make_algo
 from tdec_policy.core.algos.base import Learner
-from tdec_policy.core.checkpoint import (
-    CHECKPOINT_NAME,
-    REPLAY_NAME,
-    CheckpointError,
-    load_checkpoint,
-    save_atomic,
-)
-from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict, to_dict
+from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, restore_learner, save_learner
+from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict
+from tdec_policy.core.logs import Logger
 from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, episode_seed, evaluate
 from tdec_policy.core.spec import EnvSpec, spec_from_env
 
@@ -74,51 +68,15 @@ def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
     )
 
 
-def run_metadata(train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec) -> dict[str, Any]:
-    """What a checkpoint needs to rebuild the run (primitives only)."""
-    return {
-        "algo": train_cfg.algo,
-        "scenario": train_cfg.scenario if not train_cfg.env else train_cfg.env,
-        "spec": spec.to_dict(),
-        "train_config": to_dict(train_cfg),
-        "algo_config": to_dict(algo_cfg),
-        "task_names": list(spec.task_names),
-        "torch_version": str(torch.__version__),
-    }
-
-
-def save_learner(out_dir: Path, train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec, learner: Learner,
-                 episode: int, wall_time: float, with_replay: bool) -> None:
-    """Write ``checkpoint.pt`` (and ``replay.pt``), each atomically: the one checkpoint format.
-
-    ``tdec train`` and the ROS trainer node both write it, so ``tdec eval``, ``--resume`` and the
-    agent node's ``checkpoint`` parameter read either.
-    """
-    save_atomic(
-        out_dir / CHECKPOINT_NAME,
-        {
-            "meta": run_metadata(train_cfg, algo_cfg, spec),
-            "learner": learner.state_dict(include_replay=False),
-            "actors": learner.export_actors() or [],
-            "progress": {"episode": episode, "wall_time": wall_time},
-            "torch_rng": torch.get_rng_state(),
-        },
-    )
-    if with_replay:
-        save_atomic(
-            out_dir / REPLAY_NAME,
-            {"episode": episode, "replay": learner.buffer.state_dict(), "stager": learner.stager.state_dict()},
-        )
-
-
 def save_run(run: Run, out_dir: Path, with_replay: bool) -> None:
-    """Checkpoint a headless run."""
+    """Checkpoint a headless run (:func:`~tdec_policy.core.checkpoint.save_learner`)."""
     save_learner(out_dir, run.train_cfg, run.algo_cfg, run.spec, run.learner, run.episode, run.wall_time,
                  with_replay)
 
 
-def load_run(path: str | Path, overrides: TrainConfig | None = None) -> tuple[Run, dict[str, Any]]:
-    """Rebuild a run from its checkpoint (``overrides`` replaces the saved TrainConfig)."""
+def load_run(path: str | Path, overrides: TrainConfig | None = None,
+             with_replay: bool = False) -> tuple[Run, dict[str, Any]]:
+    """Rebuild a run from its checkpoint (``overrides`` replaces the saved TrainConfig), its replay if asked."""
     ckpt = load_checkpoint(path)
     meta = ckpt["meta"]
     train_cfg = overrides or from_dict(TrainConfig, meta["train_config"])
@@ -127,69 +85,10 @@ def load_run(path: str | Path, overrides: TrainConfig | None = None) -> tuple[Ru
     saved_spec = EnvSpec.from_dict(meta["spec"])
     if saved_spec != run.spec:
         raise CheckpointError(f"{path}: the environment changed since the checkpoint ({saved_spec} vs {run.spec})")
-    run.learner.load_state_dict(ckpt["learner"])
+    restore_learner(run.learner, ckpt, path if with_replay else None)
     run.episode = int(ckpt["progress"]["episode"])
     run.wall_time = float(ckpt["progress"]["wall_time"])
-    torch.set_rng_state(ckpt["torch_rng"])
     return run, ckpt
-
-
-class Logger:
-    """CSV files (appended on resume) and optional TensorBoard scalars."""
-
-    def __init__(self, out_dir: Path, task_names: tuple[str, ...], tensorboard: bool) -> None:
-        self.out_dir = out_dir
-        self.task_cols = [f"task_{name}" for name in task_names]
-        self.train_file = self._open("train.csv", ["episode", "env_steps", "updates", "wall_time", "return",
-                                                   *self.task_cols, "success", "steps", "loss"])
-        self.eval_file = self._open("eval.csv", ["episode", "env_steps", "wall_time", "mean_return",
-                                                 "std_return", *self.task_cols, "success_rate"])
-        self.tb = None
-        if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.tb = SummaryWriter(str(out_dir / "tb"))
-
-    def _open(self, name: str, header: list[str]) -> tuple[Any, Any]:
-        path = self.out_dir / name
-        fresh = not path.exists() or path.stat().st_size == 0
-        f = path.open("a", newline="")
-        writer = csv.writer(f)
-        if fresh:
-            writer.writerow(header)
-        return f, writer
-
-    def train(self, episode: int, learner: Learner, wall: float, result: EpisodeResult) -> None:
-        loss = next(iter(learner.last_metrics.values()), float("nan"))
-        success = "" if result.success is None else int(result.success)
-        self.train_file[1].writerow([episode, learner.env_steps, learner.updates, f"{wall:.2f}",
-                                     f"{result.holistic_return:.6g}", *(f"{x:.6g}" for x in result.task_returns),
-                                     success, result.steps, f"{loss:.6g}"])
-        if self.tb is not None:
-            self.tb.add_scalar("train/return", result.holistic_return, episode)
-            for col, x in zip(self.task_cols, result.task_returns, strict=True):
-                self.tb.add_scalar(f"train/{col}", x, episode)
-            for key, value in learner.last_metrics.items():
-                self.tb.add_scalar(f"loss/{key}", value, episode)
-
-    def eval(self, episode: int, learner: Learner, wall: float, stats: dict[str, Any]) -> None:
-        rate = "" if stats["success_rate"] is None else f"{stats['success_rate']:.4f}"
-        self.eval_file[1].writerow([episode, learner.env_steps, f"{wall:.2f}", f"{stats['mean_return']:.6g}",
-                                    f"{stats['std_return']:.6g}", *(f"{x:.6g}" for x in stats["task_returns"]), rate])
-        self.eval_file[0].flush()
-        self.train_file[0].flush()
-        if self.tb is not None:
-            self.tb.add_scalar("eval/return", stats["mean_return"], episode)
-            for col, x in zip(self.task_cols, stats["task_returns"], strict=True):
-                self.tb.add_scalar(f"eval/{col}", x, episode)
-            if stats["success_rate"] is not None:
-                self.tb.add_scalar("eval/success_rate", stats["success_rate"], episode)
-
-    def close(self) -> None:
-        self.train_file[0].close()
-        self.eval_file[0].close()
-        if self.tb is not None:
-            self.tb.close()
 
 
 def train(
@@ -215,13 +114,7 @@ def train(
         saved = from_dict(TrainConfig, load_checkpoint(out)["meta"]["train_config"])
         saved.episodes = train_cfg.episodes
         saved.progress, saved.tensorboard = train_cfg.progress, train_cfg.tensorboard
-        run, _ = load_run(out, overrides=saved)
-        replay_file = out / REPLAY_NAME
-        if replay_file.exists():
-            replay = load_checkpoint(replay_file)
-            if int(replay["episode"]) == run.episode:
-                run.learner.buffer.load_state_dict(replay["replay"])
-                run.learner.stager.load_state_dict(replay["stager"])
+        run, _ = load_run(out, overrides=saved, with_replay=True)
         train_cfg = run.train_cfg
     else:
         out.mkdir(parents=True, exist_ok=True)

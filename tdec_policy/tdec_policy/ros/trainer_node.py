@@ -27,10 +27,9 @@ from std_msgs.msg import UInt64
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
 from tdec_policy.core.algos import make_algo
 from tdec_policy.core.assembler import Transition, TransitionAssembler
-from tdec_policy.core.checkpoint import CHECKPOINT_NAME, REPLAY_NAME, load_checkpoint
+from tdec_policy.core.checkpoint import CHECKPOINT_NAME, load_checkpoint, restore_learner, save_learner
 from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, paper_defaults
 from tdec_policy.core.spec import spec_from_env
-from tdec_policy.core.train import save_learner
 from tdec_policy.ros.weights_msg import pack_actor
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.ros.plumbing import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS, declare_parameters, init, run_node
@@ -214,14 +213,11 @@ class TrainerNode(Node):
 
     def _resume(self) -> None:
         ckpt = load_checkpoint(self.checkpoint_dir)
-        self.learner.load_state_dict(ckpt["learner"])
-        replay = load_checkpoint(self.checkpoint_dir, REPLAY_NAME)
-        self.learner.buffer.load_state_dict(replay["replay"])
-        self.learner.stager.load_state_dict(replay["stager"])
+        with_replay = restore_learner(self.learner, ckpt, self.checkpoint_dir)
         self.episodes_seen = int(ckpt["progress"]["episode"])
         self.get_logger().info(
             f"resumed from {self.checkpoint_dir}: {self.learner.updates} updates, {len(self.learner.buffer)} "
-            f"transitions in replay, {self.episodes_seen} episodes")
+            f"transitions in replay{'' if with_replay else ' (no matching replay.pt)'}, {self.episodes_seen} episodes")
 
 
 def _floats(data: array.array | list[float]) -> np.ndarray:
