@@ -14,7 +14,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from tdec_policy.ros.graph import graph_parameters
+from tdec_policy.ros.graph_params import graph_parameters
 
 
 def nodes(context):

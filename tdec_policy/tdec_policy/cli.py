@@ -1,4 +1,4 @@
-"""The ``tdec`` command: train, eval, plot and bench (ROS-free).
+"""The ``tdec`` command: train, eval, plot and bench (ROS-free), and graph (the ROS 2 graph, ``tdec_policy.ros``).
 
 Each subcommand is registered by one function in :data:`SUBCOMMANDS` that adds its parser
 and sets ``func``; a new subcommand (e.g. ``tdec graph``) is one more such function appended
@@ -18,7 +18,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
 
-from tdec_policy.core.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
+from tdec_policy.core.config import (
+    AlgoConfig,
+    TrainConfig,
+    apply_overrides,
+    field_docs,
+    paper_defaults,
+    parse_assignments,
+)
 
 # Flags with their own dedicated option; every other config field gets a generated --flag.
 _DEDICATED = {"scenario", "algo", "episodes", "seed", "env", "num_agents"}
@@ -67,28 +74,28 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def build_configs(args: argparse.Namespace) -> tuple[TrainConfig, AlgoConfig]:
-    """Paper defaults for the scenario, then --set, then per-field flags, then dedicated flags."""
+    """Paper defaults for the scenario, then --set, then per-field flags, then dedicated flags.
+
+    A learner hyper-parameter that the chosen algorithm does not read is refused, not ignored.
+    """
+    from tdec_policy.core.algos import check_reads
+
     train_cfg, algo_cfg = paper_defaults(args.scenario if not args.env else "")
-    overrides: dict[str, str] = {}
-    for item in args.overrides:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
-        overrides[key.strip()] = value.strip()
-    for key, value in vars(args).items():
-        if key.startswith("field_") and value is not None:
-            overrides[key.removeprefix("field_")] = value
     try:
+        overrides = parse_assignments(args.overrides)
+        overrides.update({key.removeprefix("field_"): value for key, value in vars(args).items()
+                          if key.startswith("field_") and value is not None})
         train_cfg, algo_cfg = apply_overrides(train_cfg, algo_cfg, overrides)
+        algo = args.algo or train_cfg.algo
+        check_reads(algo, set(overrides) & {f.name for f in fields(AlgoConfig)})
     except (KeyError, ValueError) as exc:
-        raise SystemExit(f"tdec train: {exc}") from None
+        raise SystemExit(f"tdec train: {exc.args[0] if exc.args else exc}") from None
     train_cfg.scenario = args.scenario
     train_cfg.env = args.env
     train_cfg.num_agents = args.num_agents
     if args.env and "max_steps" not in overrides:
         train_cfg.max_steps = 0  # a user env ends its own episodes
-    if args.algo:
-        train_cfg.algo = args.algo
+    train_cfg.algo = algo
     if args.episodes is not None:
         train_cfg.episodes = args.episodes
     return train_cfg, algo_cfg
@@ -164,9 +171,35 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _add_graph(sub: argparse._SubParsersAction) -> None:
-    from tdec_policy.ros.graph import add_parser
+    from tdec_policy.core.algos import ROS_TRAINABLE
 
-    add_parser(sub)
+    p = sub.add_parser("graph", help="run world, agents, trainer and recorder as a ROS 2 graph",
+                       description="Start world, N agents, trainer and recorder as ROS 2 processes on a leased "
+                                   "ROS_DOMAIN_ID, follow the run, stop it cleanly and summarise it "
+                                   "(tdec_policy.ros.graph).")
+    p.add_argument("--scenario", default="navigation", choices=("navigation", "dynamic_targets"))
+    p.add_argument("--agents", type=int, default=3, help="number of robots N")
+    p.add_argument("--episodes", type=int, default=200, help="episodes the world runs")
+    p.add_argument("--episode-length", type=int, default=0, help="steps per episode (0: the paper's 50)")
+    p.add_argument("--algo", default="madpg_tdec", choices=ROS_TRAINABLE)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", type=Path, required=True, help="run directory")
+    p.add_argument("--no-record", action="store_true", help="do not record a bag")
+    p.add_argument("--resume", action="store_true",
+                   help="continue training from DIR/checkpoints (otherwise an earlier run's checkpoints and bag "
+                        "are moved aside, with their time in the name)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="trainer hyper-parameter override, e.g. --set learning_starts=500 (repeatable)")
+    p.set_defaults(func=_run_graph)
+
+
+def _run_graph(args: argparse.Namespace) -> int:
+    from tdec_policy.ros.graph import run_graph
+
+    try:
+        return run_graph(args)
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"tdec graph: {exc.args[0] if exc.args else exc}") from None
 
 
 # Subcommand registry: append a function here to add a subcommand.

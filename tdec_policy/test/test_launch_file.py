@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tdec_policy.ros.graph import graph_parameters
+from tdec_policy.ros.graph_params import graph_parameters
 
 LAUNCH_FILE = Path(__file__).resolve().parents[1] / "launch" / "graph.launch.py"
 

@@ -14,6 +14,7 @@ import inspect
 import itertools
 import textwrap
 import typing
+from collections.abc import Iterable
 from dataclasses import dataclass, fields, replace
 
 
@@ -195,23 +196,39 @@ def parse_value(cls: type, name: str, text: str) -> object:
     return text
 
 
+def parse_assignments(items: Iterable[str]) -> dict[str, str]:
+    """``KEY=VALUE`` items (``--set``, repeatable) as ``{key: value}``; keys may use dashes for underscores."""
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        out[key.strip().replace("-", "_")] = value.strip()
+    return out
+
+
+def typed_overrides(cls: type, overrides: dict[str, str]) -> dict[str, object]:
+    """``overrides`` (field name -> text) typed like the fields of ``cls``; an unknown field is a KeyError."""
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise KeyError(f"unknown hyper-parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+    return {name: parse_value(cls, name, text) for name, text in overrides.items()}
+
+
 def apply_overrides(
     train: TrainConfig, algo: AlgoConfig, overrides: dict[str, str]
 ) -> tuple[TrainConfig, AlgoConfig]:
-    """Return copies with ``overrides`` (field name -> CLI text) applied to whichever owns the field."""
+    """Return copies with ``overrides`` (field name -> CLI text) applied to whichever config owns the field."""
     train_fields = {f.name for f in fields(TrainConfig)}
     algo_fields = {f.name for f in fields(AlgoConfig)}
-    t_changes: dict[str, object] = {}
-    a_changes: dict[str, object] = {}
-    for raw_name, text in overrides.items():
-        name = raw_name.replace("-", "_")
-        if name in algo_fields:
-            a_changes[name] = parse_value(AlgoConfig, name, text)
-        elif name in train_fields:
-            t_changes[name] = parse_value(TrainConfig, name, text)
-        else:
-            known = ", ".join(sorted(train_fields | algo_fields))
-            raise KeyError(f"unknown hyper-parameter {raw_name!r}; known: {known}")
+    unknown = sorted({k.replace("-", "_") for k in overrides} - train_fields - algo_fields)
+    if unknown:
+        known = ", ".join(sorted(train_fields | algo_fields))
+        raise KeyError(f"unknown hyper-parameter(s) {', '.join(unknown)}; known: {known}")
+    named = {k.replace("-", "_"): v for k, v in overrides.items()}
+    t_changes = typed_overrides(TrainConfig, {k: v for k, v in named.items() if k in train_fields})
+    a_changes = typed_overrides(AlgoConfig, {k: v for k, v in named.items() if k in algo_fields})
     return replace(train, **t_changes), replace(algo, **a_changes)
 
 
@@ -238,6 +255,8 @@ __all__ = [
     "field_docs",
     "from_dict",
     "paper_defaults",
+    "parse_assignments",
     "parse_value",
     "to_dict",
+    "typed_overrides",
 ]

@@ -47,6 +47,45 @@ def read_eval(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return episodes, series
 
 
+def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str) -> Path | None:
+    """Per-task and holistic return per training episode (sum over robots), raw and smoothed.
+
+    ``csv_path`` has columns episode, steps, holistic_return, one per task, then success (the
+    ``episodes.csv`` of ``tdec graph``). Returns the PNG, or None when there is no episode yet.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(csv_path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return None
+    columns = list(rows[0])
+    tasks = columns[3:columns.index("success")]
+    episodes = np.array([int(r["episode"]) for r in rows])
+    window = max(1, len(rows) // 20)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for ax, names in ((axes[0], ["holistic_return"]), (axes[1], tasks)):
+        for name in names:
+            values = np.array([float(r[name]) for r in rows])
+            smooth = np.convolve(values, np.ones(window) / window, mode="valid")
+            ax.plot(episodes, values, alpha=0.2)
+            ax.plot(episodes[window - 1:], smooth, label=name, color=ax.lines[-1].get_color())
+        ax.set_xlabel("episode")
+        ax.set_ylabel("return (sum over robots)")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    axes[0].set_title("holistic task")
+    axes[1].set_title("sub-tasks")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(png_path, dpi=110)
+    plt.close(fig)
+    return Path(png_path)
+
+
 def curves(paths: list[str | Path]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]]]:
     """{algo: {series: (episodes, mean, half-width of the 95 % band, seeds)}}."""
     grouped: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)

@@ -32,9 +32,9 @@ def env_factory(
     """A zero-argument constructor of the run's env.
 
     ``env`` = "module:callable" builds a user ParallelEnv (called with ``num_agents=`` when
-    that is set); otherwise ``scenario`` is a tdec scenario name, given ``num_agents`` (where
-    the scenario has that parameter) and ``max_steps``. ``env_kwargs`` (a JSON object) adds
-    further constructor arguments in both cases.
+    that is set); otherwise ``scenario`` is a tdec scenario name, given ``num_agents`` and
+    ``max_steps`` (0 keeps the scenario's default; the scenario validates them). ``env_kwargs``
+    (a JSON object) adds further constructor arguments in both cases.
     """
     extra = json.loads(env_kwargs) if env_kwargs else {}
     if not isinstance(extra, dict):
@@ -49,15 +49,7 @@ def env_factory(
 
     from tdec_sim.core.scenarios import make_env
 
-    kwargs: dict[str, Any] = dict(extra)
-    if num_agents > 0:
-        if scenario == "treasure_hunt":
-            if num_agents != 2:
-                raise ValueError("treasure_hunt has exactly 2 agents")
-        else:
-            kwargs["num_agents"] = num_agents
-    if max_steps > 0:
-        kwargs["max_steps"] = max_steps
+    kwargs: dict[str, Any] = {"num_agents": num_agents or None, "max_steps": max_steps or None, **extra}
     return lambda: make_env(scenario, **kwargs)
 
 

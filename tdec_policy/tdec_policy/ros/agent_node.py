@@ -18,9 +18,7 @@ sees every robot's topics (see the README for why).
 from __future__ import annotations
 
 import argparse
-import array
 import sys
-import time
 
 import numpy as np
 from rclpy.node import Node
@@ -30,7 +28,17 @@ from rclpy.utilities import remove_ros_args
 from tdec_msgs.msg import Action, ActorWeights, Observation
 from tdec_policy.core.nets import Actor, load_actor
 from tdec_policy.ros.weights_msg import WeightsRejected, unpack_actor
-from tdec_sim.ros.plumbing import TRAINING_QOS, WEIGHTS_QOS, declare_parameters, init, run_node
+from tdec_sim.ros.plumbing import (
+    TRAINING_QOS,
+    WEIGHTS_QOS,
+    RateLimitedLog,
+    as_numpy,
+    declare_parameters,
+    init,
+    peer_topic,
+    run_node,
+    to_field,
+)
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); topics live under /robot<id>"),
@@ -65,7 +73,7 @@ class AgentNode(Node):
         self.answered: tuple[int, int] | None = None
         self.counts = {"actions": 0, "weights_accepted": 0, "weights_rejected": 0, "terminal_observations": 0}
         self.peer_steps: dict[int, tuple[int, int]] = {}
-        self.warned_at = 0.0
+        self.log = RateLimitedLog(self)
 
         checkpoint = self.get_parameter("checkpoint").value
         if checkpoint:
@@ -78,7 +86,7 @@ class AgentNode(Node):
         follow = self.get_parameter("follow_peers").value
         for peer in range(1, self.get_parameter("num_agents").value + 1):
             if follow and peer != self.robot_id:
-                self.create_subscription(Action, f"/robot{peer}/action",
+                self.create_subscription(Action, peer_topic(self.get_namespace(), self.robot_id, peer, "action"),
                                          lambda msg, peer=peer: self._on_peer_action(peer, msg), TRAINING_QOS)
         period = self.get_parameter("status_period").value
         if period > 0:
@@ -106,7 +114,7 @@ class AgentNode(Node):
                 self.observers_ready = True
                 self.observers_timer.cancel()
             elif self.held is not None:
-                self._warn(f"holding step {self.held.step}: the action topic has {matched} of "
+                self.log.warn("held", f"holding step {self.held.step}: the action topic has {matched} of "
                            f"{self.min_action_subscribers} required subscribers")
         return self.observers_ready
 
@@ -117,9 +125,10 @@ class AgentNode(Node):
             self._on_observation(held)
 
     def _act(self, obs: Observation) -> None:
-        x = np.frombuffer(obs.data, np.float32) if isinstance(obs.data, array.array) else np.asarray(obs.data)
+        x = as_numpy(obs.data)
         if x.shape != (self.actor.obs_dim,):
-            self._warn(f"observation has {x.size} values, the policy expects {self.actor.obs_dim}; not acting")
+            self.log.warn("observation", f"observation has {x.size} values, the policy expects "
+                                         f"{self.actor.obs_dim}; not acting")
             return
         action = np.asarray(self.actor.act(x), np.float32)
         if self.explore and self.sigma > 0:
@@ -128,7 +137,7 @@ class AgentNode(Node):
                      policy_version=self.version or 0)
         msg.header.stamp = obs.header.stamp
         msg.header.frame_id = f"robot{self.robot_id}/base_link"
-        msg.data = array.array("f", action.tobytes())
+        msg.data = to_field(action)
         self.action_pub.publish(msg)
         self.answered = (obs.episode, obs.step)
         self.counts["actions"] += 1
@@ -138,7 +147,8 @@ class AgentNode(Node):
             actor = unpack_actor(msg, self.robot_id, self.version, self.actor)
         except WeightsRejected as why:
             self.counts["weights_rejected"] += 1
-            self._warn(f"refused actor weights version {msg.version}: {why}; keeping version {self.version}")
+            self.log.warn("weights", f"refused actor weights version {msg.version}: {why}; "
+                                     f"keeping version {self.version}")
             return
         self.actor, self.version, self.sigma = actor, msg.version, float(msg.exploration_sigma)
         self.counts["weights_accepted"] += 1
@@ -151,13 +161,6 @@ class AgentNode(Node):
         peers = ", ".join(f"{p}: ep {e} step {s}" for p, (e, s) in sorted(self.peer_steps.items())) or "none yet"
         policy = "no policy yet" if self.version is None else f"policy v{self.version}"
         self.get_logger().info(f"{policy}, {self.counts}, peers last acted: {peers}")
-
-    def _warn(self, text: str) -> None:
-        """Rate-limited warning: bad input must not flood the log."""
-        now = time.monotonic()
-        if now - self.warned_at >= 2.0:
-            self.warned_at = now
-            self.get_logger().warning(text)
 
 
 def parse_robot_id(argv: list[str]) -> int | None:

@@ -14,7 +14,6 @@ slower than the world builds a backlog in the KEEP_ALL queues instead of losing 
 
 from __future__ import annotations
 
-import array
 import dataclasses
 import time
 from pathlib import Path
@@ -25,21 +24,32 @@ from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
-from tdec_policy.core.algos import make_algo
+from tdec_policy.core.algos import ROS_TRAINABLE, algo_info, check_reads, make_algo
 from tdec_policy.core.assembler import Transition, TransitionAssembler
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, load_checkpoint, restore_learner, save_learner
 from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, paper_defaults
 from tdec_policy.core.spec import spec_from_env
 from tdec_policy.ros.weights_msg import pack_actor
+from tdec_sim.core.action_gate import applied_action
 from tdec_sim.core.scenarios import make_env
-from tdec_sim.ros.plumbing import STATS_QOS, TRAINING_QOS, WEIGHTS_QOS, declare_parameters, init, run_node
+from tdec_sim.ros.plumbing import (
+    STATS_QOS,
+    TRAINER_PROGRESS,
+    TRAINER_STATS,
+    TRAINING_QOS,
+    WEIGHTS_QOS,
+    as_numpy,
+    declare_parameters,
+    init,
+    robot_topic,
+    run_node,
+)
 
-ALGORITHMS = ("madpg_tdec", "madpg")
 PROGRESS_EVERY = 10  # transitions between /trainer/progress messages (the world's flow control)
 PARAMETERS: dict[str, tuple[object, str]] = {
     "scenario": ("navigation", "scenario the world serves (navigation or dynamic_targets): fixes the shapes"),
-    "num_agents": (3, "number of robots N"),
-    "algo": ("madpg_tdec", "madpg_tdec (M sub-critics per agent) or madpg (one holistic critic)"),
+    "num_agents": (0, "number of robots N; 0 keeps the scenario's (3 navigation, 4 dynamic_targets)"),
+    "algo": ("madpg_tdec", f"one of {', '.join(ROS_TRAINABLE)} (the algorithms whose actors agents run)"),
     "seed": (1, "seed of the networks, the replay sampler and the exploration schedule"),
     "episodes": (200, "planned episodes of the run: the exploration noise decays over it"),
     "weights_period": (1.0, "seconds between actor-weight publications"),
@@ -57,19 +67,18 @@ class TrainerNode(Node):
     def __init__(self) -> None:
         super().__init__("trainer")
         p = declare_parameters(self, PARAMETERS)
-        if p["algo"] not in ALGORITHMS:
-            raise ValueError(f"parameter algo must be one of {ALGORITHMS}, not {p['algo']!r}")
+        if p["algo"] not in ROS_TRAINABLE:
+            raise ValueError(f"parameter algo must be one of {', '.join(ROS_TRAINABLE)}, not {p['algo']!r}")
         self.algo: str = p["algo"]
         self.scenario: str = p["scenario"]
         self.episodes_planned: int = max(int(p["episodes"]), 1)
-        self.cfg = self._declare_algo_config(paper_defaults(p["scenario"])[1])
+        self.cfg = self._declare_algo_config(paper_defaults(p["scenario"])[1], algo_info(self.algo).reads)
 
-        env = make_env(p["scenario"], num_agents=p["num_agents"])
+        env = make_env(p["scenario"], num_agents=p["num_agents"] or None)
         self.spec = spec_from_env(env, seed=p["seed"])
         self.learner = make_algo(self.algo, self.spec, self.cfg, p["seed"])
         self.robot_ids = tuple(range(1, self.spec.num_agents + 1))
-        self.act_low = np.asarray(self.spec.act_low, np.float32)
-        self.act_high = np.asarray(self.spec.act_high, np.float32)
+        self.action_space = env.action_space(self.spec.agents[0])
         self.assembler = TransitionAssembler(self.spec.num_agents, self.spec.obs_dim, self.spec.act_dim,
                                              self.spec.num_tasks, max_lag=p["max_lag"])
         self.checkpoint_dir = Path(p["checkpoint_dir"]) if p["checkpoint_dir"] else None
@@ -86,14 +95,13 @@ class TrainerNode(Node):
             self._resume()
 
         for rid in self.robot_ids:
-            ns = f"/robot{rid}"
-            self.create_subscription(Observation, f"{ns}/observation", self._on_observation, TRAINING_QOS)
-            self.create_subscription(Action, f"{ns}/action", self._on_action, TRAINING_QOS)
-            self.create_subscription(RewardVector, f"{ns}/reward", self._on_reward, TRAINING_QOS)
-        self.weight_pubs = {rid: self.create_publisher(ActorWeights, f"/robot{rid}/actor_weights", WEIGHTS_QOS)
+            self.create_subscription(Observation, robot_topic(rid, "observation"), self._on_observation, TRAINING_QOS)
+            self.create_subscription(Action, robot_topic(rid, "action"), self._on_action, TRAINING_QOS)
+            self.create_subscription(RewardVector, robot_topic(rid, "reward"), self._on_reward, TRAINING_QOS)
+        self.weight_pubs = {rid: self.create_publisher(ActorWeights, robot_topic(rid, "actor_weights"), WEIGHTS_QOS)
                             for rid in self.robot_ids}
-        self.stats_pub = self.create_publisher(TrainingStats, "/trainer/stats", STATS_QOS)
-        self.progress_pub = self.create_publisher(UInt64, "/trainer/progress", TRAINING_QOS)
+        self.stats_pub = self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS)
+        self.progress_pub = self.create_publisher(UInt64, TRAINER_PROGRESS, TRAINING_QOS)
         # Periodic work runs from the learning path and from a timer, whichever comes first: under
         # a message backlog the executor may not get to timers for a long time.
         self.periods = {"weights": p["weights_period"], "stats": p["stats_period"],
@@ -105,33 +113,35 @@ class TrainerNode(Node):
             f"trainer: {self.algo} on {p['scenario']} with {self.spec.num_agents} robots and "
             f"{self.learner.num_tasks} critic(s) per robot, utd {self.cfg.utd}")
 
-    def _declare_algo_config(self, defaults: AlgoConfig) -> AlgoConfig:
-        """Every learner hyper-parameter is a ROS parameter, defaulting to the paper's table."""
+    def _declare_algo_config(self, defaults: AlgoConfig, reads: frozenset[str]) -> AlgoConfig:
+        """Every hyper-parameter the algorithm reads is a ROS parameter, defaulting to the paper's table.
+
+        A given value for a hyper-parameter it does not read is refused rather than silently ignored.
+        """
+        check_reads(self.algo, set(self._parameter_overrides) & {f.name for f in dataclasses.fields(AlgoConfig)})
         docs = field_docs(AlgoConfig)
-        defaults_by_name = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(AlgoConfig)}
+        defaults_by_name = {name: getattr(defaults, name) for name in sorted(reads)}
         table = {name: (list(d) if isinstance(d, tuple) else d, docs.get(name, ""))
                  for name, d in defaults_by_name.items()}
         values = declare_parameters(self, table)
-        return AlgoConfig(**{name: tuple(values[name]) if isinstance(d, tuple) else type(d)(values[name])
-                             for name, d in defaults_by_name.items()})
+        return dataclasses.replace(defaults, **{
+            name: tuple(values[name]) if isinstance(d, tuple) else type(d)(values[name])
+            for name, d in defaults_by_name.items()})
 
     # -- experience ---------------------------------------------------------------------------
 
     def _on_observation(self, msg: Observation) -> None:
-        self._learn(self.assembler.add_observation(msg.robot_id, msg.episode, msg.step, _floats(msg.data)))
+        self._learn(self.assembler.add_observation(msg.robot_id, msg.episode, msg.step, as_numpy(msg.data)))
 
     def _on_action(self, msg: Action) -> None:
-        action = _floats(msg.data)
-        if not np.isfinite(action).all():  # the world rejected it too; the robot's valid action may follow
+        action, _ = applied_action(as_numpy(msg.data), self.action_space)
+        if action is None:  # the world refused it too; the robot's valid action may follow
             self.assembler.misaligned += 1
             return
-        if action.shape == self.act_low.shape:  # the world clips out-of-range actions: store what it applied
-            action = np.clip(action, self.act_low, self.act_high)
         self._learn(self.assembler.add_action(msg.robot_id, msg.episode, msg.step, action))
 
     def _on_reward(self, msg: RewardVector) -> None:
-        rewards = np.frombuffer(msg.rewards, np.float64) if isinstance(msg.rewards, array.array) \
-            else np.asarray(msg.rewards, np.float64)
+        rewards = as_numpy(msg.rewards, np.float64)
         if rewards.shape == (self.spec.num_tasks,):
             sums = self.episode_returns.setdefault(msg.episode, np.zeros(self.spec.num_tasks))
             sums += rewards
@@ -218,10 +228,6 @@ class TrainerNode(Node):
         self.get_logger().info(
             f"resumed from {self.checkpoint_dir}: {self.learner.updates} updates, {len(self.learner.buffer)} "
             f"transitions in replay{'' if with_replay else ' (no matching replay.pt)'}, {self.episodes_seen} episodes")
-
-
-def _floats(data: array.array | list[float]) -> np.ndarray:
-    return np.frombuffer(data, np.float32) if isinstance(data, array.array) else np.asarray(data, np.float32)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -8,13 +8,12 @@ bad message can never replace a working policy.
 
 from __future__ import annotations
 
-import array
-
 import numpy as np
 import torch
 
 from tdec_msgs.msg import ActorWeights, Tensor
 from tdec_policy.core.nets import Actor
+from tdec_sim.ros.plumbing import as_numpy, to_field
 
 
 class WeightsRejected(ValueError):
@@ -32,7 +31,7 @@ def pack_actor(state: dict[str, torch.Tensor], robot_id: int, version: int, algo
     msg.hidden_sizes = [int(state[k].shape[0]) for k in weights[:-1]]
     for name, tensor in state.items():
         values = tensor.detach().to(torch.float32).contiguous().numpy()
-        msg.tensors.append(Tensor(name=name, shape=list(values.shape), data=array.array("f", values.tobytes())))
+        msg.tensors.append(Tensor(name=name, shape=list(values.shape), data=to_field(values)))
     return msg
 
 
@@ -64,8 +63,7 @@ def unpack_actor(msg: ActorWeights, robot_id: int, current_version: int | None,
         tensor = received[name]
         if tuple(tensor.shape) != shape:
             raise WeightsRejected(f"{name} has shape {tuple(tensor.shape)}, expected {shape}")
-        values = np.frombuffer(tensor.data, np.float32) if isinstance(tensor.data, array.array) \
-            else np.asarray(tensor.data, np.float32)
+        values = as_numpy(tensor.data)
         if values.size != int(np.prod(shape)):
             raise WeightsRejected(f"{name} carries {values.size} values for shape {shape}")
         if not np.isfinite(values).all():

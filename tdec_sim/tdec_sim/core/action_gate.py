@@ -24,7 +24,32 @@ from gymnasium import spaces
 
 ACCEPTED = "accepted"
 CLIPPED = "clipped"
-REJECTIONS = ("unknown_robot", "wrong_length", "not_finite", "bad_index", "stale", "future", "duplicate")
+
+
+def applied_action(values: np.ndarray, action_space: spaces.Box | spaces.Discrete) -> tuple[np.ndarray | None, str]:
+    """The action the world applies for the robot's ``values``, with the verdict; ``None`` when it refuses.
+
+    The one statement of the world's action rules (index checks, length, finiteness, clipping):
+    the ActionGate applies it to what robots send, and the trainer to what it stores as taken, so
+    both always agree on the action that moved the robot.
+    """
+    values = np.asarray(values, dtype=np.float64).ravel()
+    if isinstance(action_space, spaces.Discrete):
+        if values.shape != (1,):
+            return None, "wrong_length"
+        if not np.isfinite(values[0]):
+            return None, "not_finite"
+        index = values[0]
+        if index != int(index) or not 0 <= index < action_space.n:
+            return None, "bad_index"
+        return np.int64(index), ACCEPTED
+    if values.shape != action_space.shape:
+        return None, "wrong_length"
+    if not np.isfinite(values).all():
+        return None, "not_finite"
+    clipped = np.clip(values, action_space.low, action_space.high)
+    verdict = CLIPPED if (clipped != values).any() else ACCEPTED
+    return clipped.astype(action_space.dtype), verdict
 
 
 @dataclass
@@ -67,30 +92,12 @@ class ActionGate:
             return "stale"
         elif robot_id in self._actions:
             return "duplicate"
-        action, verdict = self._validate(np.asarray(data, dtype=np.float64).ravel())
+        action, verdict = applied_action(data, self.action_space)
         if action is None:
             return verdict
         self._actions[robot_id] = action
         self._steps[robot_id] = step
         return verdict
-
-    def _validate(self, values: np.ndarray) -> tuple[np.ndarray | None, str]:
-        if isinstance(self.action_space, spaces.Discrete):
-            if values.shape != (1,):
-                return None, "wrong_length"
-            if not np.isfinite(values[0]):
-                return None, "not_finite"
-            index = values[0]
-            if index != int(index) or not 0 <= index < self.action_space.n:
-                return None, "bad_index"
-            return np.int64(index), ACCEPTED
-        if values.shape != self.action_space.shape:
-            return None, "wrong_length"
-        if not np.isfinite(values).all():
-            return None, "not_finite"
-        clipped = np.clip(values, self.action_space.low, self.action_space.high)
-        verdict = CLIPPED if (clipped != values).any() else ACCEPTED
-        return clipped.astype(self.action_space.dtype), verdict
 
     @property
     def complete(self) -> bool:

@@ -20,11 +20,13 @@ Spinning, two choices measured in this rclpy (7.1.x):
 
 from __future__ import annotations
 
+import array
 import signal
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.experimental import EventsExecutor
@@ -47,6 +49,29 @@ ROBOT_TOPICS = ("observation", "action", "reward", "odom", "actor_weights")
 def robot_topic(robot_id: int, leaf: str) -> str:
     """``robot<id>/<leaf>``, relative to the namespace of the node that uses it."""
     return f"robot{robot_id}/{leaf}"
+
+
+def peer_topic(node_namespace: str, robot_id: int, peer: int, leaf: str) -> str:
+    """Peer ``peer``'s topic for a node living in robot ``robot_id``'s namespace (``<fleet>/robot<id>``).
+
+    ROS names have no "..": the peer's absolute name is built from the node's own namespace, so a
+    fleet namespace above it moves the peers too.
+    """
+    fleet = node_namespace.rstrip("/").removesuffix(f"/robot{robot_id}")
+    return f"{fleet}/{robot_topic(peer, leaf)}"
+
+
+# -- message fields -------------------------------------------------------------------------
+
+
+def as_numpy(data: array.array | Sequence[float], dtype: type = np.float32) -> np.ndarray:
+    """A numeric message field as numpy: zero-copy for rclpy's ``array.array``, converted otherwise."""
+    return np.frombuffer(data, dtype) if isinstance(data, array.array) else np.asarray(data, dtype)
+
+
+def to_field(values: np.ndarray, typecode: str = "f") -> array.array:
+    """Numpy values as the ``array.array`` rclpy stores in a float32[] ("f") or float64[] ("d") field."""
+    return array.array(typecode, np.ascontiguousarray(values, "f4" if typecode == "f" else "f8").tobytes())
 
 
 # -- QoS --------------------------------------------------------------------------------------

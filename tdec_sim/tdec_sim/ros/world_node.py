@@ -14,9 +14,9 @@ Modes:
 
 from __future__ import annotations
 
-import array
 import time
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -33,13 +33,34 @@ from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
-from tdec_sim.ros.plumbing import MARKER_QOS, STATE_QOS, STATS_QOS, TRAINING_QOS, declare_parameters, init, run_node
+from tdec_sim.ros.plumbing import (
+    CLOCK,
+    EPISODE_STATS,
+    MARKER_QOS,
+    MARKERS,
+    RESET_SERVICE,
+    STATE_QOS,
+    STATS_QOS,
+    STEP_SERVICE,
+    TRAINER_PROGRESS,
+    TRAINING_QOS,
+    RateLimitedLog,
+    as_numpy,
+    declare_parameters,
+    init,
+    robot_topic,
+    run_node,
+    to_field,
+)
 
+# World parameters that are scenario constructor arguments (world name -> scenario name).
+SCENARIO_KWARGS = {"num_agents": "num_agents", "episode_length": "max_steps", "physics_dt": "dt",
+                   "substeps": "substeps", "half_extent": "half_extent", "target_speed": "target_speed"}
 MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
 
 PARAMETERS: dict[str, tuple[object, str]] = {
     "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
-    "num_agents": (3, "number of robots N (treasure_hunt: always 2); ids are 1..N"),
+    "num_agents": (0, "number of robots N, ids 1..N; 0 keeps the scenario's (3 navigation, 4 dynamic_targets, 2 grid)"),
     "seed": (0, "seed of the first reset; later episodes continue the world's random stream"),
     "episode_length": (0, "steps per episode; 0 keeps the scenario's paper value (50, or 20 for the grid)"),
     "physics_dt": (0.0, "seconds of simulated time per step; 0 keeps the scenario default (0.1)"),
@@ -60,6 +81,15 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "odom_period": (0.0, "seconds of wall time between odometry messages; 0 publishes every step"),
     "marker_period": (0.1, "seconds of wall time between MarkerArray updates; 0 disables markers"),
 }
+
+
+class WorldState(Enum):
+    """Where the world is in its life; exactly one at a time."""
+
+    WAITING = "waiting for the graph"  # lockstep: agents or required subscribers not matched yet
+    STEPPING = "stepping"  # collecting actions / stepping at the rate
+    HELD = "held for the trainer"  # lockstep: the next observations wait until the trainer catches up
+    FINISHED = "finished"  # max_episodes done; the node exits
 
 
 @dataclass
@@ -99,9 +129,9 @@ class WorldNode(Node):
         self.trainer_transitions = 0  # as the connected trainer reports them since it started
         self.trainer_baseline = 0  # steps_done when that trainer connected
         self.trainer_connected = False
-        self.held_for_trainer = False
 
-        self.env = make_env(p["scenario"], **self._scenario_kwargs(p))
+        # 0 keeps the scenario's default; the scenario itself refuses what it does not take.
+        self.env = make_env(p["scenario"], **{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()})
         self.seed: int = p["seed"]
         self.robot_ids = tuple(range(1, len(self.env.possible_agents) + 1))
         self.agent_names = [agent_name(rid) for rid in self.robot_ids]
@@ -109,35 +139,33 @@ class WorldNode(Node):
         self.gate = ActionGate(self.robot_ids, self.env.action_space(self.agent_names[0]),
                                latest_wins=self.mode == "realtime")
 
-        self.clock_pub = self.create_publisher(Clock, "/clock", STATE_QOS)
-        self.marker_pub = self.create_publisher(MarkerArray, "/world/markers", MARKER_QOS)
-        self.stats_pub = self.create_publisher(EpisodeStats, "/world/episode_stats", STATS_QOS)
+        self.clock_pub = self.create_publisher(Clock, CLOCK, STATE_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, MARKERS, MARKER_QOS)
+        self.stats_pub = self.create_publisher(EpisodeStats, EPISODE_STATS, STATS_QOS)
         self.obs_pubs = {}
         self.reward_pubs = {}
         self.odom_pubs = {}
         self.action_subs = {}
         for rid in self.robot_ids:
-            ns = f"/robot{rid}"
-            self.obs_pubs[rid] = self.create_publisher(Observation, f"{ns}/observation", TRAINING_QOS)
-            self.reward_pubs[rid] = self.create_publisher(RewardVector, f"{ns}/reward", TRAINING_QOS)
-            self.odom_pubs[rid] = self.create_publisher(Odometry, f"{ns}/odom", STATE_QOS)
+            self.obs_pubs[rid] = self.create_publisher(Observation, robot_topic(rid, "observation"), TRAINING_QOS)
+            self.reward_pubs[rid] = self.create_publisher(RewardVector, robot_topic(rid, "reward"), TRAINING_QOS)
+            self.odom_pubs[rid] = self.create_publisher(Odometry, robot_topic(rid, "odom"), STATE_QOS)
             self.action_subs[rid] = self.create_subscription(
-                Action, f"{ns}/action", lambda msg, rid=rid: self._on_action(rid, msg), TRAINING_QOS)
-        self.progress_sub = self.create_subscription(UInt64, "/trainer/progress", self._on_trainer_progress,
+                Action, robot_topic(rid, "action"), lambda msg, rid=rid: self._on_action(rid, msg), TRAINING_QOS)
+        self.progress_sub = self.create_subscription(UInt64, TRAINER_PROGRESS, self._on_trainer_progress,
                                                      TRAINING_QOS) if self.max_trainer_lag > 0 else None
-        self.create_service(ResetSimulation, "/world/reset", self._on_reset)
-        self.create_service(StepSimulation, "/world/step", self._on_step)
+        self.create_service(ResetSimulation, RESET_SERVICE, self._on_reset)
+        self.create_service(StepSimulation, STEP_SERVICE, self._on_step)
 
         self.episode = 0
         self.step_index = 0
         self.episodes_done = 0
         self.sim_time = 0.0  # seconds since the world started, across episodes
         self.episode_start_time = 0.0
-        self.running = False
-        self.finished = False
+        self.state = WorldState.WAITING
         self.last_action_wall: dict[int, float] = {}
         self.step_opened_wall = time.monotonic()
-        self.warned_at: dict[str, float] = {}
+        self.log = RateLimitedLog(self)
         self.observations: dict[str, np.ndarray] = {}
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
         self.marker_period: float = p["marker_period"]
@@ -150,28 +178,11 @@ class WorldNode(Node):
             self.start_timer = self.create_timer(0.05, self._try_start)
             self.create_timer(min(0.1, max(self.action_timeout / 5.0, 0.005)), self._check_timeout)
         else:
-            self.running = True
+            self.state = WorldState.STEPPING
             self._publish_observations(done=False)
             self.create_timer(1.0 / p["rate"], self._realtime_tick)
         self.get_logger().info(
             f"world: {p['scenario']} with {len(self.robot_ids)} robots, tasks {self.task_names}, mode {self.mode}")
-
-    @staticmethod
-    def _scenario_kwargs(p: dict) -> dict:
-        kwargs: dict = {}
-        if p["scenario"] != "treasure_hunt":
-            kwargs["num_agents"] = p["num_agents"]
-        if p["episode_length"] > 0:
-            kwargs["max_steps"] = p["episode_length"]
-        if p["physics_dt"] > 0 and p["scenario"] != "treasure_hunt":
-            kwargs["dt"] = p["physics_dt"]
-        if p["substeps"] > 0 and p["scenario"] != "treasure_hunt":
-            kwargs["substeps"] = p["substeps"]
-        if p["half_extent"] > 0 and p["scenario"] != "treasure_hunt":
-            kwargs["half_extent"] = p["half_extent"]
-        if p["target_speed"] > 0 and p["scenario"] == "dynamic_targets":
-            kwargs["target_speed"] = p["target_speed"]
-        return kwargs
 
     # -- episode flow -------------------------------------------------------------------------
 
@@ -183,8 +194,15 @@ class WorldNode(Node):
         self.gate.open(self.episode, 0)
         self.step_opened_wall = time.monotonic()
 
+    @property
+    def running(self) -> bool:
+        return self.state in (WorldState.STEPPING, WorldState.HELD)
+
     def _try_start(self) -> None:
         """Lockstep starts once every robot's agent (and the trainer, if asked) is matched."""
+        if self.state is not WorldState.WAITING:  # a /world/step call started it already
+            self.start_timer.cancel()
+            return
         waiting = [
             rid for rid in self.robot_ids
             if (self.wait_for_agents and self.action_subs[rid].get_publisher_count() < 1)
@@ -192,13 +210,13 @@ class WorldNode(Node):
             or self.reward_pubs[rid].get_subscription_count() < self.min_reward_subscribers
         ]
         if waiting:
-            self._warn("waiting", f"waiting for agents/subscribers of robots {waiting}")
+            self.log.warn("waiting", f"waiting for agents/subscribers of robots {waiting}")
             return
         if self.stats_pub.get_subscription_count() < self.min_stats_subscribers:
-            self._warn("waiting", "waiting for subscribers of /world/episode_stats")
+            self.log.warn("waiting", "waiting for subscribers of /world/episode_stats")
             return
         self.start_timer.cancel()
-        self.running = True
+        self.state = WorldState.STEPPING
         self.step_opened_wall = time.monotonic()
         self.get_logger().info("all robots matched: lockstep starts")
         self._publish_observations(done=False)
@@ -209,7 +227,7 @@ class WorldNode(Node):
         if missing:
             self.tally.missing_actions += len(missing)
             why = "forced step" if forced else ("watchdog" if self.mode == "realtime" else "timeout")
-            self._warn("missing", f"{why}: robots {missing} had no action for episode {self.episode} "
+            self.log.warn("missing", f"{why}: robots {missing} had no action for episode {self.episode} "
                                   f"step {self.step_index}; they get a zero action")
         env_actions = {agent_name(rid): a for rid, a in actions.items()}
         self.observations, _, terminations, truncations, infos = self.env.step(env_actions)
@@ -235,11 +253,11 @@ class WorldNode(Node):
     def _offer_next_step(self) -> None:
         """Publish the observations that ask for the next actions, unless the trainer has fallen behind."""
         if self.mode == "lockstep" and self._trainer_lag() > self.max_trainer_lag:
-            self.held_for_trainer = True
-            self._warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps behind",
+            self.state = WorldState.HELD
+            self.log.warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps behind",
                        period=10.0)
             return
-        self.held_for_trainer = False
+        self.state = WorldState.STEPPING
         self.step_opened_wall = time.monotonic()
         self._publish_observations(done=False)
 
@@ -259,7 +277,7 @@ class WorldNode(Node):
 
     def _on_trainer_progress(self, msg: UInt64) -> None:
         self.trainer_transitions = msg.data
-        if self.held_for_trainer and self.running:
+        if self.state is WorldState.HELD:
             self._offer_next_step()
 
     def _finish_episode(self, success: bool) -> None:
@@ -278,8 +296,7 @@ class WorldNode(Node):
         self.episodes_done += 1
         if self.max_episodes and self.episodes_done >= self.max_episodes:
             self.get_logger().info(f"finished {self.episodes_done} episodes; stopping")
-            self.running = False
-            self.finished = True
+            self.state = WorldState.FINISHED
             return
         self.episode += 1
         self._reset_episode()
@@ -292,27 +309,26 @@ class WorldNode(Node):
             verdict = "unknown_robot"
             self.gate.counts[verdict] += 1
         else:
-            verdict = self.gate.offer(topic_robot, msg.episode, msg.step, np.frombuffer(msg.data, np.float32)
-                                      if isinstance(msg.data, array.array) else np.asarray(msg.data))
+            verdict = self.gate.offer(topic_robot, msg.episode, msg.step, as_numpy(msg.data))
         if verdict not in (ACCEPTED, CLIPPED):
             self.tally.rejected_actions += 1
-            self._warn(f"reject-{verdict}", f"rejected action of robot {topic_robot} "
+            self.log.warn(f"reject-{verdict}", f"rejected action of robot {topic_robot} "
                        f"(episode {msg.episode} step {msg.step}): {verdict}; total {dict(self.gate.counts)}")
             return
         self.last_action_wall[topic_robot] = time.monotonic()
-        if self.mode == "lockstep" and self.running and self.gate.complete:
+        if self.mode == "lockstep" and self.state is WorldState.STEPPING and self.gate.complete:
             self._advance()
 
     def _check_timeout(self) -> None:
-        if self.held_for_trainer and self.running:  # the trainer may have gone: look again
+        if self.state is WorldState.HELD:  # the trainer may have gone: look again
             self._offer_next_step()
             return
         timeout = self.action_timeout if self.steps_done else self.first_action_timeout
-        if self.running and not self.held_for_trainer and time.monotonic() - self.step_opened_wall > timeout:
+        if self.state is WorldState.STEPPING and time.monotonic() - self.step_opened_wall > timeout:
             self._advance()
 
     def _realtime_tick(self) -> None:
-        if not self.running:
+        if self.state is not WorldState.STEPPING:
             return
         now = time.monotonic()
         for rid in self.robot_ids:
@@ -329,16 +345,17 @@ class WorldNode(Node):
         else:
             self.episode += 1
             seed = None
-        self.finished = False
         self._reset_episode(seed=seed)
         if self.running or self.mode == "realtime":
-            self.running = True
+            self.state = WorldState.STEPPING
             self._publish_observations(done=False)
+        elif self.state is WorldState.FINISHED:
+            self.state = WorldState.WAITING
         response.result.result = SimulationResult.RESULT_OK
         return response
 
     def _on_step(self, request: StepSimulation.Request, response: StepSimulation.Response):
-        if self.finished:
+        if self.state is WorldState.FINISHED:
             response.result.result = SimulationResult.RESULT_INCORRECT_STATE
             response.result.error_message = "the world has finished its max_episodes"
             return response
@@ -346,10 +363,10 @@ class WorldNode(Node):
             response.result.result = SimulationResult.RESULT_OPERATION_FAILED
             response.result.error_message = f"steps must be in 1..{MAX_SERVICE_STEPS}"
             return response
-        self.running = True
+        self.state = WorldState.STEPPING
         for _ in range(request.steps):
             self._advance(forced=True)
-            if self.finished:
+            if self.state is WorldState.FINISHED:
                 break
         response.result.result = SimulationResult.RESULT_OK
         return response
@@ -370,7 +387,7 @@ class WorldNode(Node):
             obs.robot_id = rid
             obs.episode = self.episode
             obs.step = self.step_index
-            obs.data = array.array("f", np.asarray(self.observations[agent_name(rid)], np.float32).tobytes())
+            obs.data = to_field(self.observations[agent_name(rid)])
             obs.done = done
             self.obs_pubs[rid].publish(obs)
             if not publish_odom:
@@ -398,7 +415,7 @@ class WorldNode(Node):
             msg.robot_id = rid
             msg.episode = self.episode
             msg.step = step
-            msg.rewards = array.array("d", vector.tobytes())
+            msg.rewards = to_field(vector, "d")
             msg.task_names = self.task_names
             msg.total = float(vector.sum())
             msg.action_missing = rid in missing
@@ -440,18 +457,15 @@ class WorldNode(Node):
         for pub in (*self.obs_pubs.values(), *self.reward_pubs.values(), self.stats_pub):
             pub.wait_for_all_acked(deadline)
 
-    def _warn(self, key: str, text: str, period: float = 2.0) -> None:
-        """Log at most once per ``period`` seconds per kind, so a flood of bad input cannot flood the log."""
-        now = time.monotonic()
-        if now - self.warned_at.get(key, -np.inf) >= period:
-            self.warned_at[key] = now
-            self.get_logger().warning(text)
-
 
 def main(args: list[str] | None = None) -> None:
     init(args)
     node = WorldNode()
-    run_node(node, until=lambda: node.finished, before_exit=lambda: node.finished and node.flush())
+
+    def finished() -> bool:
+        return node.state is WorldState.FINISHED
+
+    run_node(node, until=finished, before_exit=lambda: finished() and node.flush())
 
 
 if __name__ == "__main__":

@@ -17,62 +17,90 @@
 
 from __future__ import annotations
 
-from tdec_policy.core.algos.actor_critic import ActorCritic, madpg, madpg_tdec
+from dataclasses import dataclass
+
+from tdec_policy.core.algos.actor_critic import ActorCritic
 from tdec_policy.core.algos.base import Learner, LearnerFactory
-from tdec_policy.core.algos.distillation import Distillation, distillation
+from tdec_policy.core.algos.distillation import Distillation
 from tdec_policy.core.algos.value import AgentwiseQ, JointActionQ, TabularMAQ, ValueLearner
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.spec import EnvSpec
 
 
-def _maq(holistic: bool, name: str) -> LearnerFactory:
-    def build(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> Learner:
-        learner: Learner = (TabularMAQ if cfg.tabular else JointActionQ)(spec, cfg, seed, holistic)
-        learner.name = name
-        return learner
+@dataclass(frozen=True)
+class AlgoInfo:
+    """A registered algorithm: how to build it, what it can do, and which hyper-parameters it reads."""
 
-    return build
-
-
-def _agentwise(holistic: bool, mixer: bool, name: str) -> LearnerFactory:
-    def build(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> Learner:
-        learner = AgentwiseQ(spec, cfg, seed, holistic, mixer=mixer)
-        learner.name = name
-        return learner
-
-    return build
+    build: LearnerFactory
+    continuous_actions: bool  # acts with vectors in [-1, 1] (actor-critic) rather than action indices
+    exports_actors: bool  # has per-robot actors that the ROS agent nodes run (so the ROS trainer can train it)
+    tabular: bool  # offers the exact tabular form (``tabular=true``, simulation A)
+    reads: frozenset[str]  # the AlgoConfig fields it uses; `--set` refuses the others
 
 
-ALGORITHMS: dict[str, LearnerFactory] = {
-    "madpg_tdec": madpg_tdec,
-    "madpg": madpg,
-    "maq_tdec": _maq(False, "maq_tdec"),
-    "maq": _maq(True, "maq"),
-    "vdn_tdec": _agentwise(False, False, "vdn_tdec"),
-    "vdn": _agentwise(True, False, "vdn"),
-    "qmix_tdec": _agentwise(False, True, "qmix_tdec"),
-    "qmix": _agentwise(True, True, "qmix"),
-    "distillation": distillation,
+def _actor_critic(holistic: bool) -> LearnerFactory:
+    return lambda spec, cfg, seed: ActorCritic(spec, cfg, seed, holistic)
+
+
+def _maq(holistic: bool) -> LearnerFactory:
+    return lambda spec, cfg, seed: (TabularMAQ if cfg.tabular else JointActionQ)(spec, cfg, seed, holistic)
+
+
+def _agentwise(holistic: bool, mixer: bool) -> LearnerFactory:
+    return lambda spec, cfg, seed: AgentwiseQ(spec, cfg, seed, holistic, mixer=mixer)
+
+
+_MAQ_READS = JointActionQ.reads | TabularMAQ.reads
+_QMIX_READS = AgentwiseQ.reads | {"mixer_embed"}
+ALGORITHMS: dict[str, AlgoInfo] = {
+    "madpg_tdec": AlgoInfo(_actor_critic(False), True, True, False, ActorCritic.reads),
+    "madpg": AlgoInfo(_actor_critic(True), True, True, False, ActorCritic.reads),
+    "maq_tdec": AlgoInfo(_maq(False), False, False, True, _MAQ_READS),
+    "maq": AlgoInfo(_maq(True), False, False, True, _MAQ_READS),
+    "vdn_tdec": AlgoInfo(_agentwise(False, False), False, False, False, AgentwiseQ.reads),
+    "vdn": AlgoInfo(_agentwise(True, False), False, False, False, AgentwiseQ.reads),
+    "qmix_tdec": AlgoInfo(_agentwise(False, True), False, False, False, _QMIX_READS),
+    "qmix": AlgoInfo(_agentwise(True, True), False, False, False, _QMIX_READS),
+    "distillation": AlgoInfo(Distillation, False, False, False, Distillation.reads),
 }
+ROS_TRAINABLE = tuple(name for name, info in ALGORITHMS.items() if info.exports_actors)
+
+
+def algo_info(name: str) -> AlgoInfo:
+    """The registry entry of ``name``, or a KeyError listing the algorithms."""
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise KeyError(f"unknown algorithm {name!r}; choose from {', '.join(ALGORITHMS)}") from None
+
+
+def check_reads(name: str, fields: set[str] | frozenset[str]) -> None:
+    """Refuse hyper-parameters that algorithm ``name`` would silently ignore."""
+    reads = algo_info(name).reads
+    ignored = sorted(set(fields) - reads)
+    if ignored:
+        raise ValueError(f"{name} does not read {', '.join(ignored)}; it reads {', '.join(sorted(reads))}")
 
 
 def make_algo(name: str, spec: EnvSpec, config: AlgoConfig, seed: int = 0) -> Learner:
     """Build the learner registered as ``name`` for an environment described by ``spec``."""
-    try:
-        factory = ALGORITHMS[name]
-    except KeyError:
-        raise KeyError(f"unknown algorithm {name!r}; choose from {', '.join(ALGORITHMS)}") from None
-    return factory(spec, config, seed)
+    learner = algo_info(name).build(spec, config, seed)
+    learner.name = name
+    return learner
 
 
 __all__ = [
     "ALGORITHMS",
+    "ROS_TRAINABLE",
     "ActorCritic",
     "AgentwiseQ",
+    "AlgoInfo",
     "Distillation",
     "JointActionQ",
     "Learner",
     "TabularMAQ",
     "ValueLearner",
+    "algo_info",
+    "check_reads",
     "make_algo",
 ]

@@ -38,6 +38,8 @@ class ActorCritic(Learner):
     """Multi-agent DPG with M sub-critics per agent (M = 1 for the holistic baseline)."""
 
     discrete = False
+    reads = Learner.reads | {"gamma", "lr_actor", "lr_critic", "tau", "hidden_sizes", "sigma_init", "sigma_final",
+                             "max_grad_norm"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
@@ -197,17 +199,3 @@ class ActorCritic(Learner):
         self._theta_target.copy_(state["theta_target"])
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
-
-
-def madpg_tdec(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> ActorCritic:
-    """MADPG-TDec: one sub-critic per task, trained on r_k (Algorithm 2)."""
-    learner = ActorCritic(spec, cfg, seed, holistic=False)
-    learner.name = "madpg_tdec"
-    return learner
-
-
-def madpg(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> ActorCritic:
-    """MADPG: one critic per agent on the holistic reward."""
-    learner = ActorCritic(spec, cfg, seed, holistic=True)
-    learner.name = "madpg"
-    return learner

@@ -22,6 +22,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -42,9 +43,12 @@ def seeded_torch(seed: int) -> Iterator[None]:
 class Learner(ABC):
     """Base of all algorithms: replay, exploration schedule, update cadence, RNG and state."""
 
-    name: str = ""
+    name: str = ""  # set from the registry key by make_algo
     discrete: bool = True  # chooses action indices (value-based) or vectors (actor-critic)
     uses_state_index: bool = False  # observations are replaced by state_index(agent) (tabular)
+    # AlgoConfig fields this learner reads (the registry refuses overrides of any other).
+    reads: ClassVar[frozenset[str]] = frozenset(
+        {"batch_size", "buffer_size", "explore_decay_fraction", "learning_starts", "utd"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         self.spec = spec

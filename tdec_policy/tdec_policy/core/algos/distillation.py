@@ -33,7 +33,7 @@ from tdec_policy.core.spec import EnvSpec
 class Distillation(ValueLearner):
     """Task-specific teachers (phase 1), then KL distillation into one student per agent."""
 
-    name = "distillation"
+    reads = ValueLearner.reads | {"distill_fraction", "distill_temperature"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int) -> None:
         super().__init__(spec, cfg, seed, holistic=False)
@@ -86,8 +86,3 @@ class Distillation(ValueLearner):
         kl = (teacher * (teacher.clamp_min(1e-12).log() - log_student)).sum(-1)  # [N, M, B]
         per_task = kl.mean(-1).sum(0)
         return per_task.mean(), per_task
-
-
-def distillation(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> Distillation:
-    """Omidshafiei et al.'s two-phase distillation baseline."""
-    return Distillation(spec, cfg, seed)

@@ -53,6 +53,8 @@ class ValueLearner(Learner):
     """DQN-style base: Q ensemble (+ optional mixer), target copies, epsilon-greedy acting."""
 
     discrete = True
+    reads = Learner.reads | {"gamma", "lr", "hidden_sizes", "epsilon_init", "epsilon_final",
+                             "target_update_interval", "max_grad_norm"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         super().__init__(spec, cfg, seed, holistic)
@@ -177,6 +179,8 @@ def _team_not_done(batch: Batch) -> torch.Tensor:
 class JointActionQ(ValueLearner):
     """MAQ / MAQ-TDec with MLP sub-Q functions over joint actions (Algorithm 1)."""
 
+    reads = ValueLearner.reads | {"team_reward", "tabular"}
+
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         a = ActionAdapter(spec, discrete_learner=True).num_actions
         self.num_joint = a**spec.num_agents
@@ -288,6 +292,8 @@ class TabularMAQ(Learner):
     """
 
     uses_state_index = True
+    reads = frozenset({"gamma", "epsilon_init", "epsilon_final", "explore_decay_fraction", "team_reward", "tabular",
+                       "tabular_lr", "tabular_init"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.tabular:

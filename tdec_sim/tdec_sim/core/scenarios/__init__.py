@@ -9,6 +9,7 @@ Nothing here imports rclpy; the ROS world node wraps these classes.
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 from tdec_sim.core.scenarios.base import (
@@ -31,12 +32,35 @@ SCENARIOS: dict[str, type[TaskDecomposedEnv]] = {
 }
 
 
+def scenario_parameters(name: str) -> list[str]:
+    """The constructor parameters scenario ``name`` accepts (those of its class and its bases)."""
+    params: list[str] = []
+    for cls in SCENARIOS[name].__mro__:
+        if cls is object or "__init__" not in vars(cls):
+            continue
+        for p in inspect.signature(cls.__init__).parameters.values():
+            if p.name != "self" and p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in params:
+                params.append(p.name)
+        if not any(p.kind is p.VAR_KEYWORD for p in inspect.signature(cls.__init__).parameters.values()):
+            break
+    return params
+
+
 def make_env(name: str, **kwargs: Any) -> TaskDecomposedEnv:
-    """A fresh scenario; ``kwargs`` are the constructor parameters of its class."""
+    """A fresh scenario; ``kwargs`` are constructor parameters of its class (``None`` keeps a default).
+
+    The scenario validates them: an unknown name or a value out of range is a ``ValueError`` that
+    says what is accepted, so the world node, ``tdec train`` and the trainer need no rules of their own.
+    """
     try:
         cls = SCENARIOS[name]
     except KeyError:
         raise ValueError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}") from None
+    kwargs = {k: v for k, v in kwargs.items() if v is not None}
+    accepted = scenario_parameters(name)
+    unknown = sorted(set(kwargs) - set(accepted))
+    if unknown:
+        raise ValueError(f"scenario {name} does not take {', '.join(unknown)}; it takes {', '.join(accepted)}")
     return cls(**kwargs)
 
 
@@ -53,4 +77,5 @@ __all__ = [
     "WorldSnapshot",
     "agent_name",
     "make_env",
+    "scenario_parameters",
 ]

@@ -70,11 +70,14 @@ class TreasureHuntEnv(TaskDecomposedEnv):
         self,
         grid_size: int = 6,
         max_steps: int = 20,
+        num_agents: int = 2,
         targets: Sequence[Sequence[int]] | None = None,
         terminate_on_success: bool = False,
         cell_size: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
+        if num_agents != 2:
+            raise ValueError(f"treasure_hunt has exactly 2 agents, not {num_agents}")
         if grid_size < 2 or max_steps < 1 or cell_size <= 0.0:
             raise ValueError("grid_size must be >= 2, max_steps >= 1 and cell_size > 0")
         if render_mode is not None:

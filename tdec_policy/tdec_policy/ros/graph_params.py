@@ -1,0 +1,40 @@
+"""Every node's parameters for a `tdec graph` run (and for the launch file): one table, written as params.yaml."""
+
+from __future__ import annotations
+
+import argparse
+
+from tdec_policy.core.algos import check_reads
+from tdec_policy.core.config import AlgoConfig, parse_assignments, typed_overrides
+
+
+def graph_parameters(args: argparse.Namespace) -> dict:
+    """Every node's ROS parameters, keyed by node name as a params file wants them."""
+    out = args.out.resolve()
+    world = {"scenario": args.scenario, "num_agents": args.agents, "seed": args.seed, "mode": "lockstep",
+             "max_episodes": args.episodes, "action_timeout": 2.0, "wait_for_agents": True, "odom_period": 0.02,
+             "max_trainer_lag": 200,
+             "min_observation_subscribers": 2 if args.no_record else 3,
+             "min_reward_subscribers": 1 if args.no_record else 2,
+             "min_stats_subscribers": 1 if args.no_record else 2}  # this process's monitor (and the recorder)
+    if args.episode_length:
+        world["episode_length"] = args.episode_length
+    trainer = {"scenario": args.scenario, "num_agents": args.agents, "algo": args.algo, "seed": args.seed,
+               "episodes": args.episodes, "checkpoint_dir": str(out / "checkpoints"), "resume": args.resume}
+    trainer.update(trainer_overrides(args.algo, args.set))
+    params = {"world": {"ros__parameters": world}, "trainer": {"ros__parameters": trainer}}
+    for rid in range(1, args.agents + 1):
+        params[f"/robot{rid}/agent"] = {"ros__parameters": {
+            "num_agents": args.agents, "explore": True, "seed": args.seed, "status_period": 30.0,
+            # world, trainer, the recorder and the peers (which follow each other's actions): the bag misses nothing
+            "min_action_subscribers": 2 + (0 if args.no_record else 1) + args.agents - 1}}
+    if not args.no_record:
+        params["recorder"] = {"ros__parameters": {"output": str(out / "bag")}}
+    return params
+
+
+def trainer_overrides(algo: str, items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items as typed trainer parameters (ROS parameters are typed; tuples become lists)."""
+    typed = typed_overrides(AlgoConfig, parse_assignments(items))
+    check_reads(algo, set(typed))
+    return {key: list(v) if isinstance(v, tuple) else v for key, v in typed.items()}
