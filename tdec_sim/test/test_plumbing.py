@@ -15,7 +15,7 @@ from tdec_sim.ros.plumbing import run_node
 
 # A node whose timer callback signals its own process and keeps working; `before_exit` then works too.
 # Under rclpy's own handlers the KeyboardInterrupt lands inside that callback (or inside before_exit),
-# which is how a trainer once lost the checkpoint it writes when stopped.
+# where it would cut short, for example, the checkpoint a trainer writes when stopped.
 _NODE = textwrap.dedent("""
     import os, signal, sys, time
     from rclpy.node import Node

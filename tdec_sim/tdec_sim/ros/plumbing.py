@@ -13,8 +13,8 @@ Spinning, two choices measured in this rclpy (7.1.x):
   but its ``spin()`` without a timeout busy-loops at 100% CPU and never fires timers; spinning it
   in 0.1 s slices avoids both, and checks for a stop request every slice.
 - rclpy's own signal handlers end in a KeyboardInterrupt raised wherever the interpreter happens to
-  be: inside a torch update, a bag write or the shutdown checkpoint itself (CI once lost the
-  trainer's final checkpoint that way). :func:`init` installs handlers that only *request* a stop;
+  be: inside a torch update, a bag write or the shutdown checkpoint itself, which would then be
+  lost. :func:`init` installs handlers that only *request* a stop;
   the node then leaves its spin loop between callbacks and runs its ``before_exit`` work in full.
 """
 
