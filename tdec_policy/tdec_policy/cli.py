@@ -149,6 +149,23 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_render(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("render", help="draw one evaluation episode of a trained policy as an animated GIF")
+    p.add_argument("path", help="run directory or checkpoint file (e.g. best.pt)")
+    p.add_argument("--out", required=True, help="GIF file to write")
+    p.add_argument("--seed", type=int, default=None, help="episode seed (default: the first `tdec eval` seed)")
+    p.add_argument("--fps", type=int, default=8, help="frames (steps) per second")
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from tdec_policy.core.evaluate import TEST_SEED_BASE
+    from tdec_policy.core.render import render
+
+    print(render(args.path, args.out, TEST_SEED_BASE if args.seed is None else args.seed, args.fps))
+    return 0
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="update time madpg_tdec vs madpg, training steps/s, paper-B projection")
     p.add_argument("--only", action="append", default=None, help="run only these benchmarks (repeatable)")
@@ -204,7 +221,7 @@ def _run_graph(args: argparse.Namespace) -> int:
 
 # Subcommand registry: append a function here to add a subcommand.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_train, _add_eval, _add_plot, _add_bench, _add_graph]
+    _add_train, _add_eval, _add_plot, _add_render, _add_bench, _add_graph]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -87,10 +87,17 @@ class EnvRunner:
             return np.array([[float(rewards[a])] for a in self.agents])
         return np.stack([np.asarray(infos[a][REWARD_VECTOR_KEY], np.float64) for a in self.agents])
 
-    def run_episode(self, seed: int, explore: bool, train: bool) -> EpisodeResult:
-        """One episode from ``reset(seed=seed)``; with ``train`` every transition is learned from."""
+    def run_episode(self, seed: int, explore: bool, train: bool,
+                    on_step: Callable[[int, dict[str, dict]], None] | None = None) -> EpisodeResult:
+        """One episode from ``reset(seed=seed)``; with ``train`` every transition is learned from.
+
+        ``on_step(t, infos)`` (e.g. a renderer) is called after the reset (t = 0, no infos) and after
+        every step t with that step's infos.
+        """
         learner = self.learner
         obs_dict, _ = self.env.reset(seed=seed)
+        if on_step is not None:
+            on_step(0, {})
         obs = self._observe(obs_dict)
         returns = np.zeros(self.spec.num_tasks)
         infos: dict[str, dict] = {}
@@ -102,6 +109,8 @@ class EnvRunner:
             next_obs_dict, rewards, terms, truncs, infos = self.env.step(self.adapter.to_env(act))
             reward = self._rewards(rewards, infos)
             returns += reward.sum(0)
+            if on_step is not None:
+                on_step(t + 1, infos)
             next_obs = self._observe(next_obs_dict)
             terminated = np.array([bool(terms[a]) for a in self.agents], np.float32)
             done = bool(terminated.any() or any(truncs.values()) or not self.env.agents or t == self.max_steps - 1)

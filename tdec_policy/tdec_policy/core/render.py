@@ -1,0 +1,119 @@
+"""`tdec render`: one evaluation episode of a trained policy drawn as an animated GIF.
+
+Left panel: the world from above (walls, targets, robots with their trails; a red ring marks a
+robot that touched another during the step). Right panel: the team's reward per sub-task at each
+step (sum over robots), so the decomposition can be read off while the robots move. The episode
+is deterministic (no exploration) and uses the first of ``tdec eval``'s test seeds unless told.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tdec_policy.core.evaluate import TEST_SEED_BASE
+from tdec_policy.core.train import load_run
+from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, WorldSnapshot
+
+
+@dataclass
+class EpisodeTrace:
+    """What one rendered episode went through, step by step."""
+
+    task_names: tuple[str, ...]
+    snapshots: list[WorldSnapshot] = field(default_factory=list)
+    task_rewards: list[np.ndarray] = field(default_factory=list)  # per step: [M], summed over robots
+    collided: list[np.ndarray] = field(default_factory=list)  # per step: [N] bool
+    success: bool | None = None
+    grid_size: int | None = None  # simulation A: cells per side, drawn as grid lines
+
+
+def trace_episode(path: str | Path, seed: int = TEST_SEED_BASE) -> EpisodeTrace:
+    """Run one deterministic episode of the run or checkpoint at ``path`` and record its geometry and rewards."""
+    run, _ = load_run(path)
+    runner = run.eval_runner
+    env = runner.env
+    trace = EpisodeTrace(tuple(run.spec.task_names), grid_size=getattr(env, "grid_size", None))
+    agents = run.spec.agents
+
+    def record(t: int, infos: dict[str, dict]) -> None:
+        trace.snapshots.append(env.snapshot())
+        if t > 0:
+            trace.task_rewards.append(np.sum([infos[a][REWARD_VECTOR_KEY] for a in agents], axis=0))
+            trace.collided.append(np.array([bool(infos[a].get(COLLISIONS_KEY, 0)) for a in agents]))
+
+    result = runner.run_episode(seed, explore=False, train=False, on_step=record)
+    trace.success = result.success
+    return trace
+
+
+def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int = 8) -> Path:
+    """Draw ``trace`` into an animated GIF at ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Circle, Rectangle
+
+    snaps = trace.snapshots
+    rewards = np.array(trace.task_rewards)  # [T, M]
+    steps = len(rewards)
+    h = snaps[0].half_extent
+    fig, (world, panel) = plt.subplots(1, 2, figsize=(9.5, 4.4), gridspec_kw={"width_ratios": [1, 1.2]})
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+
+    def draw(frame: int) -> None:
+        world.clear()
+        snap = snaps[frame]
+        world.add_patch(Rectangle((-h, -h), 2 * h, 2 * h, fill=False, lw=2, color="0.4"))
+        if trace.grid_size:
+            for v in np.linspace(-h, h, trace.grid_size + 1)[1:-1]:
+                world.axvline(v, color="0.85", lw=0.8)
+                world.axhline(v, color="0.85", lw=0.8)
+        for x, y in snap.target_positions:
+            world.add_patch(Circle((x, y), snap.target_radius, facecolor="gold", edgecolor="black", alpha=0.6))
+        trails = np.array([s.robot_positions for s in snaps[: frame + 1]])  # [t, N, 2]
+        hit = trace.collided[frame - 1] if frame > 0 else np.zeros(len(snap.robot_positions), bool)
+        for i, (x, y) in enumerate(snap.robot_positions):
+            c = colors[i % len(colors)]
+            world.plot(trails[:, i, 0], trails[:, i, 1], color=c, lw=1, alpha=0.7)
+            world.add_patch(Circle((x, y), snap.robot_radius, color=c, alpha=0.85))
+            if hit[i]:
+                world.add_patch(Circle((x, y), snap.robot_radius * 1.3, fill=False, color="red", lw=2))
+            world.text(x, y, str(i + 1), ha="center", va="center", color="white", fontsize=8)
+        world.set_xlim(-h * 1.05, h * 1.05)
+        world.set_ylim(-h * 1.05, h * 1.05)
+        world.set_aspect("equal")
+        world.set_title(f"step {frame}/{steps}" + ("" if trace.success is None or frame < steps
+                                                   else f"  success: {trace.success}"))
+        panel.clear()
+        for k, name in enumerate(trace.task_names):
+            panel.plot(np.arange(1, frame + 1), rewards[:frame, k], label=name, color=colors[k % len(colors)])
+        panel.set_xlim(0, steps)
+        low, high = float(rewards.min()), float(rewards.max())
+        pad = 0.05 * (high - low) + 1e-6
+        panel.set_ylim(low - pad, high + pad)
+        panel.set_xlabel("step")
+        panel.set_ylabel("team reward per sub-task (sum over robots)")
+        panel.legend(fontsize=8, loc="lower right")
+        panel.grid(alpha=0.3)
+        if title:
+            fig.suptitle(title)
+
+    animation = FuncAnimation(fig, draw, frames=len(snaps), interval=1000 // fps)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    animation.save(out, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return out
+
+
+def render(path: str | Path, out: str | Path, seed: int = TEST_SEED_BASE, fps: int = 8) -> Path:
+    """Trace and draw one evaluation episode of the run or checkpoint at ``path``."""
+    trace = trace_episode(path, seed)
+    total = float(np.sum(trace.task_rewards))
+    return render_trace(trace, out, title=f"{Path(path).name}, seed {seed}: return {total:.1f} (sum over robots)",
+                        fps=fps)
