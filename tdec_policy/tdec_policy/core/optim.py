@@ -4,13 +4,14 @@ A learner's networks are small (a few thousand weights) but updated every env st
 cost is per-call overhead, not arithmetic: ``torch.optim.Adam.step`` spends ~0.2 ms on
 bookkeeping per call here. Instead all parameters of a learner are views into ONE contiguous
 tensor (:func:`flatten_into`), Adam is seven elementwise ops on that tensor (or a slice of it
-per learning rate), and a soft target update is one ``lerp_``.
+per learning rate), and a soft target update is one ``lerp_``. Gradient-norm clipping, shared
+by every learner, is :func:`clip_grad_norm_`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import torch
 from torch import nn
@@ -40,6 +41,25 @@ def grad_views(flat_grad: torch.Tensor, params: Iterable[nn.Parameter]) -> list[
         views.append(flat_grad[offset : offset + n].view_as(p))
         offset += n
     return views
+
+
+def clip_grad_norm_(grads: torch.Tensor | Sequence[torch.Tensor], max_norm: float) -> None:
+    """Scale ``grads`` in place so that their joint 2-norm is at most ``max_norm`` (``<= 0``: off).
+
+    ``grads`` is one flat gradient tensor or several tensors whose norm counts as that of their
+    concatenation. The norm is that of the whole tensor a learner passes (all its critics, or all
+    its actors, at once), and a norm within the limit leaves the gradient untouched.
+    """
+    if max_norm <= 0:
+        return
+    tensors = [grads] if isinstance(grads, torch.Tensor) else list(grads)
+    if len(tensors) == 1:
+        norm = float(tensors[0].norm())
+    else:
+        norm = float(torch.linalg.vector_norm(torch.cat([g.reshape(-1) for g in tensors])))
+    if norm > max_norm:
+        for g in tensors:
+            g.mul_(max_norm / norm)
 
 
 class FlatAdam:

@@ -30,7 +30,7 @@ import torch
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.nets import EnsembleMLP, actor_state_dict, backward, forward_cached
-from tdec_policy.core.optim import FlatAdam, flatten_into, grad_views
+from tdec_policy.core.optim import FlatAdam, clip_grad_norm_, flatten_into, grad_views
 from tdec_policy.core.spec import EnvSpec
 
 
@@ -140,7 +140,7 @@ class ActorCritic(Learner):
         td = forward_cached(self._layers["critic"], xc, acts).view(n, m, b).sub_(y)
         critic_loss = td.square().mean(-1)  # [N, M]
         backward(self._layers["critic"], xc, acts, td.view(nm, b, 1).mul(2.0 / b), self._critic_grads)
-        self._clip(self._grad[self._critic_slice])
+        clip_grad_norm_(self._grad[self._critic_slice], cfg.max_grad_norm)
         self.critic_opt.step(self._grad[self._critic_slice])
 
         # Actors (eq. 30): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_peers) with the updated critics.
@@ -154,20 +154,12 @@ class ActorCritic(Learner):
         d_pi = d_own.view(n, m, b, -1).sum(1)  # type: ignore[union-attr]
         d_pre = d_pi.mul_(1.0 - pi.square())  # tanh'
         backward(self._layers["actor"], obs_e, actor_acts, d_pre, self._actor_grads)
-        self._clip(self._grad[self._actor_slice])
+        clip_grad_norm_(self._grad[self._actor_slice], cfg.max_grad_norm)
         self.actor_opt.step(self._grad[self._actor_slice])
 
         self._theta_target.lerp_(self._theta, cfg.tau)
         self._last_losses = (critic_loss, actor_loss)
         return {"critic_loss": float(critic_loss.sum()), "actor_loss": float(actor_loss.sum())}
-
-    def _clip(self, grad: torch.Tensor) -> None:
-        """Scale ``grad`` down to norm ``max_grad_norm`` when that is set (off in the paper)."""
-        limit = self.cfg.max_grad_norm
-        if limit > 0:
-            norm = float(grad.norm())
-            if norm > limit:
-                grad.mul_(limit / norm)
 
     def loss_breakdown(self) -> dict[str, list[float]]:
         """Last update's critic loss per task (mean over agents) and actor loss per agent."""

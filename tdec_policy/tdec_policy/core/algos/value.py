@@ -44,7 +44,7 @@ from torch import nn
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.nets import EnsembleLinear, EnsembleMLP
-from tdec_policy.core.optim import FlatAdam, flatten_into
+from tdec_policy.core.optim import FlatAdam, clip_grad_norm_, flatten_into
 from tdec_policy.core.replay import Batch, ReplayBuffer
 from tdec_policy.core.spec import ActionAdapter, EnvSpec
 
@@ -132,11 +132,7 @@ class ValueLearner(Learner):
                 continue
             grad = self._grad[sl]
             torch.cat([p.grad.reshape(-1) for p in params], out=grad)  # type: ignore[union-attr]
-            limit = self.cfg.max_grad_norm
-            if limit > 0:
-                norm = float(grad.norm())
-                if norm > limit:
-                    grad.mul_(limit / norm)
+            clip_grad_norm_(grad, self.cfg.max_grad_norm)
             self.opts[name].step(grad)
         if (self.updates + 1) % max(self.cfg.target_update_interval, 1) == 0:
             with torch.no_grad():
