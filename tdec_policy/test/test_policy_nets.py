@@ -14,11 +14,12 @@ from tdec_policy.core.nets import (
     Actor,
     EnsembleLinear,
     EnsembleMLP,
+    actor_forward_numpy,
     actor_from_state_dict,
     actor_state_dict,
     backward,
     forward_cached,
-    load_actor_state_dict,
+    numpy_views,
 )
 from tdec_policy.core.spec import EnvSpec
 
@@ -63,11 +64,22 @@ def test_actor_export_matches_ensemble_member_and_round_trips() -> None:
         actor = actor_from_state_dict(actor_state_dict(ens, i))
         assert isinstance(actor, Actor) and actor.obs_dim == 9 and actor.hidden_sizes == (16, 16)
         torch.testing.assert_close(actor(obs[i]), out[i], rtol=0, atol=1e-6)
-    other = EnsembleMLP(3, 9, 2, (16, 16), tanh_output=True)
-    load_actor_state_dict(other, 1, actor_state_dict(ens, 2))
-    swapped = obs.clone()
-    swapped[2] = obs[1]  # member 2 of ens on robot 1's observations
-    torch.testing.assert_close(other(obs)[1], ens(swapped)[2], rtol=0, atol=1e-6)
+    exported = actor_state_dict(ens, 1)
+    with torch.no_grad():
+        ens.layers[0].weight.add_(1.0)  # training continues after the export ...
+    torch.testing.assert_close(actor_from_state_dict(exported)(obs[1]), out[1], rtol=0, atol=1e-6)  # ... unseen
+
+
+def test_numpy_actor_forward_equals_the_torch_forward_for_an_ensemble_and_follows_updates() -> None:
+    torch.manual_seed(4)
+    ens = EnsembleMLP(3, 9, 2, (16, 16), tanh_output=True)
+    views = numpy_views([(layer.weight, layer.bias) for layer in ens.layers])
+    obs = torch.randn(3, 1, 9)
+    with torch.no_grad():
+        np.testing.assert_allclose(actor_forward_numpy(views, obs.numpy()), ens(obs).numpy(), rtol=1e-5, atol=1e-6)
+        for p in ens.parameters():
+            p.mul_(0.5)  # in-place, as the optimiser updates: the views see it
+        np.testing.assert_allclose(actor_forward_numpy(views, obs.numpy()), ens(obs).numpy(), rtol=1e-5, atol=1e-6)
 
 
 def test_manual_backward_equals_autograd() -> None:

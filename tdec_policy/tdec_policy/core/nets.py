@@ -8,7 +8,8 @@ on a small CPU that per-call overhead, not the arithmetic, is what bounds traini
 
 The robot side never sees an ensemble: ``actor_state_dict`` cuts member i out as the state dict
 of a plain :class:`Actor` (layer names ``layers.0.weight`` ... as sent in ``ActorWeights``), and
-``load_actor`` rebuilds that ``Actor`` from a checkpoint.
+``load_actor`` rebuilds that ``Actor`` from a checkpoint. Both sides act through the one numpy
+forward :func:`actor_forward_numpy`, on zero-copy views of the weights.
 """
 
 from __future__ import annotations
@@ -129,6 +130,35 @@ def backward(
     return None
 
 
+NumpyLayers = list[tuple[np.ndarray, np.ndarray]]
+
+
+def numpy_views(layers: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> NumpyLayers:
+    """Zero-copy numpy views of (weight [..., in, out], bias [..., out]) tensors.
+
+    The views alias the tensors' storage, so in-place updates of the parameters (an optimiser
+    step, ``load_state_dict``) show in them without any copy.
+    """
+    return [(w.detach().numpy(), b.detach().numpy()) for w, b in layers]
+
+
+def actor_forward_numpy(layers: NumpyLayers, obs: np.ndarray) -> np.ndarray:
+    """The actor MLP (ReLU hidden layers, tanh output) in numpy: ``h = h @ weight + bias`` per layer.
+
+    ``layers`` holds [..., in, out] weights and biases broadcastable to the layer outputs, e.g.
+    one :class:`Actor` (weights [in, out], ``obs`` [in]) or an actor ensemble (weights [E, in, out],
+    biases [E, 1, out], ``obs`` [E, 1, in]). Acting is one observation per agent, far too small
+    for torch's per-op dispatch: this takes a few microseconds where torch takes ~100.
+    """
+    h = obs
+    last = len(layers) - 1
+    for j, (weight, bias) in enumerate(layers):
+        h = np.matmul(h, weight) + bias
+        if j < last:
+            np.maximum(h, 0.0, out=h)
+    return np.tanh(h)
+
+
 class Actor(nn.Module):
     """One robot's deterministic policy pi_i(s_i): 2 ReLU hidden layers, tanh output in [-1, 1]."""
 
@@ -144,7 +174,8 @@ class Actor(nn.Module):
         self.act_dim = act_dim
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         linears = [m for m in self.layers if isinstance(m, nn.Linear)]
-        self._numpy_layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+        # [in, out] views (transposes of nn.Linear's [out, in]), the layout actor_forward_numpy takes.
+        self._numpy_layers = numpy_views([(m.weight.t(), m.bias) for m in linears])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.layers(obs)
@@ -156,13 +187,7 @@ class Actor(nn.Module):
         ~200 us there (cold caches), numpy ~20 us. The views alias the parameters, which
         ``load_state_dict`` overwrites in place, so they always hold the current weights.
         """
-        h = np.asarray(obs, np.float32).reshape(self.obs_dim)
-        last = len(self._numpy_layers) - 1
-        for j, (weight, bias) in enumerate(self._numpy_layers):
-            h = weight @ h + bias
-            if j < last:
-                np.maximum(h, 0.0, out=h)
-        return np.tanh(h)
+        return actor_forward_numpy(self._numpy_layers, np.asarray(obs, np.float32).reshape(self.obs_dim))
 
 
 def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tensor]:
@@ -176,17 +201,6 @@ def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tens
         out[f"layers.{2 * j}.weight"] = layer.weight[member].detach().t().contiguous().clone()
         out[f"layers.{2 * j}.bias"] = layer.bias[member, 0].detach().clone()
     return out
-
-
-@torch.no_grad()
-def load_actor_state_dict(ensemble: EnsembleMLP, member: int, state: dict[str, torch.Tensor]) -> None:
-    """Write an :class:`Actor` state dict into member ``member`` of an actor ensemble."""
-    expected = 2 * len(ensemble.layers)
-    if len(state) != expected:
-        raise ValueError(f"actor state dict has {len(state)} tensors, expected {expected}")
-    for j, layer in enumerate(ensemble.layers):
-        layer.weight[member].copy_(torch.as_tensor(state[f"layers.{2 * j}.weight"]).t())
-        layer.bias[member, 0].copy_(torch.as_tensor(state[f"layers.{2 * j}.bias"]))
 
 
 def actor_from_state_dict(state: dict[str, torch.Tensor]) -> Actor:

@@ -29,7 +29,14 @@ import torch
 
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
-from tdec_policy.core.nets import EnsembleMLP, actor_state_dict, backward, forward_cached
+from tdec_policy.core.nets import (
+    EnsembleMLP,
+    actor_forward_numpy,
+    actor_state_dict,
+    backward,
+    forward_cached,
+    numpy_views,
+)
 from tdec_policy.core.optim import FlatAdam, clip_grad_norm_, flatten_into, grad_views
 from tdec_policy.core.spec import EnvSpec
 
@@ -53,7 +60,7 @@ class ActorCritic(Learner):
         self._theta = flatten_into(online)
         self._theta_target = flatten_into([*self.actor_target.parameters(), *self.critic_target.parameters()])
         self._theta_target.copy_(self._theta)
-        self._actor_np = [(layer.weight.detach().numpy(), layer.bias.detach().numpy()) for layer in self.actor.layers]
+        self._actor_np = numpy_views([(layer.weight, layer.bias) for layer in self.actor.layers])
         # Plain lists: indexing an nn.ModuleList costs more than the tiny ops it feeds.
         self._layers = {
             name: list(net.layers)
@@ -91,13 +98,7 @@ class ActorCritic(Learner):
         in numpy on zero-copy views of the actor weights (they alias the flat parameters and
         so always hold the current values).
         """
-        h = np.asarray(obs, np.float32)[:, None, :]
-        last = len(self._actor_np) - 1
-        for j, (w, b) in enumerate(self._actor_np):
-            h = np.matmul(h, w) + b
-            if j < last:
-                np.maximum(h, 0.0, out=h)
-        a = np.tanh(h[:, 0])
+        a = actor_forward_numpy(self._actor_np, np.asarray(obs, np.float32)[:, None, :])[:, 0]
         if explore:
             a = np.clip(a + self.rng.normal(0.0, self.sigma, size=a.shape), -1.0, 1.0).astype(np.float32)
         return a
