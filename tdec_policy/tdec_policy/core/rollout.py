@@ -115,9 +115,8 @@ class EnvRunner:
             done = bool(terminated.any() or any(truncs.values()) or not self.env.agents or t == self.max_steps - 1)
             steps = t + 1
             if train:
-                # A cut episode (time limit, or some agents still running) bootstraps from the
-                # policy's own actions at s'_T: no a_{t+1} will ever be taken.
-                boot = learner.act(next_obs, explore=False) if done and not terminated.all() else None
+                # A cut episode (time limit, or some agents still running) has no a_{t+1}.
+                boot = learner.bootstrap_actions(next_obs) if done and not terminated.all() else None
                 learner.stager.stage(obs, act, reward, next_obs, terminated, bootstrap_act=boot)
                 learner.train_step()
             obs = next_obs

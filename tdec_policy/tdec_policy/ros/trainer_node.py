@@ -142,8 +142,8 @@ class TrainerNode(Node):
     def _learn(self, transitions: list[Transition]) -> None:
         for t in transitions:
             next_act = t.next_act
-            if next_act is None:  # truncated: the peers' next actions are their policies' outputs at s'_T
-                next_act = self.learner.act(t.next_obs, explore=False)
+            if next_act is None:  # truncated: no a_{t+1} will be taken
+                next_act = self.learner.bootstrap_actions(t.next_obs)
             self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act,
                                         np.full(len(self.robot_ids), t.terminated))
             self.learner.train_step()

@@ -7,6 +7,7 @@ A learner is built from an :class:`~tdec_policy.core.spec.EnvSpec` and an
 * ``add_transition(obs, act, reward[N, M_env], next_obs, next_act, terminated[N])`` stores a
   complete transition (the ROS trainer assembles these from messages), while ``stager`` does
   the same for an env loop where a_{t+1} is only known one step later;
+* ``bootstrap_actions(next_obs)`` gives the ``next_act`` of a transition cut by truncation;
 * ``train_step()`` after every env step runs ``utd`` updates once ``learning_starts``
   transitions are stored (Algorithms 1-2 update every step);
 * ``set_progress(fraction)`` drives the linear exploration decay;
@@ -75,6 +76,16 @@ class Learner(ABC):
     @abstractmethod
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """Joint action for stacked observations [N, D]; ``explore`` adds the behaviour noise."""
+
+    def bootstrap_actions(self, next_obs: np.ndarray) -> np.ndarray:
+        """The joint action stored as ``next_act`` of a transition after which the episode was cut.
+
+        At a truncation (time limit, or some agents still running) no action will ever be taken
+        at s'_T, so the peers' next actions are their deterministic policies' outputs there
+        (exploration off). The env loop (:mod:`~tdec_policy.core.rollout`) and the ROS trainer
+        both ask this method, so the rule has one home.
+        """
+        return self.act(next_obs, explore=False)
 
     def begin_episode(self, episode: int) -> None:  # noqa: B027 -- optional hook, most learners need nothing
         """Called before each training episode; distillation picks its acting teacher here."""
