@@ -1,4 +1,7 @@
-"""Ensembles equal their looped per-member layers; the hand-written backward equals autograd."""
+"""Ensembles equal their looped per-member layers; the hand-written backward equals autograd; actor export.
+
+The fused MADPG-TDec update against its autograd reference is in test_policy_actor_critic.py.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +11,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from tdec_policy.core.algos import make_algo
-from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.nets import (
     Actor,
     EnsembleLinear,
@@ -21,7 +22,6 @@ from tdec_policy.core.nets import (
     forward_cached,
     numpy_views,
 )
-from tdec_policy.core.spec import EnvSpec
 
 
 def test_ensemble_linear_equals_looped_linear_layers() -> None:
@@ -96,69 +96,6 @@ def test_manual_backward_equals_autograd() -> None:
     for g, p in zip(grads, mlp.parameters(), strict=True):
         torch.testing.assert_close(g, p.grad, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(d_in, x.grad[:, :, 1:4], rtol=1e-5, atol=1e-6)
-
-
-def _spec(n: int, m: int) -> EnvSpec:
-    return EnvSpec(agents=tuple(f"robot{i + 1}" for i in range(n)), obs_dim=5, num_tasks=m,
-                   task_names=tuple(f"t{k}" for k in range(m)), continuous=True, act_dim=2, num_actions=0,
-                   act_low=(-1.0, -1.0), act_high=(1.0, 1.0))
-
-
-def test_madpg_tdec_update_gradients_equal_an_autograd_reference() -> None:
-    """One fused update = eqs. 30-33 written plainly with autograd, per agent and task."""
-    n, m, b = 3, 2, 16
-    cfg = AlgoConfig(batch_size=b, hidden_sizes=(8, 8), gamma=0.9)
-    learner = make_algo("madpg_tdec", _spec(n, m), cfg, seed=0)
-    rng = np.random.default_rng(0)
-    for _ in range(50):
-        learner.add_transition(rng.normal(size=(n, 5)), rng.uniform(-1, 1, (n, 2)), rng.normal(size=(n, m)),
-                               rng.normal(size=(n, 5)), rng.uniform(-1, 1, (n, 2)),
-                               (rng.random(n) < 0.2).astype(np.float32))
-    actor0, critic0 = copy.deepcopy(learner.actor), copy.deepcopy(learner.critic)
-    actor_t, critic_t = copy.deepcopy(learner.actor_target), copy.deepcopy(learner.critic_target)
-    rng_state = learner.buffer.rng.bit_generator.state
-    batch = learner.buffer.sample(b)
-    learner.buffer.rng.bit_generator.state = rng_state
-    learner.update()
-    grad = learner._grad.clone()
-
-    def q_of(critic, i, k, obs_i, joint):  # Q_k^i via member i*M + k
-        x = torch.cat([obs_i, joint], -1)
-        h = x
-        for j, layer in enumerate(critic.layers):
-            h = h @ layer.weight[i * m + k] + layer.bias[i * m + k, 0]
-            if j < len(critic.layers) - 1:
-                h = torch.relu(h)
-        return h[:, 0]
-
-    def joint_for(i, own, acts):  # [a_i, a_peers in robot order]
-        return torch.cat([own] + [acts[:, j] for j in range(n) if j != i], -1)
-
-    critic_loss = 0.0
-    for i in range(n):
-        with torch.no_grad():
-            next_pi = actor_t(batch.next_obs.transpose(0, 1))[i]
-        for k in range(m):
-            with torch.no_grad():
-                q_next = q_of(critic_t, i, k, batch.next_obs[:, i], joint_for(i, next_pi, batch.next_act))
-                y = batch.reward[:, i, k] + 0.9 * (1 - batch.terminated[:, i]) * q_next
-            q = q_of(critic0, i, k, batch.obs[:, i], joint_for(i, batch.act[:, i], batch.act))
-            critic_loss = critic_loss + (q - y).square().mean()
-    critic_loss.backward()
-    ref_critic = torch.cat([p.grad.reshape(-1) for p in critic0.parameters()])
-    n_actor = sum(p.numel() for p in actor0.parameters())
-    torch.testing.assert_close(grad[n_actor:], ref_critic, rtol=1e-4, atol=1e-5)
-
-    critic1 = learner.critic  # the actor step uses the critics after their update
-    pi = actor0(batch.obs.transpose(0, 1))
-    actor_loss = 0.0
-    for i in range(n):
-        for k in range(m):
-            q = q_of(critic1, i, k, batch.obs[:, i], joint_for(i, pi[i], batch.act))
-            actor_loss = actor_loss - q.mean()
-    actor_loss.backward(inputs=list(actor0.parameters()))
-    ref_actor = torch.cat([p.grad.reshape(-1) for p in actor0.parameters()])
-    torch.testing.assert_close(grad[:n_actor], ref_actor, rtol=1e-4, atol=1e-5)
 
 
 def test_actor_act_in_numpy_equals_the_torch_forward_also_after_new_weights_are_loaded() -> None:

@@ -89,6 +89,9 @@ class AlgoConfig:
     """update-to-data ratio: gradient updates per environment step (Algorithms 1-2 use 1)"""
     target_update_interval: int = 200
     """C of Algorithm 1: updates between hard target-network copies (value-based; ours)"""
+    update_impl: str = "fused"
+    """madpg/madpg_tdec update code: "fused" (hand-written backward into flat buffers, FlatAdam; the fast
+    one) or "reference" (eqs. 30-33 written plainly with autograd and torch.optim.Adam; slower, same numbers)"""
     max_grad_norm: float = 0.0
     """clip each update's gradient norm to this (0: no clipping, as in the paper)"""
     tabular: bool = False

@@ -98,3 +98,48 @@ class FlatAdam:
         self.exp_avg.copy_(state["exp_avg"])
         self.exp_avg_sq.copy_(state["exp_avg_sq"])
         self.steps = int(state["steps"])
+
+
+def flat_adam_state(opt: FlatAdam | torch.optim.Adam) -> dict:
+    """An optimiser's state in :meth:`FlatAdam.state_dict`'s layout, for a ``torch.optim.Adam`` too.
+
+    torch's per-parameter moments are concatenated in parameter order, so a checkpoint does not
+    depend on which of the two optimisers wrote it (a learner's reference update uses torch's).
+    """
+    if isinstance(opt, FlatAdam):
+        return opt.state_dict()
+    params = [p for group in opt.param_groups for p in group["params"]]
+    states = [opt.state.get(p) or {} for p in params]
+    steps = {int(st["step"]) for st in states if st}
+    if len(steps) > 1:
+        raise ValueError(f"parameters of one optimiser took different step counts {sorted(steps)}")
+
+    def moment(key: str) -> torch.Tensor:
+        parts = [st[key].detach().reshape(-1) if st else torch.zeros(p.numel())
+                 for p, st in zip(params, states, strict=True)]
+        return torch.cat(parts)
+
+    return {"exp_avg": moment("exp_avg"), "exp_avg_sq": moment("exp_avg_sq"), "steps": steps.pop() if steps else 0}
+
+
+def load_flat_adam_state(opt: FlatAdam | torch.optim.Adam, state: dict) -> None:
+    """Inverse of :func:`flat_adam_state`."""
+    if isinstance(opt, FlatAdam):
+        opt.load_state_dict(state)
+        return
+    params = [p for group in opt.param_groups for p in group["params"]]
+    total = sum(p.numel() for p in params)
+    if state["exp_avg"].shape != (total,):
+        raise ValueError(f"optimizer state has shape {tuple(state['exp_avg'].shape)}, expected ({total},)")
+    per_param: dict[int, dict[str, torch.Tensor]] = {}
+    if int(state["steps"]) > 0:
+        offset = 0
+        for idx, p in enumerate(params):
+            n = p.numel()
+            per_param[idx] = {
+                "step": torch.tensor(float(state["steps"])),
+                "exp_avg": state["exp_avg"][offset : offset + n].view_as(p).clone(),
+                "exp_avg_sq": state["exp_avg_sq"][offset : offset + n].view_as(p).clone(),
+            }
+            offset += n
+    opt.load_state_dict({"state": per_param, "param_groups": opt.state_dict()["param_groups"]})

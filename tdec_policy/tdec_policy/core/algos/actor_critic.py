@@ -37,8 +37,17 @@ from tdec_policy.core.nets import (
     forward_cached,
     numpy_views,
 )
-from tdec_policy.core.optim import FlatAdam, clip_grad_norm_, flatten_into, grad_views
+from tdec_policy.core.optim import (
+    FlatAdam,
+    clip_grad_norm_,
+    flat_adam_state,
+    flatten_into,
+    grad_views,
+    load_flat_adam_state,
+)
 from tdec_policy.core.spec import EnvSpec
+
+UPDATE_IMPLS = ("fused", "reference")
 
 
 class ActorCritic(Learner):
@@ -49,6 +58,8 @@ class ActorCritic(Learner):
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
             raise ValueError("madpg/madpg_tdec need a continuous (Box) action space")
+        if cfg.update_impl not in UPDATE_IMPLS:
+            raise ValueError(f"update_impl must be one of {UPDATE_IMPLS}, not {cfg.update_impl!r}")
         super().__init__(spec, cfg, seed, holistic)
         n, m, d, a = self.num_agents, self.num_tasks, spec.obs_dim, spec.act_dim
         with seeded_torch(seed):
@@ -72,8 +83,14 @@ class ActorCritic(Learner):
         views = grad_views(self._grad, online)
         self._actor_grads, self._critic_grads = views[: 2 * len(self.actor.layers)], views[2 * len(self.actor.layers) :]
         self._actor_slice, self._critic_slice = slice(0, n_actor), slice(n_actor, None)
-        self.actor_opt = FlatAdam(self._theta[self._actor_slice], cfg.lr_actor)
-        self.critic_opt = FlatAdam(self._theta[self._critic_slice], cfg.lr_critic)
+        self.actor_opt: FlatAdam | torch.optim.Adam
+        self.critic_opt: FlatAdam | torch.optim.Adam
+        if cfg.update_impl == "fused":
+            self.actor_opt = FlatAdam(self._theta[self._actor_slice], cfg.lr_actor)
+            self.critic_opt = FlatAdam(self._theta[self._critic_slice], cfg.lr_critic)
+        else:
+            self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
+            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
         # Column indices, in the flattened joint action [N*A], of agent i's peers in robot order:
         # the critic input of agent i is [s_i, a_i, a_peers].
         peers = [[j * a + c for j in range(n) if j != i for c in range(a)] for i in range(n)]
@@ -114,8 +131,12 @@ class ActorCritic(Learner):
         peers = acts.reshape(b, -1).index_select(1, self._peer_cols).view(b, n, -1).transpose(0, 1)
         x[:, :, :, d + self.spec.act_dim :].copy_(peers.unsqueeze(1))
 
-    @torch.no_grad()
     def update(self) -> dict[str, float]:
+        """One update of Algorithm 2 (lines 9-13) by the code ``update_impl`` names."""
+        return self._update_fused() if self.cfg.update_impl == "fused" else self._update_reference()
+
+    @torch.no_grad()
+    def _update_fused(self) -> dict[str, float]:
         n, m, cfg = self.num_agents, self.num_tasks, self.cfg
         batch = self.sample()
         b = batch.obs.shape[0]
@@ -162,6 +183,59 @@ class ActorCritic(Learner):
         self._last_losses = (critic_loss, actor_loss)
         return {"critic_loss": float(critic_loss.sum()), "actor_loss": float(actor_loss.sum())}
 
+    def _update_reference(self) -> dict[str, float]:
+        """Eqs. 30-33 written plainly: loops over agents i and tasks k, autograd, ``torch.optim.Adam``.
+
+        The readable statement of what :meth:`_update_fused` computes (the tests hold the two to
+        the same numbers over several updates); several times slower.
+        """
+        n, m, cfg = self.num_agents, self.num_tasks, self.cfg
+        batch = self.sample()
+        obs, act, next_obs, next_act = batch.obs, batch.act, batch.next_obs, batch.next_act  # [B, N, .]
+
+        # Critics (eqs. 32-33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i),
+        # the target critic and target actor; a'_-i as the peers took them (replay).
+        critic_losses = []
+        for i in range(n):
+            with torch.no_grad():
+                own_next = member_forward(self.actor_target, i, next_obs[:, i])
+                x_next = critic_input(i, next_obs[:, i], own_next, next_act)
+            x = critic_input(i, obs[:, i], act[:, i], act)
+            for k in range(m):
+                e = i * m + k  # the critic ensemble's member holding Q_k^i
+                with torch.no_grad():
+                    q_next = member_forward(self.critic_target, e, x_next)[:, 0]
+                    y = batch.reward[:, i, k] + cfg.gamma * (1.0 - batch.terminated[:, i]) * q_next
+                q = member_forward(self.critic, e, x)[:, 0]
+                critic_losses.append((q - y).square().mean())
+        critic_loss = torch.stack(critic_losses).view(n, m)
+        self.critic_opt.zero_grad()
+        critic_loss.sum().backward()
+        clip_grad_norm_([p.grad for p in self.critic.parameters()], cfg.max_grad_norm)
+        self.critic_opt.step()
+
+        # Actors (eqs. 30-31): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_-i), the critics just updated,
+        # a_-i from the batch; only the actors' parameters take this gradient.
+        actor_losses = []
+        for i in range(n):
+            x = critic_input(i, obs[:, i], member_forward(self.actor, i, obs[:, i]), act)
+            q_sum = sum(member_forward(self.critic, i * m + k, x)[:, 0] for k in range(m))
+            actor_losses.append(-q_sum.mean())  # type: ignore[union-attr]
+        actor_loss = torch.stack(actor_losses)
+        self.actor_opt.zero_grad()
+        actor_loss.sum().backward(inputs=list(self.actor.parameters()))
+        clip_grad_norm_([p.grad for p in self.actor.parameters()], cfg.max_grad_norm)
+        self.actor_opt.step()
+
+        # Soft target updates: theta' <- (1 - tau) * theta' + tau * theta.
+        with torch.no_grad():
+            for target, online in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
+                for p_target, p in zip(target.parameters(), online.parameters(), strict=True):
+                    p_target.mul_(1.0 - cfg.tau).add_(p, alpha=cfg.tau)
+        critic_loss, actor_loss = critic_loss.detach(), actor_loss.detach()
+        self._last_losses = (critic_loss, actor_loss)
+        return {"critic_loss": float(critic_loss.sum()), "actor_loss": float(actor_loss.sum())}
+
     def loss_breakdown(self) -> dict[str, list[float]]:
         """Last update's critic loss per task (mean over agents) and actor loss per agent."""
         critic, actor = self._last_losses
@@ -176,8 +250,8 @@ class ActorCritic(Learner):
         return {
             "theta": self._theta.clone(),
             "theta_target": self._theta_target.clone(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
+            "actor_opt": flat_adam_state(self.actor_opt),
+            "critic_opt": flat_adam_state(self.critic_opt),
         }
 
     def _load_modules_state(self, state: dict) -> None:
@@ -188,8 +262,25 @@ class ActorCritic(Learner):
             )
         self._theta.copy_(state["theta"])
         self._theta_target.copy_(state["theta_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        load_flat_adam_state(self.actor_opt, state["actor_opt"])
+        load_flat_adam_state(self.critic_opt, state["critic_opt"])
+
+
+def member_forward(net: EnsembleMLP, member: int, x: torch.Tensor) -> torch.Tensor:
+    """Member ``member`` of an ensemble as the plain MLP it stands for, on inputs [B, in] (autograd)."""
+    h = x
+    last = len(net.layers) - 1
+    for j, layer in enumerate(net.layers):
+        h = h @ layer.weight[member] + layer.bias[member, 0]
+        if j < last:
+            h = torch.relu(h)
+    return torch.tanh(h) if net.tanh_output else h
+
+
+def critic_input(i: int, obs_i: torch.Tensor, own: torch.Tensor, acts: torch.Tensor) -> torch.Tensor:
+    """Agent i's critic input [B, D + N*A]: [s_i, a_i, the peers' actions in robot order]; acts [B, N, A]."""
+    peers = [acts[:, j] for j in range(acts.shape[1]) if j != i]
+    return torch.cat([obs_i, own, *peers], -1)
 
 
 def madpg_tdec(spec: EnvSpec, cfg: AlgoConfig, seed: int) -> ActorCritic:

@@ -1,0 +1,98 @@
+"""The fused MADPG(-TDec) update equals its readable autograd reference (eqs. 30-33), update after update.
+
+Both learners start from the same seed and replay, so every difference is the update code's. One
+update shows little: the target networks start as copies of the online ones and Adam's first
+step is lr * sign(g). Hence K consecutive updates, after which the online parameters, the
+target parameters and both optimisers' moments and step counts must agree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tdec_policy.core.algos import make_algo
+from tdec_policy.core.algos.actor_critic import ActorCritic
+from tdec_policy.core.config import AlgoConfig
+from tdec_policy.core.spec import EnvSpec
+
+N, M, BATCH = 3, 2, 16
+K = 4  # consecutive updates compared
+
+
+def _spec(n: int = N, m: int = M) -> EnvSpec:
+    return EnvSpec(agents=tuple(f"robot{i + 1}" for i in range(n)), obs_dim=5, num_tasks=m,
+                   task_names=tuple(f"t{k}" for k in range(m)), continuous=True, act_dim=2, num_actions=0,
+                   act_low=(-1.0, -1.0), act_high=(1.0, 1.0))
+
+
+def _learner(algo: str = "madpg_tdec", transitions: int = 50, **overrides: object) -> ActorCritic:
+    """A learner whose replay holds the same random transitions for every call (same seed)."""
+    torch.set_num_threads(1)
+    cfg = AlgoConfig(batch_size=BATCH, hidden_sizes=(8, 8), gamma=0.9, **overrides)  # type: ignore[arg-type]
+    learner = make_algo(algo, _spec(), cfg, seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(transitions):
+        learner.add_transition(rng.normal(size=(N, 5)), rng.uniform(-1, 1, (N, 2)), rng.normal(size=(N, M)),
+                               rng.normal(size=(N, 5)), rng.uniform(-1, 1, (N, 2)),
+                               (rng.random(N) < 0.2).astype(np.float32))
+    assert isinstance(learner, ActorCritic)
+    return learner
+
+
+def _assert_same_state(a: ActorCritic, b: ActorCritic) -> None:
+    sa, sb = a.state_dict()["modules"], b.state_dict()["modules"]
+    torch.testing.assert_close(sa["theta"], sb["theta"], rtol=1e-5, atol=1e-6, msg="online parameters")
+    torch.testing.assert_close(sa["theta_target"], sb["theta_target"], rtol=1e-5, atol=1e-6, msg="target parameters")
+    for opt in ("actor_opt", "critic_opt"):
+        assert sa[opt]["steps"] == sb[opt]["steps"], f"{opt} step"
+        torch.testing.assert_close(sa[opt]["exp_avg"], sb[opt]["exp_avg"], rtol=1e-4, atol=1e-7, msg=f"{opt} exp_avg")
+        torch.testing.assert_close(sa[opt]["exp_avg_sq"], sb[opt]["exp_avg_sq"], rtol=1e-4, atol=1e-9,
+                                   msg=f"{opt} exp_avg_sq")
+
+
+@pytest.mark.parametrize("max_grad_norm", [0.0, 0.05])
+@pytest.mark.parametrize("algo", ["madpg_tdec", "madpg"])
+def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, max_grad_norm: float) -> None:
+    fused = _learner(algo, max_grad_norm=max_grad_norm)
+    reference = _learner(algo, max_grad_norm=max_grad_norm, update_impl="reference")
+    for _ in range(K):
+        got, want = fused.update(), reference.update()
+        assert got == pytest.approx(want, rel=1e-4, abs=1e-6)
+    _assert_same_state(fused, reference)
+    assert fused.state_dict()["modules"]["actor_opt"]["steps"] == K
+    # The targets moved, but only by the soft update: far from the online parameters.
+    state = fused.state_dict()["modules"]
+    assert 0 < (state["theta_target"] - state["theta"]).abs().max() < 1.0
+    for key, value in fused.loss_breakdown().items():
+        np.testing.assert_allclose(value, reference.loss_breakdown()[key], rtol=1e-4, atol=1e-6)
+
+
+def test_one_update_has_the_gradients_of_the_reference() -> None:
+    """The sharpest diagnostic: per-parameter gradients of one update, before Adam scales them."""
+    fused, reference = _learner(), _learner(update_impl="reference")
+    fused.update()
+    reference.update()
+    ref_grad = torch.cat([p.grad.reshape(-1) for p in [*reference.actor.parameters(), *reference.critic.parameters()]])
+    torch.testing.assert_close(fused._grad, ref_grad, rtol=1e-4, atol=1e-6)
+
+
+def test_checkpoints_carry_over_between_the_two_update_codes() -> None:
+    fused, reference = _learner(), _learner(update_impl="reference")
+    for _ in range(2):
+        fused.update()
+    reference.load_state_dict(fused.state_dict(include_replay=True))
+    _assert_same_state(fused, reference)
+    for _ in range(2):
+        fused.update()
+        reference.update()
+    _assert_same_state(fused, reference)
+    again = _learner()
+    again.load_state_dict(reference.state_dict(include_replay=True))
+    _assert_same_state(again, reference)
+
+
+def test_unknown_update_impl_is_refused() -> None:
+    with pytest.raises(ValueError, match="update_impl"):
+        _learner(update_impl="autograd")
