@@ -53,10 +53,12 @@ def _assert_same_state(a: ActorCritic, b: ActorCritic) -> None:
 
 
 @pytest.mark.parametrize("max_grad_norm", [0.0, 0.05])
+@pytest.mark.parametrize("peers", ["policy", "replay"])
 @pytest.mark.parametrize("algo", ["madpg_tdec", "madpg"])
-def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, max_grad_norm: float) -> None:
-    fused = _learner(algo, max_grad_norm=max_grad_norm)
-    reference = _learner(algo, max_grad_norm=max_grad_norm, update_impl="reference")
+def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, peers: str,
+                                                                    max_grad_norm: float) -> None:
+    fused = _learner(algo, max_grad_norm=max_grad_norm, peer_next_actions=peers)
+    reference = _learner(algo, max_grad_norm=max_grad_norm, peer_next_actions=peers, update_impl="reference")
     for _ in range(K):
         got, want = fused.update(), reference.update()
         assert got == pytest.approx(want, rel=1e-4, abs=1e-6)
@@ -69,9 +71,10 @@ def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, m
         np.testing.assert_allclose(value, reference.loss_breakdown()[key], rtol=1e-4, atol=1e-6)
 
 
-def test_one_update_has_the_gradients_of_the_reference() -> None:
+@pytest.mark.parametrize("peers", ["policy", "replay"])
+def test_one_update_has_the_gradients_of_the_reference(peers: str) -> None:
     """The sharpest diagnostic: per-parameter gradients of one update, before Adam scales them."""
-    fused, reference = _learner(), _learner(update_impl="reference")
+    fused, reference = _learner(peer_next_actions=peers), _learner(peer_next_actions=peers, update_impl="reference")
     fused.update()
     reference.update()
     ref_grad = torch.cat([p.grad.reshape(-1) for p in [*reference.actor.parameters(), *reference.critic.parameters()]])
@@ -93,6 +96,47 @@ def test_checkpoints_carry_over_between_the_two_update_codes() -> None:
     _assert_same_state(again, reference)
 
 
-def test_unknown_update_impl_is_refused() -> None:
+def test_unknown_update_impl_or_peer_reading_is_refused() -> None:
     with pytest.raises(ValueError, match="update_impl"):
         _learner(update_impl="autograd")
+    with pytest.raises(ValueError, match="peer_next_actions"):
+        _learner(peer_next_actions="taken")
+
+
+def test_policy_is_the_default_reading_of_the_peers_next_actions() -> None:
+    assert AlgoConfig().peer_next_actions == "policy" and AlgoConfig().update_impl == "fused"
+
+
+def _replace_next_actions(learner: ActorCritic, next_act: np.ndarray) -> None:
+    size = len(learner.buffer)
+    learner.buffer.next_act[:size] = next_act[:size]
+
+
+def _target_actor_outputs(learner: ActorCritic) -> np.ndarray:
+    """pi_j'(s'_j) for every stored transition and agent j: [size, N, A]."""
+    next_obs = torch.from_numpy(learner.buffer.next_obs[: len(learner.buffer)].copy())
+    with torch.no_grad():
+        return learner.actor_target(next_obs.transpose(0, 1)).transpose(0, 1).numpy()
+
+
+@pytest.mark.parametrize("impl", ["fused", "reference"])
+def test_policy_reading_uses_each_peers_target_actor_on_its_own_next_observation(impl: str) -> None:
+    """Replay next actions equal to pi_j'(s'_j): the readings agree; random ones: they differ."""
+    policy, replay = _learner(update_impl=impl), _learner(update_impl=impl, peer_next_actions="replay")
+    assert policy.update()["critic_loss"] != pytest.approx(replay.update()["critic_loss"], rel=1e-3)
+    gap = policy.state_dict()["modules"]["theta"] - replay.state_dict()["modules"]["theta"]
+    assert gap[policy._critic_slice].abs().max() > 1e-4, "the critics regressed on different targets"
+
+    # Stored next actions set to the target actors' outputs at each peer's own next observation.
+    # One update is compared: afterwards the target actors have moved (by tau) and no longer match.
+    policy, replay = _learner(update_impl=impl), _learner(update_impl=impl, peer_next_actions="replay")
+    _replace_next_actions(replay, _target_actor_outputs(replay))
+    policy.update()
+    replay.update()
+    _assert_same_state(policy, replay)
+
+    # Under "policy" the stored next actions are not read at all.
+    unread = _learner(update_impl=impl)
+    _replace_next_actions(unread, np.full((len(unread.buffer), N, 2), 0.9, np.float32))
+    unread.update()
+    _assert_same_state(policy, unread)

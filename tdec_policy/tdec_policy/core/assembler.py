@@ -3,10 +3,11 @@
 The trainer receives, for every robot i, the observation s^i_t, the action a^i_t and the reward
 vector r^i_{t+1} as separate messages, in no guaranteed order across topics. A transition t is
 complete when slot t holds every robot's observation, action and reward, and slot t+1 every
-robot's observation and -- unless the episode ended at t -- every robot's action a_{t+1}, which
-MADPG-TDec's critic targets use as the peers' next actions "as taken" (eq. 33), confirmed by the
-reward r_{t+2}: when the world zero-filled a robot's missing action, its RewardVector says so, and
-the zero action is what is stored, not whatever the robot sends late.
+robot's observation and -- unless the episode ended at t -- every robot's action a_{t+1} (stored as
+``next_act``; the critic targets use it as the peers' next actions under
+``peer_next_actions="replay"``), confirmed by the reward r_{t+2}: when the world zero-filled a
+robot's missing action, its RewardVector says so, and the zero action is what is stored, not
+whatever the robot sends late.
 
 Accounting, so that loss is visible rather than silent:
 - ``missing``: a slot still incomplete after ``max_lag`` further messages arrived is dropped;

@@ -92,6 +92,10 @@ class AlgoConfig:
     update_impl: str = "fused"
     """madpg/madpg_tdec update code: "fused" (hand-written backward into flat buffers, FlatAdam; the fast
     one) or "reference" (eqs. 30-33 written plainly with autograd and torch.optim.Adam; slower, same numbers)"""
+    peer_next_actions: str = "policy"
+    """madpg/madpg_tdec: the peers' next actions a'_-i in the critic targets (eq. 33): "policy" = each peer's
+    target actor on its own next observation, pi_j'(s'_j) (the paper's "calculated by their own actors", as
+    MADDPG); "replay" = the actions the peers took at t+1, as stored in the replay"""
     max_grad_norm: float = 0.0
     """clip each update's gradient norm to this (0: no clipping, as in the paper)"""
     tabular: bool = False

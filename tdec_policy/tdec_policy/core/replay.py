@@ -4,7 +4,8 @@ Task-decomposed learners train each sub-critic / sub-Q on its own reward r_k, so
 stores ``reward[N, M]`` per transition; holistic learners sum the last axis when they sample.
 Storage is preallocated numpy (a ring), so ``add`` and ``sample`` are O(1) in the fill level
 and allocate nothing but the sampled batch. ``next_act`` holds the actions the peers actually
-took at t+1 (eq. 33: a'_{-i} "as taken"), which MADPG needs for its critic targets; because
+took at t+1, which MADPG's critic targets use as a'_{-i} (eq. 33) under
+``peer_next_actions="replay"`` (the default computes them with the target actors instead); because
 those are known only one step later, :class:`TransitionStager` holds each transition until its
 successor's actions are chosen.
 """

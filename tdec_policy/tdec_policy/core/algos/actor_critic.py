@@ -4,22 +4,36 @@ Per agent i: a deterministic actor pi_i(s_i) (tanh output) and M sub-critics
 Q_k^i(s_i, a_i, a_-i). The critic sees the agent's own observation and the joint action with
 its own action first, then the peers' in robot order; it never sees the peers' observations.
 
-* Critic targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i),
-  where a'_-i are the peers' next actions as taken (stored in the replay as ``next_act``); for
-  the last transition of a truncated episode the trainer stores the peers' actor outputs at s'_T.
-* Actor loss (eq. 30): -sum_k Q_k^i(s_i, pi_i(s_i), a_-i), a_-i from the batch.
-* Soft target updates with tau (``torch._foreach_lerp_``), Gaussian exploration whose std decays
-  linearly from ``sigma_init`` to ``sigma_final``.
+* Critic targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i)
+  with the target critic Q' and target actor pi'. The peers' next actions a'_-i follow
+  ``peer_next_actions``:
+
+  - ``"policy"`` (default, the paper): a'_j = pi_j'(s'_j), each peer's target actor on the peer's
+    own next observation (the text after eq. 25: "calculated by their own actors"; MADDPG does
+    the same). The replay holds the joint transition, so s'_j is at hand.
+  - ``"replay"``: the actions the peers took at t+1 (with their exploration noise, by the policies
+    of then), stored in the replay as ``next_act``; for the last transition of a truncated
+    episode that is :meth:`~tdec_policy.core.algos.base.Learner.bootstrap_actions` at s'_T.
+* Actor loss (eq. 30): -sum_k Q_k^i(s_i, pi_i(s_i), a_-i), a_-i from the batch, with the critics
+  already updated in this step.
+* Soft target updates with tau (one ``lerp_`` on the flat target parameters), Gaussian
+  exploration whose std decays linearly from ``sigma_init`` to ``sigma_final``.
 
 MADPG is the identical code with M = 1 trained on the holistic reward R^i = sum_k r_k^i.
 
-All N*M sub-critics form ONE :class:`EnsembleMLP` (member i*M + k) and all N actors another,
-so an update is a few batched matmuls whatever N and M are; the losses are summed over
-members (each member still gets exactly its own MSE gradient). The update runs without
-autograd: :func:`~tdec_policy.core.nets.backward` applies the same chain rule by hand into one
-flat gradient buffer, Adam and the soft update are a few ops on flat parameter tensors, and
-the critic inputs are assembled in preallocated buffers. That halves the update time, which
-is what bounds training throughput here (the test suite checks it against autograd).
+Two implementations of the update compute the same numbers (``update_impl``):
+
+* ``"fused"`` (default): all N*M sub-critics form ONE :class:`EnsembleMLP` (member i*M + k) and
+  all N actors another, so an update is a few batched matmuls whatever N and M are; the losses
+  are summed over members (each member still gets exactly its own MSE gradient). It runs
+  without autograd: :func:`~tdec_policy.core.nets.backward` applies the same chain rule by hand
+  into one flat gradient buffer, Adam (:class:`~tdec_policy.core.optim.FlatAdam`) and the soft
+  update are a few ops on flat parameter tensors, and the critic inputs are assembled in
+  preallocated buffers. That halves the update time, which bounds training throughput here.
+* ``"reference"``: :meth:`ActorCritic._update_reference`, the equations written plainly, a loop
+  over agents and tasks with autograd and ``torch.optim.Adam``. The tests hold the fused update
+  to it over several consecutive updates (parameters, targets, optimiser state); both write the
+  same checkpoint format.
 """
 
 from __future__ import annotations
@@ -48,6 +62,7 @@ from tdec_policy.core.optim import (
 from tdec_policy.core.spec import EnvSpec
 
 UPDATE_IMPLS = ("fused", "reference")
+PEER_NEXT_ACTIONS = ("policy", "replay")
 
 
 class ActorCritic(Learner):
@@ -60,6 +75,9 @@ class ActorCritic(Learner):
             raise ValueError("madpg/madpg_tdec need a continuous (Box) action space")
         if cfg.update_impl not in UPDATE_IMPLS:
             raise ValueError(f"update_impl must be one of {UPDATE_IMPLS}, not {cfg.update_impl!r}")
+        if cfg.peer_next_actions not in PEER_NEXT_ACTIONS:
+            raise ValueError(f"peer_next_actions must be one of {PEER_NEXT_ACTIONS}, not {cfg.peer_next_actions!r}")
+        self._peers_from_policy = cfg.peer_next_actions == "policy"
         super().__init__(spec, cfg, seed, holistic)
         n, m, d, a = self.num_agents, self.num_tasks, spec.obs_dim, spec.act_dim
         with seeded_torch(seed):
@@ -149,9 +167,11 @@ class ActorCritic(Learner):
         x, x_next = self._x, self._x_next
         nm = n * m
 
-        # Targets (eq. 33): y_k = r_k + gamma * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers as taken).
+        # Targets (eq. 33): y_k = r_k + gamma * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers), the peers' next
+        # actions from their target actors (next_pi [N, B, A]) or from the replay.
         next_pi = torch.tanh(forward_cached(self._layers["actor_target"], next_obs_e, []))
-        self._fill_input(x_next, next_obs_e, next_pi, batch.next_act)
+        next_peers = next_pi.transpose(0, 1) if self._peers_from_policy else batch.next_act
+        self._fill_input(x_next, next_obs_e, next_pi, next_peers)
         q_next = forward_cached(self._layers["critic_target"], x_next.view(nm, b, -1), []).view(n, m, b)
         y = reward.addcmul(not_done, q_next, value=cfg.gamma)
 
@@ -191,15 +211,19 @@ class ActorCritic(Learner):
         """
         n, m, cfg = self.num_agents, self.num_tasks, self.cfg
         batch = self.sample()
-        obs, act, next_obs, next_act = batch.obs, batch.act, batch.next_obs, batch.next_act  # [B, N, .]
+        obs, act, next_obs = batch.obs, batch.act, batch.next_obs  # [B, N, .]
+        with torch.no_grad():
+            # pi_j'(s'_j), every agent's target actor on its own next observation: agent i's own next
+            # action, and (peer_next_actions="policy") the peers' next actions a'_-i of eq. 33.
+            next_pi = torch.stack([member_forward(self.actor_target, j, next_obs[:, j]) for j in range(n)], 1)
+            next_peers = next_pi if cfg.peer_next_actions == "policy" else batch.next_act
 
-        # Critics (eqs. 32-33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i),
-        # the target critic and target actor; a'_-i as the peers took them (replay).
+        # Critics (eqs. 32-33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i)
+        # with the target critics.
         critic_losses = []
         for i in range(n):
             with torch.no_grad():
-                own_next = member_forward(self.actor_target, i, next_obs[:, i])
-                x_next = critic_input(i, next_obs[:, i], own_next, next_act)
+                x_next = critic_input(i, next_obs[:, i], next_pi[:, i], next_peers)
             x = critic_input(i, obs[:, i], act[:, i], act)
             for k in range(m):
                 e = i * m + k  # the critic ensemble's member holding Q_k^i
