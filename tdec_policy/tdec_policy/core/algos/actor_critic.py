@@ -167,8 +167,8 @@ class ActorCritic(Learner):
         x, x_next = self._x, self._x_next
         nm = n * m
 
-        # Targets (eq. 33): y_k = r_k + gamma * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers), the peers' next
-        # actions from their target actors (next_pi [N, B, A]) or from the replay.
+        # Targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers),
+        # the peers' next actions from their target actors (next_pi [N, B, A]) or from the replay.
         next_pi = torch.tanh(forward_cached(self._layers["actor_target"], next_obs_e, []))
         next_peers = next_pi.transpose(0, 1) if self._peers_from_policy else batch.next_act
         self._fill_input(x_next, next_obs_e, next_pi, next_peers)
