@@ -4,22 +4,36 @@ Per agent i: a deterministic actor pi_i(s_i) (tanh output) and M sub-critics
 Q_k^i(s_i, a_i, a_-i). The critic sees the agent's own observation and the joint action with
 its own action first, then the peers' in robot order; it never sees the peers' observations.
 
-* Critic targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i),
-  where a'_-i are the peers' next actions as taken (stored in the replay as ``next_act``); for
-  the last transition of a truncated episode the trainer stores the peers' actor outputs at s'_T.
-* Actor loss (eq. 30): -sum_k Q_k^i(s_i, pi_i(s_i), a_-i), a_-i from the batch.
-* Soft target updates with tau (``torch._foreach_lerp_``), Gaussian exploration whose std decays
-  linearly from ``sigma_init`` to ``sigma_final``.
+* Critic targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i)
+  with the target critic Q' and target actor pi'. The peers' next actions a'_-i follow
+  ``peer_next_actions``:
+
+  - ``"policy"`` (default, the paper): a'_j = pi_j'(s'_j), each peer's target actor on the peer's
+    own next observation (the text after eq. 25: "calculated by their own actors"; MADDPG does
+    the same). The replay holds the joint transition, so s'_j is at hand.
+  - ``"replay"``: the actions the peers took at t+1 (with their exploration noise, by the policies
+    of then), stored in the replay as ``next_act``; for the last transition of a truncated
+    episode that is :meth:`~tdec_policy.core.algos.base.Learner.bootstrap_actions` at s'_T.
+* Actor loss (eq. 30): -sum_k Q_k^i(s_i, pi_i(s_i), a_-i), a_-i from the batch, with the critics
+  already updated in this step.
+* Soft target updates with tau (one ``lerp_`` on the flat target parameters), Gaussian
+  exploration whose std decays linearly from ``sigma_init`` to ``sigma_final``.
 
 MADPG is the identical code with M = 1 trained on the holistic reward R^i = sum_k r_k^i.
 
-All N*M sub-critics form ONE :class:`EnsembleMLP` (member i*M + k) and all N actors another,
-so an update is a few batched matmuls whatever N and M are; the losses are summed over
-members (each member still gets exactly its own MSE gradient). The update runs without
-autograd: :func:`~tdec_policy.core.nets.backward` applies the same chain rule by hand into one
-flat gradient buffer, Adam and the soft update are a few ops on flat parameter tensors, and
-the critic inputs are assembled in preallocated buffers. That halves the update time, which
-is what bounds training throughput here (the test suite checks it against autograd).
+Two implementations of the update compute the same numbers (``update_impl``):
+
+* ``"fused"`` (default): all N*M sub-critics form ONE :class:`EnsembleMLP` (member i*M + k) and
+  all N actors another, so an update is a few batched matmuls whatever N and M are; the losses
+  are summed over members (each member still gets exactly its own MSE gradient). It runs
+  without autograd: :func:`~tdec_policy.core.nets.backward` applies the same chain rule by hand
+  into one flat gradient buffer, Adam (:class:`~tdec_policy.core.optim.FlatAdam`) and the soft
+  update are a few ops on flat parameter tensors, and the critic inputs are assembled in
+  preallocated buffers. That halves the update time, which bounds training throughput here.
+* ``"reference"``: :meth:`ActorCritic._update_reference`, the equations written plainly, a loop
+  over agents and tasks with autograd and ``torch.optim.Adam``. The tests hold the fused update
+  to it over several consecutive updates (parameters, targets, optimiser state); both write the
+  same checkpoint format.
 """
 
 from __future__ import annotations
@@ -29,9 +43,26 @@ import torch
 
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
-from tdec_policy.core.nets import EnsembleMLP, actor_state_dict, backward, forward_cached
-from tdec_policy.core.optim import FlatAdam, flatten_into, grad_views
+from tdec_policy.core.nets import (
+    EnsembleMLP,
+    actor_forward_numpy,
+    actor_state_dict,
+    backward,
+    forward_cached,
+    numpy_views,
+)
+from tdec_policy.core.optim import (
+    FlatAdam,
+    clip_grad_norm_,
+    flat_adam_state,
+    flatten_into,
+    grad_views,
+    load_flat_adam_state,
+)
 from tdec_policy.core.spec import EnvSpec
+
+UPDATE_IMPLS = ("fused", "reference")
+PEER_NEXT_ACTIONS = ("policy", "replay")
 
 
 class ActorCritic(Learner):
@@ -39,11 +70,16 @@ class ActorCritic(Learner):
 
     discrete = False
     reads = Learner.reads | {"gamma", "lr_actor", "lr_critic", "tau", "hidden_sizes", "sigma_init", "sigma_final",
-                             "max_grad_norm"}
+                             "max_grad_norm", "update_impl", "peer_next_actions"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
             raise ValueError("madpg/madpg_tdec need a continuous (Box) action space")
+        if cfg.update_impl not in UPDATE_IMPLS:
+            raise ValueError(f"update_impl must be one of {UPDATE_IMPLS}, not {cfg.update_impl!r}")
+        if cfg.peer_next_actions not in PEER_NEXT_ACTIONS:
+            raise ValueError(f"peer_next_actions must be one of {PEER_NEXT_ACTIONS}, not {cfg.peer_next_actions!r}")
+        self._peers_from_policy = cfg.peer_next_actions == "policy"
         super().__init__(spec, cfg, seed, holistic)
         n, m, d, a = self.num_agents, self.num_tasks, spec.obs_dim, spec.act_dim
         with seeded_torch(seed):
@@ -55,7 +91,7 @@ class ActorCritic(Learner):
         self._theta = flatten_into(online)
         self._theta_target = flatten_into([*self.actor_target.parameters(), *self.critic_target.parameters()])
         self._theta_target.copy_(self._theta)
-        self._actor_np = [(layer.weight.detach().numpy(), layer.bias.detach().numpy()) for layer in self.actor.layers]
+        self._actor_np = numpy_views([(layer.weight, layer.bias) for layer in self.actor.layers])
         # Plain lists: indexing an nn.ModuleList costs more than the tiny ops it feeds.
         self._layers = {
             name: list(net.layers)
@@ -67,8 +103,14 @@ class ActorCritic(Learner):
         views = grad_views(self._grad, online)
         self._actor_grads, self._critic_grads = views[: 2 * len(self.actor.layers)], views[2 * len(self.actor.layers) :]
         self._actor_slice, self._critic_slice = slice(0, n_actor), slice(n_actor, None)
-        self.actor_opt = FlatAdam(self._theta[self._actor_slice], cfg.lr_actor)
-        self.critic_opt = FlatAdam(self._theta[self._critic_slice], cfg.lr_critic)
+        self.actor_opt: FlatAdam | torch.optim.Adam
+        self.critic_opt: FlatAdam | torch.optim.Adam
+        if cfg.update_impl == "fused":
+            self.actor_opt = FlatAdam(self._theta[self._actor_slice], cfg.lr_actor)
+            self.critic_opt = FlatAdam(self._theta[self._critic_slice], cfg.lr_critic)
+        else:
+            self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
+            self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
         # Column indices, in the flattened joint action [N*A], of agent i's peers in robot order:
         # the critic input of agent i is [s_i, a_i, a_peers].
         peers = [[j * a + c for j in range(n) if j != i for c in range(a)] for i in range(n)]
@@ -93,13 +135,7 @@ class ActorCritic(Learner):
         in numpy on zero-copy views of the actor weights (they alias the flat parameters and
         so always hold the current values).
         """
-        h = np.asarray(obs, np.float32)[:, None, :]
-        last = len(self._actor_np) - 1
-        for j, (w, b) in enumerate(self._actor_np):
-            h = np.matmul(h, w) + b
-            if j < last:
-                np.maximum(h, 0.0, out=h)
-        a = np.tanh(h[:, 0])
+        a = actor_forward_numpy(self._actor_np, np.asarray(obs, np.float32)[:, None, :])[:, 0]
         if explore:
             a = np.clip(a + self.rng.normal(0.0, self.sigma, size=a.shape), -1.0, 1.0).astype(np.float32)
         return a
@@ -115,8 +151,12 @@ class ActorCritic(Learner):
         peers = acts.reshape(b, -1).index_select(1, self._peer_cols).view(b, n, -1).transpose(0, 1)
         x[:, :, :, d + self.spec.act_dim :].copy_(peers.unsqueeze(1))
 
-    @torch.no_grad()
     def update(self) -> dict[str, float]:
+        """One update of Algorithm 2 (lines 9-13) by the code ``update_impl`` names."""
+        return self._update_fused() if self.cfg.update_impl == "fused" else self._update_reference()
+
+    @torch.no_grad()
+    def _update_fused(self) -> dict[str, float]:
         n, m, cfg = self.num_agents, self.num_tasks, self.cfg
         batch = self.sample()
         b = batch.obs.shape[0]
@@ -129,9 +169,11 @@ class ActorCritic(Learner):
         x, x_next = self._x, self._x_next
         nm = n * m
 
-        # Targets (eq. 33): y_k = r_k + gamma * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers as taken).
+        # Targets (eq. 33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_peers),
+        # the peers' next actions from their target actors (next_pi [N, B, A]) or from the replay.
         next_pi = torch.tanh(forward_cached(self._layers["actor_target"], next_obs_e, []))
-        self._fill_input(x_next, next_obs_e, next_pi, batch.next_act)
+        next_peers = next_pi.transpose(0, 1) if self._peers_from_policy else batch.next_act
+        self._fill_input(x_next, next_obs_e, next_pi, next_peers)
         q_next = forward_cached(self._layers["critic_target"], x_next.view(nm, b, -1), []).view(n, m, b)
         y = reward.addcmul(not_done, q_next, value=cfg.gamma)
 
@@ -142,7 +184,7 @@ class ActorCritic(Learner):
         td = forward_cached(self._layers["critic"], xc, acts).view(n, m, b).sub_(y)
         critic_loss = td.square().mean(-1)  # [N, M]
         backward(self._layers["critic"], xc, acts, td.view(nm, b, 1).mul(2.0 / b), self._critic_grads)
-        self._clip(self._grad[self._critic_slice])
+        clip_grad_norm_(self._grad[self._critic_slice], cfg.max_grad_norm)
         self.critic_opt.step(self._grad[self._critic_slice])
 
         # Actors (eq. 30): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_peers) with the updated critics.
@@ -156,20 +198,69 @@ class ActorCritic(Learner):
         d_pi = d_own.view(n, m, b, -1).sum(1)  # type: ignore[union-attr]
         d_pre = d_pi.mul_(1.0 - pi.square())  # tanh'
         backward(self._layers["actor"], obs_e, actor_acts, d_pre, self._actor_grads)
-        self._clip(self._grad[self._actor_slice])
+        clip_grad_norm_(self._grad[self._actor_slice], cfg.max_grad_norm)
         self.actor_opt.step(self._grad[self._actor_slice])
 
         self._theta_target.lerp_(self._theta, cfg.tau)
         self._last_losses = (critic_loss, actor_loss)
         return {"critic_loss": float(critic_loss.sum()), "actor_loss": float(actor_loss.sum())}
 
-    def _clip(self, grad: torch.Tensor) -> None:
-        """Scale ``grad`` down to norm ``max_grad_norm`` when that is set (off in the paper)."""
-        limit = self.cfg.max_grad_norm
-        if limit > 0:
-            norm = float(grad.norm())
-            if norm > limit:
-                grad.mul_(limit / norm)
+    def _update_reference(self) -> dict[str, float]:
+        """Eqs. 30-33 written plainly: loops over agents i and tasks k, autograd, ``torch.optim.Adam``.
+
+        The readable statement of what :meth:`_update_fused` computes (the tests hold the two to
+        the same numbers over several updates); several times slower.
+        """
+        n, m, cfg = self.num_agents, self.num_tasks, self.cfg
+        batch = self.sample()
+        obs, act, next_obs = batch.obs, batch.act, batch.next_obs  # [B, N, .]
+        with torch.no_grad():
+            # pi_j'(s'_j), every agent's target actor on its own next observation: agent i's own next
+            # action, and (peer_next_actions="policy") the peers' next actions a'_-i of eq. 33.
+            next_pi = torch.stack([member_forward(self.actor_target, j, next_obs[:, j]) for j in range(n)], 1)
+            next_peers = next_pi if cfg.peer_next_actions == "policy" else batch.next_act
+
+        # Critics (eqs. 32-33): y_k = r_k + gamma * (1 - terminated) * Q_k^i'(s'_i, pi_i'(s'_i), a'_-i)
+        # with the target critics.
+        critic_losses = []
+        for i in range(n):
+            with torch.no_grad():
+                x_next = critic_input(i, next_obs[:, i], next_pi[:, i], next_peers)
+            x = critic_input(i, obs[:, i], act[:, i], act)
+            for k in range(m):
+                e = i * m + k  # the critic ensemble's member holding Q_k^i
+                with torch.no_grad():
+                    q_next = member_forward(self.critic_target, e, x_next)[:, 0]
+                    y = batch.reward[:, i, k] + cfg.gamma * (1.0 - batch.terminated[:, i]) * q_next
+                q = member_forward(self.critic, e, x)[:, 0]
+                critic_losses.append((q - y).square().mean())
+        critic_loss = torch.stack(critic_losses).view(n, m)
+        self.critic_opt.zero_grad()
+        critic_loss.sum().backward()
+        clip_grad_norm_([p.grad for p in self.critic.parameters()], cfg.max_grad_norm)
+        self.critic_opt.step()
+
+        # Actors (eqs. 30-31): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_-i), the critics just updated,
+        # a_-i from the batch; only the actors' parameters take this gradient.
+        actor_losses = []
+        for i in range(n):
+            x = critic_input(i, obs[:, i], member_forward(self.actor, i, obs[:, i]), act)
+            q_sum = sum(member_forward(self.critic, i * m + k, x)[:, 0] for k in range(m))
+            actor_losses.append(-q_sum.mean())  # type: ignore[union-attr]
+        actor_loss = torch.stack(actor_losses)
+        self.actor_opt.zero_grad()
+        actor_loss.sum().backward(inputs=list(self.actor.parameters()))
+        clip_grad_norm_([p.grad for p in self.actor.parameters()], cfg.max_grad_norm)
+        self.actor_opt.step()
+
+        # Soft target updates: theta' <- (1 - tau) * theta' + tau * theta.
+        with torch.no_grad():
+            for target, online in ((self.actor_target, self.actor), (self.critic_target, self.critic)):
+                for p_target, p in zip(target.parameters(), online.parameters(), strict=True):
+                    p_target.mul_(1.0 - cfg.tau).add_(p, alpha=cfg.tau)
+        critic_loss, actor_loss = critic_loss.detach(), actor_loss.detach()
+        self._last_losses = (critic_loss, actor_loss)
+        return {"critic_loss": float(critic_loss.sum()), "actor_loss": float(actor_loss.sum())}
 
     def loss_breakdown(self) -> dict[str, list[float]]:
         """Last update's critic loss per task (mean over agents) and actor loss per agent."""
@@ -185,8 +276,8 @@ class ActorCritic(Learner):
         return {
             "theta": self._theta.clone(),
             "theta_target": self._theta_target.clone(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
+            "actor_opt": flat_adam_state(self.actor_opt),
+            "critic_opt": flat_adam_state(self.critic_opt),
         }
 
     def _load_modules_state(self, state: dict) -> None:
@@ -197,5 +288,22 @@ class ActorCritic(Learner):
             )
         self._theta.copy_(state["theta"])
         self._theta_target.copy_(state["theta_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        load_flat_adam_state(self.actor_opt, state["actor_opt"])
+        load_flat_adam_state(self.critic_opt, state["critic_opt"])
+
+
+def member_forward(net: EnsembleMLP, member: int, x: torch.Tensor) -> torch.Tensor:
+    """Member ``member`` of an ensemble as the plain MLP it stands for, on inputs [B, in] (autograd)."""
+    h = x
+    last = len(net.layers) - 1
+    for j, layer in enumerate(net.layers):
+        h = h @ layer.weight[member] + layer.bias[member, 0]
+        if j < last:
+            h = torch.relu(h)
+    return torch.tanh(h) if net.tanh_output else h
+
+
+def critic_input(i: int, obs_i: torch.Tensor, own: torch.Tensor, acts: torch.Tensor) -> torch.Tensor:
+    """Agent i's critic input [B, D + N*A]: [s_i, a_i, the peers' actions in robot order]; acts [B, N, A]."""
+    peers = [acts[:, j] for j in range(acts.shape[1]) if j != i]
+    return torch.cat([obs_i, own, *peers], -1)
