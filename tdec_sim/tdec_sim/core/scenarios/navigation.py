@@ -14,6 +14,7 @@ sum over k, so it contains M * rho^i.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, ClassVar
 
@@ -22,6 +23,7 @@ import pymunk
 import pymunk.batch as pmb
 from gymnasium import spaces
 
+from tdec_sim.core.dynamics import HolonomicDynamics
 from tdec_sim.core.scenarios.base import (
     TASK_NAMES_KEY,
     StepResult,
@@ -177,6 +179,45 @@ def option_array(options: dict[str, Any], key: str, rows: int, limit: float) -> 
     return value
 
 
+@functools.cache
+def _others(n: int) -> np.ndarray:
+    """Row i: the indices of every robot but i, in increasing order."""
+    return np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.intp).reshape(n, n - 1)
+
+
+def navigation_observations(
+    robot_positions: np.ndarray,
+    robot_velocities: np.ndarray,
+    target_positions: np.ndarray,
+    target_velocities: np.ndarray | None = None,
+    rel_targets: np.ndarray | None = None,
+) -> np.ndarray:
+    """Every robot's observation [N, D] float32 from world-frame state, in ``NavigationEnv``'s layout.
+
+    Row i: own position A_i (2), own velocity (2), T_k - A_i for every target k (2 each), the
+    targets' velocities if given (2 each, simulation C), then A_j - A_i for every other robot j
+    in increasing id. Positions [N, 2] / [M, 2] and velocities in metres and m/s, one common frame.
+    The world's scenarios and the deploy node (which reads the same state from Odometry and a
+    PoseArray) both build observations here, so a deployed policy sees exactly what it trained on.
+    ``rel_targets`` [N, M, 2] may pass T_k - A_i when the caller already has it.
+    """
+    p = np.asarray(robot_positions, np.float64)
+    n, m = len(p), len(target_positions)
+    if rel_targets is None:
+        rel_targets = np.asarray(target_positions, np.float64)[None, :, :] - p[:, None, :]
+    extra = 0 if target_velocities is None else 2 * m
+    obs = np.empty((n, 4 + 2 * m + extra + 2 * (n - 1)), dtype=np.float32)
+    obs[:, 0:2] = p
+    obs[:, 2:4] = robot_velocities
+    end = 4 + 2 * m
+    obs[:, 4:end] = rel_targets.reshape(n, 2 * m)
+    if target_velocities is not None:
+        obs[:, end : end + extra] = np.asarray(target_velocities).reshape(1, 2 * m)
+        end += extra
+    obs[:, end:] = (p[_others(n)] - p[:, None, :]).reshape(n, 2 * (n - 1))
+    return obs
+
+
 class NavigationEnv(TaskDecomposedEnv):
     """Simulation B: cooperative navigation with the decomposed rewards of eqs. (37)-(38).
 
@@ -261,7 +302,6 @@ class NavigationEnv(TaskDecomposedEnv):
         }
         self._action_spaces = {a: spaces.Box(-1.0, 1.0, (2,), np.float32) for a in self.possible_agents}
         n = num_agents
-        self._others = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.intp)
         self._touched = np.zeros((n, n), dtype=bool)
         self._rng = np.random.default_rng()
         self._steps = 0
@@ -390,18 +430,14 @@ class NavigationEnv(TaskDecomposedEnv):
 
     def _observe(self, rel_targets: np.ndarray) -> np.ndarray:
         """All robots' observations as one fresh [N, D] float32 array (layout in the class docstring)."""
-        n, m = self.num_robots, self.num_targets
-        p = self._robot_pos
-        obs = np.empty((n, self._obs_dim), dtype=np.float32)
-        obs[:, 0:2] = p
-        obs[:, 2:4] = self._robot_vel
-        end = 4 + 2 * m
-        obs[:, 4:end] = rel_targets.reshape(n, 2 * m)
-        if self._target_velocities_observed:
-            obs[:, end : end + 2 * m] = self._target_vel.reshape(1, 2 * m)
-            end += 2 * m
-        obs[:, end:] = (p[self._others] - p[:, None, :]).reshape(n, 2 * (n - 1))
-        return obs
+        return navigation_observations(self._robot_pos, self._robot_vel, self._target_pos,
+                                       self._target_vel if self._target_velocities_observed else None,
+                                       rel_targets=rel_targets)
+
+    @property
+    def dynamics(self) -> HolonomicDynamics:
+        """The step dynamics of a free robot (no contact): what cmd_vel and the deploy node convert with."""
+        return HolonomicDynamics(self.force_gain, self.robot_mass, self.damping, self.dt, self.substeps)
 
     def snapshot(self) -> WorldSnapshot:
         if self._space is None:
