@@ -80,7 +80,7 @@ def test_world_starts_from_each_example_yaml_and_publishes_for_every_robot(proce
     for rid in agents.pubs:
         assert probe.received[f"/robot{rid}/odom"], f"no odometry from robot {rid}"
         odom = probe.received[f"/robot{rid}/odom"][-1]
-        assert (odom.header.frame_id, odom.child_frame_id) == (f"robot{rid}/odom", f"robot{rid}/base_link")
+        assert (odom.header.frame_id, odom.child_frame_id) == ("world", f"robot{rid}/base_link")
         reward = agents.rewards(rid)[0]
         assert reward.robot_id == rid and reward.step == 0 and reward.episode == 0
         assert len(reward.rewards) == len(reward.task_names) > 0

@@ -8,8 +8,15 @@ Modes:
 - ``lockstep``: step t is simulated once every robot's action for step t has arrived; after
   ``action_timeout`` seconds the missing robots get a zero action (counted and logged). Runs as
   fast as the agents answer and is reproducible.
-- ``realtime``: steps at ``rate`` Hz on each robot's latest action; a robot whose actions stop for
-  longer than ``watchdog_timeout`` seconds gets a zero action until they resume.
+- ``realtime``: steps at ``rate`` Hz on each robot's latest command; a robot whose commands stop for
+  longer than ``watchdog_timeout`` seconds gets a zero action until they resume. A command is an
+  ``Action`` or, for teleop and other stacks, a ``geometry_msgs/Twist`` on ``robot<i>/cmd_vel``
+  (whichever came last): a holonomic velocity in the robot's base_link axes (the world's axes:
+  robots never rotate; angular is ignored), tracked with the force that reaches it in one step,
+  clipped to the force limit (``tdec_sim.core.dynamics``).
+
+The world is the ``/clock`` source (its simulated time), so it never runs on ``use_sim_time``: given
+at start-up the parameter is ignored with a warning, and ``ros2 param set`` refuses it.
 """
 
 from __future__ import annotations
@@ -20,10 +27,12 @@ from enum import Enum
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point
+from geometry_msgs.msg import Point, Pose, PoseArray, Twist
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt64
 from visualization_msgs.msg import Marker, MarkerArray
@@ -33,8 +42,10 @@ from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
+from tdec_sim.ros.frames import TfBroadcaster, odometry
 from tdec_sim.ros.plumbing import (
     CLOCK,
+    COMMAND_QOS,
     EPISODE_STATS,
     MARKER_QOS,
     MARKERS,
@@ -42,10 +53,14 @@ from tdec_sim.ros.plumbing import (
     STATE_QOS,
     STATS_QOS,
     STEP_SERVICE,
+    TARGETS,
+    TARGETS_QOS,
     TRAINER_PROGRESS,
     TRAINING_QOS,
+    WORLD_FRAME,
     RateLimitedLog,
     as_numpy,
+    base_link,
     declare_parameters,
     init,
     robot_topic,
@@ -62,6 +77,7 @@ PARAMETERS: dict[str, tuple[object, str]] = {
     "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
     "num_agents": (0, "number of robots N, ids 1..N; 0 keeps the scenario's (3 navigation, 4 dynamic_targets, 2 grid)"),
     "seed": (0, "seed of the first reset; later episodes continue the world's random stream"),
+    "seed_each_episode": (False, "reset episode j with seed + j instead (tdec eval's episodes: seed 20000000)"),
     "episode_length": (0, "steps per episode; 0 keeps the scenario's paper value (50, or 20 for the grid)"),
     "physics_dt": (0.0, "seconds of simulated time per step; 0 keeps the scenario default (0.1)"),
     "substeps": (0, "physics substeps per step; 0 keeps the scenario default"),
@@ -112,6 +128,7 @@ class WorldNode(Node):
 
     def __init__(self) -> None:
         super().__init__("world")
+        self._refuse_sim_time()
         p = declare_parameters(self, PARAMETERS)
         if p["mode"] not in ("lockstep", "realtime"):
             raise ValueError(f"parameter mode must be 'lockstep' or 'realtime', not {p['mode']!r}")
@@ -133,6 +150,8 @@ class WorldNode(Node):
         # 0 keeps the scenario's default; the scenario itself refuses what it does not take.
         self.env = make_env(p["scenario"], **{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()})
         self.seed: int = p["seed"]
+        self.seed_each_episode: bool = p["seed_each_episode"]
+        self.dynamics = getattr(self.env, "dynamics", None)  # continuous worlds: what cmd_vel is tracked with
         self.robot_ids = tuple(range(1, len(self.env.possible_agents) + 1))
         self.agent_names = [agent_name(rid) for rid in self.robot_ids]
         self.task_names = list(self.env.task_names)
@@ -142,6 +161,9 @@ class WorldNode(Node):
         self.clock_pub = self.create_publisher(Clock, CLOCK, STATE_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS, MARKER_QOS)
         self.stats_pub = self.create_publisher(EpisodeStats, EPISODE_STATS, STATS_QOS)
+        self.targets_pub = self.create_publisher(PoseArray, TARGETS, TARGETS_QOS)
+        self.tf = TfBroadcaster(self, self.robot_ids)
+        self.velocity_commands: dict[int, np.ndarray] = {}  # realtime: robots driven by cmd_vel
         self.obs_pubs = {}
         self.reward_pubs = {}
         self.odom_pubs = {}
@@ -152,6 +174,9 @@ class WorldNode(Node):
             self.odom_pubs[rid] = self.create_publisher(Odometry, robot_topic(rid, "odom"), STATE_QOS)
             self.action_subs[rid] = self.create_subscription(
                 Action, robot_topic(rid, "action"), lambda msg, rid=rid: self._on_action(rid, msg), TRAINING_QOS)
+            if self.dynamics is not None:
+                self.create_subscription(Twist, robot_topic(rid, "cmd_vel"),
+                                         lambda msg, rid=rid: self._on_cmd_vel(rid, msg), COMMAND_QOS)
         self.progress_sub = self.create_subscription(UInt64, TRAINER_PROGRESS, self._on_trainer_progress,
                                                      TRAINING_QOS) if self.max_trainer_lag > 0 else None
         self.create_service(ResetSimulation, RESET_SERVICE, self._on_reset)
@@ -187,6 +212,8 @@ class WorldNode(Node):
     # -- episode flow -------------------------------------------------------------------------
 
     def _reset_episode(self, seed: int | None = None) -> None:
+        if self.seed_each_episode:
+            seed = self.seed + self.episode
         self.observations, _ = self.env.reset(seed=seed)
         self.step_index = 0
         self.episode_start_time = self.sim_time
@@ -223,6 +250,11 @@ class WorldNode(Node):
 
     def _advance(self, forced: bool = False) -> None:
         """Simulate the current step with the gate's actions (zero for the missing) and publish."""
+        if self.velocity_commands:
+            velocities = self.env.snapshot().robot_velocities
+            for rid, command in self.velocity_commands.items():
+                self.gate.offer(rid, self.episode, self.step_index,
+                                self.dynamics.action_for(velocities[rid - 1], command))
         actions, missing = self.gate.take()
         if missing:
             self.tally.missing_actions += len(missing)
@@ -316,8 +348,23 @@ class WorldNode(Node):
                        f"(episode {msg.episode} step {msg.step}): {verdict}; total {dict(self.gate.counts)}")
             return
         self.last_action_wall[topic_robot] = time.monotonic()
+        self.velocity_commands.pop(topic_robot, None)  # the latest command wins: now an Action
         if self.mode == "lockstep" and self.state is WorldState.STEPPING and self.gate.complete:
             self._advance()
+
+    def _on_cmd_vel(self, robot: int, msg: Twist) -> None:
+        """A velocity command for ``robot``: held (latest wins) and tracked at every realtime step."""
+        if self.mode != "realtime":
+            self.log.warn("cmd_vel-lockstep", f"ignoring robot{robot}/cmd_vel: velocity commands drive a realtime "
+                                              "world (mode:=realtime); lockstep steps on per-step Actions")
+            return
+        command = np.array([msg.linear.x, msg.linear.y])
+        if not np.isfinite(command).all():
+            self.tally.rejected_actions += 1
+            self.log.warn("cmd_vel-bad", f"rejected robot{robot}/cmd_vel {command.tolist()}: not finite")
+            return
+        self.velocity_commands[robot] = command
+        self.last_action_wall[robot] = time.monotonic()
 
     def _check_timeout(self) -> None:
         if self.state is WorldState.HELD:  # the trainer may have gone: look again
@@ -334,6 +381,7 @@ class WorldNode(Node):
         for rid in self.robot_ids:
             if now - self.last_action_wall.get(rid, -np.inf) > self.watchdog_timeout:
                 self.gate.drop(rid)
+                self.velocity_commands.pop(rid, None)
         self._advance()
 
     def _on_reset(self, request: ResetSimulation.Request, response: ResetSimulation.Response):
@@ -342,6 +390,7 @@ class WorldNode(Node):
             self.episodes_done = 0
             self.sim_time = 0.0
             seed = request.seed if request.seed >= 0 else None
+            self.seed = self.seed if seed is None else seed
         else:
             self.episode += 1
             seed = None
@@ -383,7 +432,7 @@ class WorldNode(Node):
         for i, rid in enumerate(self.robot_ids):
             obs = Observation()
             obs.header.stamp = stamp
-            obs.header.frame_id = f"robot{rid}/odom"
+            obs.header.frame_id = WORLD_FRAME  # positions in the observation are world coordinates
             obs.robot_id = rid
             obs.episode = self.episode
             obs.step = self.step_index
@@ -392,14 +441,10 @@ class WorldNode(Node):
             self.obs_pubs[rid].publish(obs)
             if not publish_odom:
                 continue
-            odom = Odometry()
-            odom.header.stamp = stamp
-            odom.header.frame_id = f"robot{rid}/odom"
-            odom.child_frame_id = f"robot{rid}/base_link"
-            odom.pose.pose.position.x, odom.pose.pose.position.y = map(float, snap.robot_positions[i])
-            odom.pose.pose.orientation.w = 1.0
-            odom.twist.twist.linear.x, odom.twist.twist.linear.y = map(float, snap.robot_velocities[i])
-            self.odom_pubs[rid].publish(odom)
+            self.odom_pubs[rid].publish(odometry(rid, stamp, snap.robot_positions[i], snap.robot_velocities[i]))
+        if publish_odom:
+            self.targets_pub.publish(self._targets(snap, stamp))
+            self.tf.publish(stamp, snap.robot_positions)
         self.clock_pub.publish(Clock(clock=stamp))
         if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
             self.last_marker_wall = time.monotonic()
@@ -411,7 +456,7 @@ class WorldNode(Node):
             vector = np.asarray(infos[agent_name(rid)][REWARD_VECTOR_KEY], np.float64)
             msg = RewardVector()
             msg.header.stamp = stamp
-            msg.header.frame_id = f"robot{rid}/base_link"
+            msg.header.frame_id = base_link(rid)
             msg.robot_id = rid
             msg.episode = self.episode
             msg.step = step
@@ -423,6 +468,35 @@ class WorldNode(Node):
             msg.terminated = terminated
             self.reward_pubs[rid].publish(msg)
 
+    @staticmethod
+    def _targets(snap: WorldSnapshot, stamp: Time) -> PoseArray:
+        """The targets T_1..T_M, in order, as poses in the world frame (identity orientation)."""
+        msg = PoseArray()
+        msg.header.stamp = stamp
+        msg.header.frame_id = WORLD_FRAME
+        for x, y in np.asarray(snap.target_positions, dtype=float):
+            pose = Pose()
+            pose.position.x, pose.position.y = float(x), float(y)
+            pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        return msg
+
+    def _refuse_sim_time(self) -> None:
+        """The world publishes /clock: ignore ``use_sim_time`` at start-up (warn), refuse it at run time."""
+        if self.get_parameter("use_sim_time").value:
+            self.get_logger().warning(
+                "use_sim_time:=true ignored: the world is the /clock source (it publishes its simulated time), "
+                "so it cannot also run on it; set use_sim_time on the nodes that follow the world")
+            self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
+
+        def refuse(params: list[Parameter]) -> SetParametersResult:
+            if any(q.name == "use_sim_time" and q.value is True for q in params):
+                return SetParametersResult(successful=False, reason=(
+                    "the world is the /clock source: it publishes its simulated time and cannot run on it"))
+            return SetParametersResult(successful=True)
+
+        self.add_on_set_parameters_callback(refuse)
+
     def _markers(self, snap: WorldSnapshot, stamp: Time) -> MarkerArray:
         """Robots (blue discs), targets (green discs) and the walls (grey line strip), frame `world`."""
         markers = []
@@ -430,7 +504,7 @@ class WorldNode(Node):
                                            ("targets", snap.target_positions, snap.target_radius, (0.1, 0.8, 0.2))):
             for k, (x, y) in enumerate(np.asarray(positions, dtype=float)):
                 m = Marker(ns=ns, id=k + 1, type=Marker.CYLINDER, action=Marker.ADD)
-                m.header.frame_id = "world"
+                m.header.frame_id = WORLD_FRAME
                 m.header.stamp = stamp
                 m.pose.position.x, m.pose.position.y = float(x), float(y)
                 m.pose.orientation.w = 1.0
@@ -441,7 +515,7 @@ class WorldNode(Node):
                 markers.append(m)
         h = float(snap.half_extent)
         walls = Marker(ns="walls", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
-        walls.header.frame_id = "world"
+        walls.header.frame_id = WORLD_FRAME
         walls.header.stamp = stamp
         walls.pose.orientation.w = 1.0
         walls.scale.x = 0.02

@@ -1,0 +1,108 @@
+"""The world's frames as REP 105 reads them: odometry in the `world` frame, and its TF broadcaster.
+
+Every position the world publishes is a world coordinate (the frame of the markers and of the
+observations), so odometry says ``header.frame_id = "world"`` and ``child_frame_id =
+"robot<i>/base_link"``. Robots are discs that never rotate (infinite moment of inertia), so each
+base_link keeps the world's axes: orientation is the identity and the twist, which REP 105 gives in
+the child frame, is the world-frame velocity.
+
+Covariances: the simulator's state is exact, but a zero covariance reads as "unknown" to some tools
+and is singular to filters that invert it (robot_localization), so pose and twist carry a diagonal
+variance of ``EXACT_VARIANCE`` (1e-9: a standard deviation of 0.03 mm, or 3e-5 rad) and zero
+off-diagonal terms. The planar state (z, roll, pitch) is exactly zero and gets the same variance.
+
+TF (where ``tf2_msgs`` is installed, i.e. on a full ROS 2 install): ``/tf`` carries ``world ->
+robot<i>/base_link`` for every robot whenever odometry is published, and ``/tf_static`` (latched)
+``world -> robot<i>/odom``, an identity: a perfect simulator's odometry never drifts, so each robot's
+odom frame stays the world frame, for stacks (nav2) that look ``robot<i>/odom`` up. ``tf2_msgs`` is
+not installable from PyPI: there the broadcaster is off and says so once.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import TransformStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+
+from tdec_sim.ros.plumbing import TF, TF_QOS, TF_STATIC, TF_STATIC_QOS, WORLD_FRAME, base_link
+
+EXACT_VARIANCE = 1e-9
+_COVARIANCE = tuple(EXACT_VARIANCE if r == c else 0.0 for r in range(6) for c in range(6))
+
+
+def odom_frame(robot_id: int) -> str:
+    return f"robot{robot_id}/odom"
+
+
+def odometry(robot_id: int, stamp: Time, position: np.ndarray, velocity: np.ndarray) -> Odometry:
+    """Robot ``robot_id``'s state as ``nav_msgs/Odometry`` in the world frame (see the module docstring)."""
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD_FRAME
+    msg.child_frame_id = base_link(robot_id)
+    msg.pose.pose.position.x, msg.pose.pose.position.y = float(position[0]), float(position[1])
+    msg.pose.pose.orientation.w = 1.0
+    msg.pose.covariance = _COVARIANCE
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(velocity[0]), float(velocity[1])
+    msg.twist.covariance = _COVARIANCE
+    return msg
+
+
+def _tf_message_type() -> type | None:
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError:
+        return None
+    return TFMessage
+
+
+class TfBroadcaster:
+    """``/tf`` (world -> robot<i>/base_link) and latched ``/tf_static`` (world -> robot<i>/odom).
+
+    ``message_type`` is ``tf2_msgs/TFMessage`` (looked up when not given); without it the
+    broadcaster is disabled. Any class with a ``transforms`` list works, which is how it is tested
+    where tf2_msgs is not installable.
+    """
+
+    def __init__(self, node: Node, robot_ids: tuple[int, ...], message_type: type | None = None) -> None:
+        self.robot_ids = robot_ids
+        self.message_type = message_type if message_type is not None else _tf_message_type()
+        self.enabled = self.message_type is not None
+        self.static_sent = False
+        if not self.enabled:
+            node.get_logger().info("tf2_msgs is not installed: /tf and /tf_static are not published "
+                                   "(odometry is in the world frame)")
+            return
+        self.tf_pub = node.create_publisher(self.message_type, TF, TF_QOS)
+        self.static_pub = node.create_publisher(self.message_type, TF_STATIC, TF_STATIC_QOS)
+
+    @staticmethod
+    def transform(stamp: Time, parent: str, child: str, x: float = 0.0, y: float = 0.0) -> TransformStamped:
+        t = TransformStamped()
+        t.header.stamp = stamp
+        t.header.frame_id = parent
+        t.child_frame_id = child
+        t.transform.translation.x, t.transform.translation.y = float(x), float(y)
+        t.transform.rotation.w = 1.0
+        return t
+
+    def static_message(self, stamp: Time) -> Any:
+        return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, odom_frame(rid))
+                                             for rid in self.robot_ids])
+
+    def dynamic_message(self, stamp: Time, positions: np.ndarray) -> Any:
+        return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, base_link(rid), *positions[i])
+                                             for i, rid in enumerate(self.robot_ids)])
+
+    def publish(self, stamp: Time, positions: np.ndarray) -> None:
+        """Each robot's transform; the static ones once (latched, so late listeners get them)."""
+        if not self.enabled:
+            return
+        if not self.static_sent:
+            self.static_pub.publish(self.static_message(stamp))
+            self.static_sent = True
+        self.tf_pub.publish(self.dynamic_message(stamp, positions))
