@@ -3,7 +3,8 @@
 world + N agents + trainer + recorder, the same processes with the same parameters as `tdec graph`
 (which is what runs where the `launch` package is not installable), except that no `tdec graph`
 monitor follows /world/episode_stats here. Arguments: num_agents (3), episodes (200),
-scenario (navigation), algo (madpg_tdec), seed (1), out (runs/launch).
+scenario (navigation), algo (madpg_tdec), seed (1), out (runs/launch), namespace ("": the fleet's
+namespace; /clock, /tf and /tf_static are then remapped into it, as `tdec graph --namespace` does).
 """
 
 from argparse import Namespace
@@ -14,7 +15,8 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from tdec_policy.ros.graph_params import graph_parameters
+from tdec_policy.ros.graph_params import graph_parameters, node_key
+from tdec_sim.ros.plumbing import CLOCK, TF, TF_STATIC
 
 
 def nodes(context):
@@ -22,17 +24,25 @@ def nodes(context):
         return LaunchConfiguration(name).perform(context)
 
     n = int(arg("num_agents"))
+    ns = arg("namespace").strip("/")
     args = Namespace(scenario=arg("scenario"), agents=n, episodes=int(arg("episodes")), algo=arg("algo"),
                      seed=int(arg("seed")), out=Path(arg("out")), episode_length=0, no_record=False, set=[],
-                     resume=False)
+                     resume=False, namespace=ns)
     params = {name: p["ros__parameters"] for name, p in graph_parameters(args).items()}
-    params["world"]["min_stats_subscribers"] = 1  # the recorder; `tdec graph` also counts its monitor
+    params[node_key(ns, "world")]["min_stats_subscribers"] = 1  # the recorder; `tdec graph` also counts its monitor
+    fleet = f"/{ns}" if ns else None
+    remaps = [(name, f"/{ns}{name}") for name in (CLOCK, TF, TF_STATIC)] if ns else []
+
+    def node(package: str, executable: str, key: str, **kwargs):
+        return Node(package=package, executable=executable, parameters=[params[node_key(ns, key)]],
+                    remappings=remaps, **kwargs)
+
     return [
-        Node(package="tdec_policy", executable="record", name="recorder", parameters=[params["recorder"]]),
-        Node(package="tdec_policy", executable="trainer", name="trainer", parameters=[params["trainer"]]),
-        *(Node(package="tdec_policy", executable="agent", arguments=["--id", str(i)], namespace=f"robot{i}",
-               parameters=[params[f"/robot{i}/agent"]]) for i in range(1, n + 1)),
-        Node(package="tdec_sim", executable="world", name="world", parameters=[params["world"]]),
+        node("tdec_policy", "record", "recorder", name="recorder", namespace=fleet),
+        node("tdec_policy", "trainer", "trainer", name="trainer", namespace=fleet),
+        *(node("tdec_policy", "agent", f"robot{i}/agent", arguments=["--id", str(i)],
+               namespace=f"{fleet or ''}/robot{i}".lstrip("/")) for i in range(1, n + 1)),
+        node("tdec_sim", "world", "world", name="world", namespace=fleet),
     ]
 
 
@@ -44,5 +54,6 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("algo", default_value="madpg_tdec"),
         DeclareLaunchArgument("seed", default_value="1"),
         DeclareLaunchArgument("out", default_value="runs/launch"),
+        DeclareLaunchArgument("namespace", default_value=""),
         OpaqueFunction(function=nodes),
     ])

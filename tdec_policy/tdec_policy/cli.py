@@ -207,6 +207,9 @@ def _add_graph(sub: argparse._SubParsersAction) -> None:
                         "are moved aside, with their time in the name)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="trainer hyper-parameter override, e.g. --set learning_starts=500 (repeatable)")
+    p.add_argument("--namespace", default="", metavar="NS",
+                   help="run the fleet in namespace NS (/NS/world, /NS/robot<i>/agent, ...; /clock, /tf and "
+                        "/tf_static become /NS/clock, ...)")
     p.set_defaults(func=_run_graph)
 
 

@@ -70,3 +70,21 @@ def test_the_launch_file_starts_the_graph_of_tdec_graph_with_its_parameters(laun
             assert given[name].pop("min_stats_subscribers") == 1, "only the recorder follows episode stats here"
             want.pop("min_stats_subscribers")
         assert given[name] == want, name
+
+
+def test_the_launch_file_puts_the_fleet_in_a_namespace_with_its_clock_and_tf(launch_file, tmp_path: Path):
+    declared = {a.args[0]: a.kwargs["default_value"] for a in launch_file.generate_launch_description().args[0]
+                if isinstance(a, _Recorded) and "default_value" in a.kwargs}
+    assert declared["namespace"] == ""
+    nodes = launch_file.nodes({**declared, "num_agents": "2", "out": str(tmp_path), "namespace": "fleet1"})
+    assert [n.kwargs.get("namespace") for n in nodes] == ["/fleet1", "/fleet1", "fleet1/robot1", "fleet1/robot2",
+                                                          "/fleet1"]
+    for n in nodes:
+        assert n.kwargs["remappings"] == [("/clock", "/fleet1/clock"), ("/tf", "/fleet1/tf"),
+                                          ("/tf_static", "/fleet1/tf_static")]
+    expected = graph_parameters(Namespace(scenario="navigation", agents=2, episodes=200, algo="madpg_tdec", seed=1,
+                                          out=tmp_path, episode_length=0, no_record=False, set=[], resume=False,
+                                          namespace="fleet1"))
+    assert set(expected) == {"/fleet1/world", "/fleet1/trainer", "/fleet1/recorder", "/fleet1/robot1/agent",
+                             "/fleet1/robot2/agent"}, "params-file keys must name the namespaced nodes"
+    assert nodes[2].kwargs["parameters"][0] == expected["/fleet1/robot1/agent"]["ros__parameters"]

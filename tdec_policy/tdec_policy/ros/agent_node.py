@@ -36,12 +36,14 @@ from tdec_sim.ros.plumbing import (
     declare_parameters,
     init,
     peer_topic,
+    robot_node_args,
     run_node,
     to_field,
+    wall_timer,
 )
 
 PARAMETERS: dict[str, tuple[object, str]] = {
-    "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); topics live under /robot<id>"),
+    "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
     "num_agents": (3, "robots in the team; the agent follows the actions of robots 1..N but itself"),
     "checkpoint": ("", "tdec checkpoint (file or run directory) to act from; empty: wait for the trainer"),
     "explore": (False, "add Gaussian exploration noise with the sigma the trainer sends (training runs)"),
@@ -90,10 +92,10 @@ class AgentNode(Node):
                                          lambda msg, peer=peer: self._on_peer_action(peer, msg), TRAINING_QOS)
         period = self.get_parameter("status_period").value
         if period > 0:
-            self.create_timer(period, self._log_status)
+            wall_timer(self, period, self._log_status)
         self.min_action_subscribers: int = self.get_parameter("min_action_subscribers").value
         self.observers_ready = self.min_action_subscribers <= 0
-        self.observers_timer = None if self.observers_ready else self.create_timer(0.02, self._release_held)
+        self.observers_timer = None if self.observers_ready else wall_timer(self, 0.02, self._release_held)
 
     def _on_observation(self, obs: Observation) -> None:
         if obs.done:  # the episode's last observation: nothing to act on
@@ -176,7 +178,7 @@ def parse_robot_id(argv: list[str]) -> int | None:
 def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
     robot_id = parse_robot_id(argv)
-    init(argv)
+    init(robot_node_args(argv, robot_id or 1))  # `-r __ns:=/fleet1` puts it in /fleet1/robot<id>
     run_node(AgentNode(robot_id))
 
 

@@ -26,6 +26,7 @@ from tdec_policy.core.plotting import plot_episode_returns
 from tdec_policy.ros.graph_params import graph_parameters
 from tdec_policy.ros.launching import ProcessGroup, acquire_domain
 from tdec_policy.ros.monitor_node import Monitor
+from tdec_sim.ros.plumbing import fleet_remaps
 
 
 def run_graph(args: argparse.Namespace) -> int:
@@ -43,7 +44,7 @@ def run_graph(args: argparse.Namespace) -> int:
     env = {**os.environ, "ROS_DOMAIN_ID": str(lease.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     group = ProcessGroup(out / "logs", env=env)
-    ros_args = ["--ros-args", "--params-file", str(params_file)]
+    ros_args = ["--ros-args", "--params-file", str(params_file), *fleet_remaps(args.namespace)]
     stop_requested = False
 
     def request_stop(signum: int, _frame: object) -> None:
@@ -51,8 +52,9 @@ def run_graph(args: argparse.Namespace) -> int:
         stop_requested = True
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    monitor = Monitor(out)
-    print(f"tdec graph: {args.scenario}, {args.agents} robots, {args.algo}, {args.episodes} episodes, "
+    monitor = Monitor(out, args.namespace)
+    where = f" in namespace /{args.namespace.strip('/')}" if args.namespace.strip("/") else ""
+    print(f"tdec graph: {args.scenario}, {args.agents} robots{where}, {args.algo}, {args.episodes} episodes, "
           f"ROS_DOMAIN_ID={lease.domain}, output in {out}")
     try:
         if not args.no_record:

@@ -8,9 +8,16 @@ from tdec_policy.core.algos import check_reads
 from tdec_policy.core.config import AlgoConfig, parse_assignments, typed_overrides
 
 
+def node_key(namespace: str, name: str) -> str:
+    """A params-file key for node ``name`` (``robot1/agent``) in ``namespace``: ``world`` matches only ``/world``."""
+    ns = namespace.strip("/")
+    return f"/{ns}/{name}" if ns else (name if "/" not in name else f"/{name}")
+
+
 def graph_parameters(args: argparse.Namespace) -> dict:
-    """Every node's ROS parameters, keyed by node name as a params file wants them."""
+    """Every node's ROS parameters, keyed by node name (with the fleet namespace) as a params file wants them."""
     out = args.out.resolve()
+    ns = getattr(args, "namespace", "")
     world = {"scenario": args.scenario, "num_agents": args.agents, "seed": args.seed, "mode": "lockstep",
              "max_episodes": args.episodes, "action_timeout": 2.0, "wait_for_agents": True, "odom_period": 0.02,
              "max_trainer_lag": 200,
@@ -22,14 +29,14 @@ def graph_parameters(args: argparse.Namespace) -> dict:
     trainer = {"scenario": args.scenario, "num_agents": args.agents, "algo": args.algo, "seed": args.seed,
                "episodes": args.episodes, "checkpoint_dir": str(out / "checkpoints"), "resume": args.resume}
     trainer.update(trainer_overrides(args.algo, args.set))
-    params = {"world": {"ros__parameters": world}, "trainer": {"ros__parameters": trainer}}
+    params = {node_key(ns, "world"): {"ros__parameters": world}, node_key(ns, "trainer"): {"ros__parameters": trainer}}
     for rid in range(1, args.agents + 1):
-        params[f"/robot{rid}/agent"] = {"ros__parameters": {
+        params[node_key(ns, f"robot{rid}/agent")] = {"ros__parameters": {
             "num_agents": args.agents, "explore": True, "seed": args.seed, "status_period": 30.0,
             # world, trainer, the recorder and the peers (which follow each other's actions): the bag misses nothing
             "min_action_subscribers": 2 + (0 if args.no_record else 1) + args.agents - 1}}
     if not args.no_record:
-        params["recorder"] = {"ros__parameters": {"output": str(out / "bag")}}
+        params[node_key(ns, "recorder")] = {"ros__parameters": {"output": str(out / "bag")}}
     return params
 
 

@@ -22,10 +22,10 @@ from tdec_sim.ros.plumbing import EPISODE_STATS, STATS_QOS, TRAINER_STATS
 class Monitor:
     """Follows /world/episode_stats and /trainer/stats from this process, into CSV files."""
 
-    def __init__(self, out: Path) -> None:
+    def __init__(self, out: Path, namespace: str = "") -> None:
         self.context = Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("graph_monitor", context=self.context)
+        self.node = rclpy.create_node("graph_monitor", namespace="/" + namespace.strip("/"), context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.episodes: list = []

@@ -6,7 +6,8 @@ that every publisher's offer satisfies, and writes a bag directory through ``tde
 
 Parameters:
   topics (string array, default empty): topics to record; empty records every topic except
-    /rosout and /parameter_events, including topics that appear later.
+    /rosout and /parameter_events, including topics that appear later -- in a namespace
+    (``-r __ns:=/fleet1``) only the topics under it, so one fleet's recorder skips the others.
   output (string, default bag_<YYYY_MM_DD-HH_MM_SS>): bag directory to create; must not exist.
 
 SIGINT and SIGTERM close the bag (MCAP summary, final metadata.yaml) and exit 0.
@@ -29,7 +30,7 @@ from rclpy.subscription import Subscription
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from tdec_policy.ros.bag import BagWriter, message_class, message_definition
-from tdec_sim.ros.plumbing import init, run_node
+from tdec_sim.ros.plumbing import init, run_node, wall_timer
 
 # Topics every node offers: recording them by default would only add noise.
 _DEFAULT_EXCLUDED = frozenset({"/rosout", "/parameter_events"})
@@ -60,8 +61,9 @@ class Recorder(Node):
         self._bag = BagWriter(Path(output))
         self._recorded: dict[str, Subscription] = {}
         self._ignored: set[str] = set()  # topics that cannot be recorded, warned about once
-        self.create_timer(_DISCOVERY_PERIOD_S, self._discover)
-        self.create_timer(_REFRESH_PERIOD_S, self._bag.refresh)
+        # Wall-time timers: under use_sim_time, ROS-time timers would stop while no /clock is published.
+        wall_timer(self, _DISCOVERY_PERIOD_S, self._discover)
+        wall_timer(self, _REFRESH_PERIOD_S, self._bag.refresh)
         self._discover()
         what = ", ".join(sorted(self._wanted)) if self._wanted else "all topics"
         self.get_logger().info(f"recording {what} into {self._bag.path}")
@@ -71,7 +73,7 @@ class Recorder(Node):
         for name, types in self.get_topic_names_and_types():
             if name in self._recorded or name in self._ignored:
                 continue
-            if not (name in self._wanted if self._wanted else name not in _DEFAULT_EXCLUDED):
+            if not (name in self._wanted if self._wanted else self._by_default(name)):
                 continue
             if len(types) != 1:
                 self._ignore(name, f"it has several types {types}")
@@ -79,6 +81,11 @@ class Recorder(Node):
             offers = self.get_publishers_info_by_topic(name)
             if offers:  # the QoS to request depends on the offers, so wait for a publisher
                 self._subscribe(name, types[0], offers)
+
+    def _by_default(self, name: str) -> bool:
+        """Recorded without a ``topics`` list: every topic, or in a namespace only that namespace's."""
+        ns = self.get_namespace().rstrip("/")
+        return name not in _DEFAULT_EXCLUDED and (not ns or name.startswith(ns + "/"))
 
     def _subscribe(self, name: str, type_name: str, offers: list[TopicEndpointInfo]) -> None:
         try:
