@@ -26,6 +26,7 @@ setup(
             "agent = tdec_policy.ros.agent_node:main",
             "trainer = tdec_policy.ros.trainer_node:main",
             "record = tdec_policy.ros.record:main",
+            "deploy = tdec_policy.ros.deploy_node:main",
         ],
     },
 )

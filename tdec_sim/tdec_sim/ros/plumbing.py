@@ -166,7 +166,7 @@ WEIGHTS_QOS = QoSProfile(
 # Inputs from other stacks (cmd_vel into the world; odometry and targets into the deploy node): best
 # effort keep-last subscriptions match reliable and best-effort publishers alike, and only the
 # newest message matters.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 # Targets are state that a late subscriber needs at once (static within an episode): latched.
 TARGETS_QOS = MARKER_QOS
 # REP 105 / tf2: /tf like tf2_ros's TransformBroadcaster (reliable, keep last 100), /tf_static latched.

@@ -45,7 +45,7 @@ from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCC
 from tdec_sim.ros.frames import TfBroadcaster, odometry
 from tdec_sim.ros.plumbing import (
     CLOCK,
-    COMMAND_QOS,
+    INPUT_QOS,
     EPISODE_STATS,
     MARKER_QOS,
     MARKERS,
@@ -176,7 +176,7 @@ class WorldNode(Node):
                 Action, robot_topic(rid, "action"), lambda msg, rid=rid: self._on_action(rid, msg), TRAINING_QOS)
             if self.dynamics is not None:
                 self.create_subscription(Twist, robot_topic(rid, "cmd_vel"),
-                                         lambda msg, rid=rid: self._on_cmd_vel(rid, msg), COMMAND_QOS)
+                                         lambda msg, rid=rid: self._on_cmd_vel(rid, msg), INPUT_QOS)
         self.progress_sub = self.create_subscription(UInt64, TRAINER_PROGRESS, self._on_trainer_progress,
                                                      TRAINING_QOS) if self.max_trainer_lag > 0 else None
         self.create_service(ResetSimulation, RESET_SERVICE, self._on_reset)
@@ -215,6 +215,7 @@ class WorldNode(Node):
         if self.seed_each_episode:
             seed = self.seed + self.episode
         self.observations, _ = self.env.reset(seed=seed)
+        self.velocity_commands.clear()  # like Actions, velocity commands belong to their episode
         self.step_index = 0
         self.episode_start_time = self.sim_time
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
@@ -423,9 +424,15 @@ class WorldNode(Node):
     # -- outputs ------------------------------------------------------------------------------
 
     def _publish_observations(self, done: bool) -> None:
+        """Every robot's observation; with them odometry, targets, TF and the clock (the physical state).
+
+        An episode's last observation (``done``) is for learning only: the world resets at once, so
+        the physical state published is the next episode's start, at the same simulated time. A node
+        acting on each new /clock (the deploy node) thus sees the new episode, never the old one.
+        """
         stamp = _stamp(self.sim_time)
         now = time.monotonic()
-        publish_odom = now - self.last_odom_wall >= self.odom_period
+        publish_odom = not done and now - self.last_odom_wall >= self.odom_period
         if publish_odom:
             self.last_odom_wall = now
         snap = self.env.snapshot()
@@ -445,6 +452,8 @@ class WorldNode(Node):
         if publish_odom:
             self.targets_pub.publish(self._targets(snap, stamp))
             self.tf.publish(stamp, snap.robot_positions)
+        if done:
+            return
         self.clock_pub.publish(Clock(clock=stamp))
         if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
             self.last_marker_wall = time.monotonic()

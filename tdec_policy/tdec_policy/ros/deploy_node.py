@@ -1,0 +1,194 @@
+"""The `deploy` node: a trained actor driving one robot of a stack that speaks standard messages.
+
+``ros2 run tdec_policy deploy --id N --ros-args -p checkpoint:=runs/nav`` (add ``-r __ns:=/fleet1``
+for a fleet namespace: the node lives in ``<fleet>/robot<N>`` like the agent). No tdec message is
+involved:
+
+- in: ``<fleet>/robot<j>/odom`` (``nav_msgs/Odometry``) of this robot and of every peer j, and
+  ``<fleet>/targets`` (``geometry_msgs/PoseArray``, the targets T_1..T_M in the order of the tasks the
+  policy was trained on); all positions in one common frame (the world publishes them in ``world``),
+  each odometry's twist in its child (base_link) frame as REP 105 says;
+- out: ``robot<N>/cmd_vel`` (``geometry_msgs/Twist``), a holonomic velocity in base_link axes.
+
+At ``rate`` Hz of the node's clock (simulated time under ``use_sim_time``) it builds the observation
+the world builds (``tdec_sim.core.scenarios.navigation.navigation_observations``: own position and
+velocity, T_k - A_i, A_j - A_i), runs the checkpoint's actor on it, and turns the force action a
+into the velocity the robot would have after one step of the world it was trained in
+(``HolonomicDynamics.velocity_after``: v' = (1 - damping) v + B a; B = 0.45 m/s with the paper's
+values), which it sends as cmd_vel. The world tracks that command with exactly the inverse map, so
+a deployed policy drives the simulated robot as it did in training.
+
+It stops its robot -- publishes a zero Twist at every tick -- while its own or a peer's odometry is
+older than ``odom_timeout``, the targets are older than ``targets_timeout`` (0: never, for targets
+published once and latched), an input is missing, or the frames disagree; age is the node's clock
+minus the message stamp, so a stack on wall time must stamp in wall time and a simulator's nodes
+run with ``use_sim_time``. It also sends a zero Twist when it shuts down.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, Twist, Vector3
+from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from rclpy.time import Time
+
+from tdec_policy.core.checkpoint import load_checkpoint
+from tdec_policy.core.nets import load_actor
+from tdec_policy.core.rollout import env_factory
+from tdec_policy.ros.agent_node import parse_robot_id
+from tdec_sim.core.scenarios.navigation import navigation_observations
+from tdec_sim.ros.plumbing import (
+    INPUT_QOS,
+    TARGETS,
+    RateLimitedLog,
+    declare_parameters,
+    fleet_topic,
+    init,
+    peer_topic,
+    robot_node_args,
+    run_node,
+    wall_timer,
+)
+
+PARAMETERS: dict[str, tuple[object, str]] = {
+    "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
+    "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation policy; required"),
+    "rate": (0.0, "actions per second on the node's clock; 0: one per step of the trained world (10 Hz)"),
+    "odom_timeout": (0.5, "seconds after which this robot's or a peer's odometry is too old: the robot stops"),
+    "targets_timeout": (1.0, "seconds after which the targets are too old (0: never, for latched targets)"),
+    "status_period": (10.0, "seconds of wall time between status log lines; 0 disables them"),
+}
+# The layout deploy can rebuild from Odometry and a PoseArray (no target velocities: simulation C needs them).
+DEPLOYABLE_LAYOUT = ["own_position", "own_velocity", "target_relative_positions", "other_robot_relative_positions"]
+
+
+def yaw_of(msg: Odometry) -> float:
+    q = msg.pose.pose.orientation
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def rotate(vector: np.ndarray, angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([c * vector[0] - s * vector[1], s * vector[0] + c * vector[1]])
+
+
+class DeployNode(Node):
+    """Odometry and targets in, cmd_vel out, at a fixed rate; stops on stale input."""
+
+    def __init__(self, robot_id: int | None = None) -> None:
+        overrides = [] if robot_id is None else [Parameter("robot_id", value=robot_id)]
+        super().__init__("deploy", namespace=f"/robot{robot_id or 1}", parameter_overrides=overrides)
+        p = declare_parameters(self, PARAMETERS)
+        self.robot_id: int = p["robot_id"]
+        if not p["checkpoint"]:
+            raise ValueError("parameter checkpoint is required: a tdec run directory or checkpoint.pt")
+        meta = load_checkpoint(p["checkpoint"])["meta"]
+        cfg = meta["train_config"]
+        env = env_factory(cfg["scenario"], cfg.get("env", ""), cfg.get("num_agents", 0), cfg.get("max_steps", 0),
+                          cfg.get("env_kwargs", ""))()
+        layout = [name for name, _ in env.observation_layout()]
+        if layout != DEPLOYABLE_LAYOUT or getattr(env, "dynamics", None) is None:
+            raise ValueError(f"{p['checkpoint']}: a {meta['scenario']} policy observes {layout}; deploy rebuilds "
+                             f"{DEPLOYABLE_LAYOUT} from Odometry and a PoseArray (navigation policies)")
+        self.dynamics = env.dynamics
+        self.num_robots, self.num_targets = env.num_robots, env.num_targets
+        if not 1 <= self.robot_id <= self.num_robots:
+            raise ValueError(f"robot_id {self.robot_id} out of range 1..{self.num_robots} of the checkpoint")
+        self.actor = load_actor(p["checkpoint"], self.robot_id)
+        self.rate: float = p["rate"] or 1.0 / self.dynamics.dt
+        self.odom_timeout: float = p["odom_timeout"]
+        self.targets_timeout: float = p["targets_timeout"]
+        self.log = RateLimitedLog(self)
+        self.counts = {"commands": 0, "stops": 0}
+        self.last_stop = ("", "")  # (kind, reason) of the current stop
+
+        ns = self.get_namespace()
+        self.odom: dict[int, Odometry] = {}
+        for j in range(1, self.num_robots + 1):
+            self.create_subscription(Odometry, peer_topic(ns, self.robot_id, j, "odom"),
+                                     lambda msg, j=j: self.odom.__setitem__(j, msg), INPUT_QOS)
+        self.targets: PoseArray | None = None
+        self.create_subscription(PoseArray, fleet_topic(ns, self.robot_id, TARGETS),
+                                 lambda msg: setattr(self, "targets", msg), INPUT_QOS)
+        self.cmd_pub = self.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
+        self.create_timer(1.0 / self.rate, self._tick)  # the node's clock: simulated time under use_sim_time
+        if p["status_period"] > 0:
+            wall_timer(self, p["status_period"], self._log_status)
+        self.get_logger().info(
+            f"deploying robot {self.robot_id} of {self.num_robots} ({meta['algo']} on {meta['scenario']}, "
+            f"{self.num_targets} targets) at {self.rate:g} Hz from {p['checkpoint']}")
+
+    def _stale(self) -> tuple[str, str]:
+        """What is wrong and why the robot must stop now (("", "") when every input is fresh and consistent)."""
+        now = self.get_clock().now()
+
+        def age(msg) -> float:
+            return (now - Time.from_msg(msg.header.stamp, clock_type=now.clock_type)).nanoseconds * 1e-9
+
+        missing = [f"robot{j}/odom" for j in range(1, self.num_robots + 1) if j not in self.odom]
+        if self.targets is None:
+            missing.append("targets")
+        if missing:
+            return "missing", f"no {', '.join(missing)} yet"
+        for j, msg in sorted(self.odom.items()):
+            if abs(age(msg)) > self.odom_timeout:
+                return f"odom{j}", f"robot{j}/odom is {age(msg):.2f} s old (odom_timeout {self.odom_timeout} s)"
+        if self.targets_timeout > 0 and abs(age(self.targets)) > self.targets_timeout:
+            return "targets", (f"the targets are {age(self.targets):.2f} s old "
+                               f"(targets_timeout {self.targets_timeout} s)")
+        frames = {msg.header.frame_id for msg in self.odom.values()} | {self.targets.header.frame_id}
+        if len(frames) > 1:
+            return "frames", f"odometry and targets must share one frame, got {sorted(frames)}"
+        if len(self.targets.poses) != self.num_targets:
+            return "count", f"{len(self.targets.poses)} targets, the policy was trained on {self.num_targets}"
+        return "", ""
+
+    def _tick(self) -> None:
+        kind, reason = self._stale()
+        if kind:
+            self.stop(reason, kind)
+            return
+        ids = range(1, self.num_robots + 1)
+        positions = np.array([[self.odom[j].pose.pose.position.x, self.odom[j].pose.pose.position.y] for j in ids])
+        velocities = np.array([rotate(np.array([self.odom[j].twist.twist.linear.x, self.odom[j].twist.twist.linear.y]),
+                                      yaw_of(self.odom[j])) for j in ids])  # base_link -> common frame
+        targets = np.array([[pose.position.x, pose.position.y] for pose in self.targets.poses])
+        i = self.robot_id - 1
+        obs = navigation_observations(positions, velocities, targets)[i]
+        command = self.dynamics.velocity_after(velocities[i], self.actor.act(obs))
+        vx, vy = rotate(command, -yaw_of(self.odom[self.robot_id]))  # back into this robot's base_link axes
+        self.cmd_pub.publish(Twist(linear=Vector3(x=float(vx), y=float(vy))))
+        self.counts["commands"] += 1
+        self.last_stop = ("", "")
+
+    def stop(self, reason: str = "shutting down", kind: str = "shutdown") -> None:
+        """A zero Twist: the robot stops (the world's damping, or the base's own controller)."""
+        self.cmd_pub.publish(Twist())
+        if reason == "shutting down":
+            self.cmd_pub.wait_for_all_acked(Duration(seconds=1.0))
+        self.counts["stops"] += 1
+        if kind != self.last_stop[0]:  # once per cause, then at most every 2 s
+            self.log.warn(f"stop-{kind}", f"stopping robot {self.robot_id}: {reason}")
+        self.last_stop = (kind, reason)
+
+    def _log_status(self) -> None:
+        self.get_logger().info(f"{self.counts}" + (f", stopped: {self.last_stop[1]}" if self.last_stop[0] else ""))
+
+
+def main(args: list[str] | None = None) -> None:
+    argv = sys.argv if args is None else args
+    robot_id = parse_robot_id(argv)
+    init(robot_node_args(argv, robot_id or 1))
+    node = DeployNode(robot_id)
+    run_node(node, before_exit=node.stop)
+
+
+if __name__ == "__main__":
+    main()
