@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from std_msgs.msg import UInt64
 
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
@@ -32,6 +31,7 @@ from tdec_policy.core.spec import spec_from_env
 from tdec_policy.ros.weights_msg import pack_actor
 from tdec_sim.core.action_gate import applied_action
 from tdec_sim.core.scenarios import make_env
+from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
     STATS_QOS,
     TRAINER_PROGRESS,
@@ -61,8 +61,14 @@ PARAMETERS: dict[str, tuple[object, str]] = {
 }
 
 
-class TrainerNode(Node):
-    """Experience in, actor weights and statistics out."""
+class TrainerNode(ManagedNode):
+    """Experience in, actor weights and statistics out.
+
+    A managed node (``tdec_sim.ros.managed``): configure builds the learner (resumed from its
+    checkpoint) and the publishers; activate subscribes the robots' topics and learns (so a world
+    waiting for reward subscribers waits for an active trainer); deactivate unsubscribes and keeps
+    the learner; cleanup and shutdown write the checkpoint first.
+    """
 
     def __init__(self) -> None:
         super().__init__("trainer")
@@ -73,7 +79,12 @@ class TrainerNode(Node):
         self.scenario: str = p["scenario"]
         self.episodes_planned: int = max(int(p["episodes"]), 1)
         self.cfg = self._declare_algo_config(paper_defaults(p["scenario"])[1], algo_info(self.algo).reads)
+        self.params = p
+        self.working: list = []  # subscriptions and the timer, while active
 
+    def configure(self) -> None:
+        """The learner (resumed from checkpoint_dir when asked) and the publishers."""
+        p = self.params
         env = make_env(p["scenario"], num_agents=p["num_agents"] or None)
         self.spec = spec_from_env(env, seed=p["seed"])
         self.learner = make_algo(self.algo, self.spec, self.cfg, p["seed"])
@@ -93,11 +104,6 @@ class TrainerNode(Node):
         self.progress_sent = 0
         if self.checkpoint_dir is not None and p["resume"] and (self.checkpoint_dir / CHECKPOINT_NAME).exists():
             self._resume()
-
-        for rid in self.robot_ids:
-            self.create_subscription(Observation, robot_topic(rid, "observation"), self._on_observation, TRAINING_QOS)
-            self.create_subscription(Action, robot_topic(rid, "action"), self._on_action, TRAINING_QOS)
-            self.create_subscription(RewardVector, robot_topic(rid, "reward"), self._on_reward, TRAINING_QOS)
         self.weight_pubs = {rid: self.create_publisher(ActorWeights, robot_topic(rid, "actor_weights"), WEIGHTS_QOS)
                             for rid in self.robot_ids}
         self.stats_pub = self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS)
@@ -106,12 +112,36 @@ class TrainerNode(Node):
         # a message backlog the executor may not get to timers for a long time.
         self.periods = {"weights": p["weights_period"], "stats": p["stats_period"],
                         "checkpoint": p["checkpoint_period"] if self.checkpoint_dir is not None else 0.0}
-        self.last_done = dict.fromkeys(self.periods, time.monotonic())
-        self.create_timer(0.1, self._periodic, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.publish_weights()
         self.get_logger().info(
             f"trainer: {self.algo} on {p['scenario']} with {self.spec.num_agents} robots and "
             f"{self.learner.num_tasks} critic(s) per robot, utd {self.cfg.utd}")
+
+    def activate(self) -> None:
+        """Subscribe every robot's topics, send the current actors, and run the periodic work."""
+        for rid in self.robot_ids:
+            self.working += [
+                self.create_subscription(Observation, robot_topic(rid, "observation"), self._on_observation,
+                                         TRAINING_QOS),
+                self.create_subscription(Action, robot_topic(rid, "action"), self._on_action, TRAINING_QOS),
+                self.create_subscription(RewardVector, robot_topic(rid, "reward"), self._on_reward, TRAINING_QOS)]
+        self.last_done = dict.fromkeys(self.periods, time.monotonic())
+        self.working.append(self.create_timer(0.1, self._periodic, clock=Clock(clock_type=ClockType.STEADY_TIME)))
+        self.publish_weights()
+
+    def deactivate(self) -> None:
+        """Unsubscribe and stop the periodic work; the learner and its replay stay."""
+        for entity in self.working:
+            if entity in set(self.timers):
+                self.destroy_timer(entity)
+            else:
+                self.destroy_subscription(entity)
+        self.working = []
+        self.publish_stats()
+
+    def cleanup(self) -> None:
+        """Checkpoint (when checkpoint_dir is set), then drop the learner."""
+        self.save()
+        self.learner = None
 
     def _declare_algo_config(self, defaults: AlgoConfig, reads: frozenset[str]) -> AlgoConfig:
         """Every hyper-parameter the algorithm reads is a ROS parameter, defaulting to the paper's table.
@@ -215,9 +245,8 @@ class TrainerNode(Node):
         save_learner(self.checkpoint_dir, self.train_cfg, self.cfg, self.spec, self.learner, self.episodes_seen,
                      time.monotonic() - self.started, with_replay=True)
 
-    def shutdown(self) -> None:
-        """Checkpoint and report once the node stops (Ctrl-C, SIGTERM)."""
-        self.save()
+    def finish(self) -> None:
+        """Report once the node stops (Ctrl-C, SIGTERM: the shutdown transition, whose cleanup checkpoints)."""
         self.get_logger().info(f"stopped after {self.learner.updates} updates, {self.assembler.emitted} transitions, "
                                f"{self.assembler.missing} missing, {self.assembler.misaligned} misaligned")
 
@@ -233,7 +262,8 @@ class TrainerNode(Node):
 def main(args: list[str] | None = None) -> None:
     init(args)
     node = TrainerNode()
-    run_node(node, before_exit=node.shutdown)
+    node.start()  # autostart: configure and activate, as `ros2 run` always did
+    run_node(node, until=lambda: node.finalized, before_exit=node.stop)  # shutdown: checkpoint
 
 
 if __name__ == "__main__":

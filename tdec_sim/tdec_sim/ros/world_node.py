@@ -17,6 +17,9 @@ Modes:
 
 The world is the ``/clock`` source (its simulated time), so it never runs on ``use_sim_time``: given
 at start-up the parameter is ignored with a warning, and ``ros2 param set`` refuses it.
+
+It is a managed (lifecycle) node that, with ``autostart`` (default true), configures and activates
+itself: ``ros2 run`` starts stepping at once, ``autostart:=false`` waits for a lifecycle manager.
 """
 
 from __future__ import annotations
@@ -31,7 +34,6 @@ from geometry_msgs.msg import Point, Pose, PoseArray, Twist
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt64
@@ -43,10 +45,11 @@ from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
 from tdec_sim.ros.frames import TfBroadcaster, odometry
+from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
     CLOCK,
-    INPUT_QOS,
     EPISODE_STATS,
+    INPUT_QOS,
     MARKER_QOS,
     MARKERS,
     RESET_SERVICE,
@@ -123,8 +126,13 @@ def _stamp(sim_seconds: float) -> Time:
     return Time(sec=nanos // 1_000_000_000, nanosec=nanos % 1_000_000_000)
 
 
-class WorldNode(Node):
-    """Steps a scenario and publishes, per robot, odometry, observation and reward vector."""
+class WorldNode(ManagedNode):
+    """Steps a scenario and publishes, per robot, odometry, observation and reward vector.
+
+    A managed node (``tdec_sim.ros.managed``): parameters are declared and checked at construction,
+    configure builds the scenario and every topic and service, activate starts stepping (lockstep:
+    waiting for the graph), deactivate pauses in the middle of the episode, which activate resumes.
+    """
 
     def __init__(self) -> None:
         super().__init__("world")
@@ -146,7 +154,14 @@ class WorldNode(Node):
         self.trainer_transitions = 0  # as the connected trainer reports them since it started
         self.trainer_baseline = 0  # steps_done when that trainer connected
         self.trainer_connected = False
+        self.params = p
+        self.state = WorldState.WAITING
+        self.log = RateLimitedLog(self)
+        self.running_timers: list = []  # while active
 
+    def configure(self) -> None:
+        """The scenario, every topic and service, and the first episode (nothing steps until activated)."""
+        p = self.params
         # 0 keeps the scenario's default; the scenario itself refuses what it does not take.
         self.env = make_env(p["scenario"], **{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()})
         self.seed: int = p["seed"]
@@ -190,7 +205,6 @@ class WorldNode(Node):
         self.state = WorldState.WAITING
         self.last_action_wall: dict[int, float] = {}
         self.step_opened_wall = time.monotonic()
-        self.log = RateLimitedLog(self)
         self.observations: dict[str, np.ndarray] = {}
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
         self.marker_period: float = p["marker_period"]
@@ -199,15 +213,40 @@ class WorldNode(Node):
         self.last_marker_wall = 0.0
 
         self._reset_episode(seed=self.seed)
-        if self.mode == "lockstep":
-            self.start_timer = self.create_timer(0.05, self._try_start)
-            self.create_timer(min(0.1, max(self.action_timeout / 5.0, 0.005)), self._check_timeout)
-        else:
-            self.state = WorldState.STEPPING
-            self._publish_observations(done=False)
-            self.create_timer(1.0 / p["rate"], self._realtime_tick)
         self.get_logger().info(
             f"world: {p['scenario']} with {len(self.robot_ids)} robots, tasks {self.task_names}, mode {self.mode}")
+
+    def activate(self) -> None:
+        """Step: lockstep waits for the graph (or resumes the step it paused in), realtime runs at the rate."""
+        self.step_opened_wall = time.monotonic()
+        if self.mode == "lockstep":
+            if self.state is WorldState.WAITING:
+                self.start_timer = self.create_timer(0.05, self._try_start)
+                self.running_timers.append(self.start_timer)
+            self.running_timers.append(
+                self.create_timer(min(0.1, max(self.action_timeout / 5.0, 0.005)), self._check_timeout))
+            if self.state is WorldState.STEPPING and self.gate.complete:  # actions that came while inactive
+                self._advance()
+        else:
+            if self.state is WorldState.WAITING:
+                self.state = WorldState.STEPPING
+            self._publish_observations(done=False)
+            self.running_timers.append(self.create_timer(1.0 / self.params["rate"], self._realtime_tick))
+
+    def deactivate(self) -> None:
+        """Pause: no step until activated again; the episode, its step and the actions held are kept."""
+        for timer in self.running_timers:
+            self.destroy_timer(timer)
+        self.running_timers = []
+
+    def cleanup(self) -> None:
+        self.env = None
+        self.state = WorldState.WAITING
+
+    def finish(self) -> None:
+        """A finished world waits until its last messages are acknowledged."""
+        if self.state is WorldState.FINISHED:
+            self.flush()
 
     # -- episode flow -------------------------------------------------------------------------
 
@@ -310,7 +349,7 @@ class WorldNode(Node):
 
     def _on_trainer_progress(self, msg: UInt64) -> None:
         self.trainer_transitions = msg.data
-        if self.state is WorldState.HELD:
+        if self.state is WorldState.HELD and self.is_active:
             self._offer_next_step()
 
     def _finish_episode(self, success: bool) -> None:
@@ -350,7 +389,7 @@ class WorldNode(Node):
             return
         self.last_action_wall[topic_robot] = time.monotonic()
         self.velocity_commands.pop(topic_robot, None)  # the latest command wins: now an Action
-        if self.mode == "lockstep" and self.state is WorldState.STEPPING and self.gate.complete:
+        if self.mode == "lockstep" and self.is_active and self.state is WorldState.STEPPING and self.gate.complete:
             self._advance()
 
     def _on_cmd_vel(self, robot: int, msg: Twist) -> None:
@@ -385,7 +424,14 @@ class WorldNode(Node):
                 self.velocity_commands.pop(rid, None)
         self._advance()
 
+    def _refused_while_inactive(self, response):
+        response.result.result = SimulationResult.RESULT_INCORRECT_STATE
+        response.result.error_message = f"the world is {self.lifecycle_state}: activate it first (lifecycle)"
+        return response
+
     def _on_reset(self, request: ResetSimulation.Request, response: ResetSimulation.Response):
+        if not self.is_active:
+            return self._refused_while_inactive(response)
         if request.scope == ResetSimulation.Request.SCOPE_ALL:
             self.episode = 0
             self.episodes_done = 0
@@ -405,6 +451,8 @@ class WorldNode(Node):
         return response
 
     def _on_step(self, request: StepSimulation.Request, response: StepSimulation.Response):
+        if not self.is_active:
+            return self._refused_while_inactive(response)
         if self.state is WorldState.FINISHED:
             response.result.result = SimulationResult.RESULT_INCORRECT_STATE
             response.result.error_message = "the world has finished its max_episodes"
@@ -544,11 +592,12 @@ class WorldNode(Node):
 def main(args: list[str] | None = None) -> None:
     init(args)
     node = WorldNode()
+    node.start()  # autostart: configure and activate, as `ros2 run` always did
 
     def finished() -> bool:
-        return node.state is WorldState.FINISHED
+        return node.state is WorldState.FINISHED or node.finalized
 
-    run_node(node, until=finished, before_exit=lambda: finished() and node.flush())
+    run_node(node, until=finished, before_exit=node.stop)  # the shutdown transition: flush when finished
 
 
 if __name__ == "__main__":
