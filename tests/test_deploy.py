@@ -28,7 +28,6 @@ from tdec_msgs.srv import ResetSimulation
 from tdec_policy.core.checkpoint import save_learner
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.evaluate import TEST_SEED_BASE
-from tdec_policy.core.nets import load_actor_state_dict
 from tdec_policy.core.train import load_run, train
 from tdec_policy.ros.launching import executable_path
 from tdec_sim.ros.plumbing import STATS_QOS
@@ -57,9 +56,12 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     train_cfg, algo_cfg = paper_defaults("navigation")
     train(dataclasses.replace(train_cfg, episodes=1, eval_interval=0, tensorboard=False, progress=False), algo_cfg, out)
     run, _ = load_run(out)
-    for rid in range(1, ROBOTS + 1):
-        load_actor_state_dict(run.learner.actor, rid - 1,
-                              steer_to_own_target(run.spec.obs_dim, run.algo_cfg.hidden_sizes, rid))
+    with torch.no_grad():  # into the learner's actor ensemble (weights stored [in, out]), in place
+        for rid in range(1, ROBOTS + 1):
+            state = steer_to_own_target(run.spec.obs_dim, run.algo_cfg.hidden_sizes, rid)
+            for j, layer in enumerate(run.learner.actor.layers):
+                layer.weight[rid - 1].copy_(state[f"layers.{2 * j}.weight"].t())
+                layer.bias[rid - 1, 0].copy_(state[f"layers.{2 * j}.bias"])
     save_learner(out, run.train_cfg, run.algo_cfg, run.spec, run.learner, run.episode, run.wall_time, with_replay=False)
     return out
 
