@@ -13,6 +13,10 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <!-- optional at run time: without it the world publishes no /tf (PyPI has no tf2_msgs) -->
+  <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>tdec_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
