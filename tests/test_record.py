@@ -250,3 +250,19 @@ def test_killed_recorder_leaves_its_complete_chunks_readable(processes: ProcessG
     assert 400 <= on_disk <= len(messages) <= len(sent)
     # Whole messages, in the order published (raw CDR as received: DDS pads it to 4 bytes).
     assert [deserialize_message(m.data, String).data for m in messages] == [m.data for m in sent[:len(messages)]]
+
+
+def test_a_recorder_in_a_namespace_records_only_its_fleet(processes: ProcessGroup, probe: Probe, tmp_path: Path):
+    bag = tmp_path / "fleet_bag"
+    own = probe.node.create_publisher(String, "/fleet1/robot1/note", 10)
+    other = probe.node.create_publisher(String, "/fleet2/robot1/note", 10)
+    recorder = processes.ros2_run("tdec_policy", "record", "--ros-args", "-p", f"output:={bag}",
+                                  "-r", "__ns:=/fleet1")
+    wait_subscribed(probe, [own])
+    for k in range(5):
+        own.publish(String(data=str(k)))
+        other.publish(String(data=str(k)))
+    probe.spin_until(lambda: topic_counts(bag).get("/fleet1/robot1/note") == 5, REFRESH_TIMEOUT, "5 messages on disk")
+    assert other.get_subscription_count() == 0, "another fleet's topic is not subscribed"
+    assert processes.stop(recorder) == 0
+    assert set(topic_counts(bag)) == {"/fleet1/robot1/note"}
