@@ -95,3 +95,43 @@ def test_tabular_checkpoint_round_trips(tmp_path: Path) -> None:
     again, _ = load_run(tmp_path)
     np.testing.assert_array_equal(run.learner.q_values(obs[:, 0]), again.learner.q_values(obs[:, 0]))
     assert len(run.learner.rows) > 20
+
+
+def test_best_checkpoint_is_the_best_evaluation_and_loads_like_a_checkpoint(tmp_path: Path) -> None:
+    import csv
+    import json
+
+    from tdec_policy.core.evaluate import evaluate_checkpoint
+
+    t, a = _cfg("madpg_tdec", episodes=8)
+    t.eval_interval = 1
+    result = train(t, a, tmp_path / "full")
+    with (tmp_path / "full" / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    returns = [float(r["mean_return"]) for r in rows]
+    best = json.loads((tmp_path / "full" / "best.json").read_text())
+    assert result["best"] == best
+    assert best["episode"] == int(rows[returns.index(max(returns))]["episode"])  # first of the maxima
+    assert abs(best["mean_return"] - max(returns)) < 1e-4 * max(1.0, abs(max(returns)))
+    best_file = tmp_path / "full" / "best.pt"
+    assert load_checkpoint(best_file)["progress"]["episode"] == best["episode"]
+    again = evaluate_checkpoint(best_file, 10)  # tdec eval: same fixed seeds as training's evaluations
+    assert again["trained_episodes"] == [best["episode"]]
+    obs = np.zeros((2, load_run(best_file)[0].spec.obs_dim), np.float32)
+    np.testing.assert_allclose(load_actor(best_file, 1).act(obs[0]), load_run(best_file)[0].learner.act(obs, False)[0],
+                               rtol=0, atol=1e-6)
+    # Sliced and resumed, the run keeps the same best.
+    train(t, a, tmp_path / "split", stop_after=3)
+    assert train(t, a, tmp_path / "split", resume=True)["best"] == best
+    assert (tmp_path / "split" / "best.pt").read_bytes() != b""
+
+
+def test_resume_drops_log_rows_written_after_the_last_checkpoint(tmp_path: Path) -> None:
+    t, a = _cfg("madpg_tdec", episodes=6)
+    train(t, a, tmp_path, stop_after=4)  # checkpoint at 4; pretend episodes 5-6 were logged, then a crash
+    for name in ("train.csv", "eval.csv"):
+        text = (tmp_path / name).read_text()
+        (tmp_path / name).write_text(text + text.splitlines()[-1].replace("4,", "5,", 1) + "\n")
+    train(t, a, tmp_path, resume=True)
+    rows = (tmp_path / "train.csv").read_text().strip().splitlines()
+    assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]

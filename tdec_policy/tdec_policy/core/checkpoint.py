@@ -10,6 +10,8 @@ Files of a run directory:
 * ``checkpoint.pt`` -- run metadata (algo, scenario, spec, configs), learner state, and each
   robot's plain ``Actor`` state dict (actor-critic algorithms); small, what agents load.
 * ``replay.pt`` -- the replay buffer, so that ``--resume`` continues exactly (optional).
+* ``best.pt`` -- a checkpoint like ``checkpoint.pt`` of the run's best evaluation so far
+  (:func:`is_better`), and ``best.json`` that evaluation (episode, success_rate, mean_return).
 
 :func:`save_learner` writes both and :func:`restore_learner` reads them back; ``tdec train`` and
 the ROS trainer node both use them, so ``tdec eval``, ``--resume`` and the agent node's
@@ -18,6 +20,8 @@ the ROS trainer node both use them, so ``tdec eval``, ``--resume`` and the agent
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import pickle
 from pathlib import Path
@@ -35,6 +39,8 @@ FORMAT = "tdec-checkpoint"
 VERSION = 1
 CHECKPOINT_NAME = "checkpoint.pt"
 REPLAY_NAME = "replay.pt"
+BEST_NAME = "best.pt"
+BEST_RECORD = "best.json"
 
 
 class CheckpointError(ValueError):
@@ -57,6 +63,32 @@ def save_atomic(path: str | Path, payload: dict[str, Any]) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def is_better(stats: dict[str, Any], best: dict[str, Any] | None) -> bool:
+    """Whether evaluation ``stats`` beats ``best``: success rate first (where the env reports one), then
+    mean return; a tie keeps the earlier one."""
+    if best is None:
+        return True
+
+    def score(s: dict[str, Any]) -> tuple[float, float]:
+        return (-math.inf if s["success_rate"] is None else s["success_rate"], s["mean_return"])
+
+    return score(stats) > score(best)
+
+
+def write_best(run_dir: str | Path, record: dict[str, Any]) -> None:
+    """Write ``best.json`` atomically (beside the ``best.pt`` it describes)."""
+    path = Path(run_dir) / BEST_RECORD
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(record))
+    os.replace(tmp, path)
+
+
+def read_best(run_dir: str | Path) -> dict[str, Any] | None:
+    """The run's ``best.json`` record, or None when it has none yet."""
+    path = Path(run_dir) / BEST_RECORD
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def resolve(path: str | Path, name: str = CHECKPOINT_NAME) -> Path:

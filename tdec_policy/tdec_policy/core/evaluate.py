@@ -15,7 +15,8 @@ TEST_SEED_BASE = 20_000_000  # `tdec eval` seeds: disjoint from the evaluation s
 
 
 def run_dirs(path: str | Path) -> list[Path]:
-    """The run directories under ``path``: itself if it holds a checkpoint, else its ``seed_*``."""
+    """The runs at ``path``: itself if it is a checkpoint file (checkpoint.pt, best.pt) or holds one, else its
+    ``seed_*``."""
     path = Path(path)
     if (path / CHECKPOINT_NAME).is_file() or path.is_file():
         return [path]

@@ -1,7 +1,9 @@
 """A training run's logs: CSV files (appended on resume) and optional TensorBoard scalars.
 
 ``train.csv`` has one row per training episode, ``eval.csv`` one per evaluation; ``tb/`` holds the
-same scalars for TensorBoard.
+same scalars for TensorBoard. Rows past the episode a run resumes from (written after its last
+checkpoint by an interrupted invocation) are dropped when the files are reopened, so a resumed run's
+CSVs hold every episode once.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ from tdec_policy.core.rollout import EpisodeResult
 class Logger:
     """CSV files (appended on resume) and optional TensorBoard scalars."""
 
-    def __init__(self, out_dir: Path, task_names: tuple[str, ...], tensorboard: bool) -> None:
+    def __init__(self, out_dir: Path, task_names: tuple[str, ...], tensorboard: bool,
+                 after: int | None = None) -> None:
         self.out_dir = out_dir
+        self.after = after  # rows of later episodes than this are dropped on opening (None: keep all)
         self.task_cols = [f"task_{name}" for name in task_names]
         self.train_file = self._open("train.csv", ["episode", "env_steps", "updates", "wall_time", "return",
                                                    *self.task_cols, "success", "steps", "loss"])
@@ -33,6 +37,13 @@ class Logger:
     def _open(self, name: str, header: list[str]) -> tuple[Any, Any]:
         path = self.out_dir / name
         fresh = not path.exists() or path.stat().st_size == 0
+        if not fresh and self.after is not None:
+            with path.open(newline="") as f:
+                rows = list(csv.reader(f))
+            kept = [rows[0], *(r for r in rows[1:] if r and int(r[0]) <= self.after)]
+            if len(kept) < len(rows):
+                with path.open("w", newline="") as f:
+                    csv.writer(f).writerows(kept)
         f = path.open("a", newline="")
         writer = csv.writer(f)
         if fresh:

@@ -7,6 +7,8 @@ Output directory of a run::
     tb/              TensorBoard event files (same scalars)
     checkpoint.pt    metadata + learner state + per-robot actors   (see tdec_policy.core.checkpoint)
     replay.pt        replay buffer, for an exact --resume            (TrainConfig.save_replay)
+    best.pt          the same at the best evaluation so far (no replay; ordering: checkpoint.is_better)
+    best.json        that evaluation: episode, success_rate, mean_return
 
 Every random stream is derived from ``TrainConfig.seed``: network initialisation and
 exploration (the learner's), replay sampling (the buffer's), and each training episode's env
@@ -29,7 +31,17 @@ from tqdm import tqdm
 
 from tdec_policy.core.algos import make_algo
 from tdec_policy.core.algos.base import Learner
-from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, restore_learner, save_learner
+from tdec_policy.core.checkpoint import (
+    BEST_NAME,
+    CHECKPOINT_NAME,
+    CheckpointError,
+    is_better,
+    load_checkpoint,
+    read_best,
+    restore_learner,
+    save_learner,
+    write_best,
+)
 from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict
 from tdec_policy.core.logs import Logger
 from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, episode_seed, evaluate
@@ -74,6 +86,17 @@ def save_run(run: Run, out_dir: Path, with_replay: bool) -> None:
                  with_replay)
 
 
+def keep_best(run: Run, out_dir: Path, stats: dict[str, Any], best: dict[str, Any] | None) -> dict[str, Any] | None:
+    """After an evaluation: if it beats ``best``, write best.pt (no replay) and best.json; return the best."""
+    if not is_better(stats, best):
+        return best
+    best = {"episode": run.episode, "success_rate": stats["success_rate"], "mean_return": stats["mean_return"]}
+    save_learner(out_dir, run.train_cfg, run.algo_cfg, run.spec, run.learner, run.episode, run.wall_time,
+                 with_replay=False, name=BEST_NAME)
+    write_best(out_dir, best)
+    return best
+
+
 def load_run(path: str | Path, overrides: TrainConfig | None = None,
              with_replay: bool = False) -> tuple[Run, dict[str, Any]]:
     """Rebuild a run from its checkpoint (``overrides`` replaces the saved TrainConfig), its replay if asked."""
@@ -98,13 +121,14 @@ def train(
     resume: bool = False,
     stop_after: int | None = None,
 ) -> dict[str, Any]:
-    """Train (or with ``resume`` continue) one run into ``out_dir``; returns the last evaluation.
+    """Train (or with ``resume`` continue) one run into ``out_dir``; returns the last evaluation and ``best``.
 
     Without ``resume`` an existing checkpoint in ``out_dir`` is an error rather than being
     silently overwritten. With ``resume`` the saved configs are used, except ``episodes`` (the
     total budget) and the logging switches from ``train_cfg``. ``stop_after`` ends this
     invocation after that many episodes (checkpointed; the schedule still spans ``episodes``),
-    so a long run can be trained in slices that a later ``resume`` continues exactly.
+    so a long run can be trained in slices that a later ``resume`` continues exactly. After every
+    evaluation the best one so far is kept as best.pt (:func:`keep_best`).
     """
     out = Path(out_dir)
     torch.set_num_threads(max(1, train_cfg.num_threads))
@@ -121,7 +145,8 @@ def train(
         run = build_run(train_cfg, algo_cfg)
 
     learner = run.learner
-    logger = Logger(out, run.spec.task_names, train_cfg.tensorboard)
+    best = read_best(out) if run.episode > 0 else None
+    logger = Logger(out, run.spec.task_names, train_cfg.tensorboard, after=run.episode)
     recent: deque[EpisodeResult] = deque(maxlen=50)
     stats: dict[str, Any] | None = None
     bar = tqdm(total=train_cfg.episodes, initial=run.episode, disable=not train_cfg.progress,
@@ -142,6 +167,7 @@ def train(
             if train_cfg.eval_interval > 0 and run.episode % train_cfg.eval_interval == 0:
                 stats = evaluate(run.eval_runner, train_cfg.eval_episodes)
                 logger.eval(run.episode, learner, run.wall_time, stats)
+                best = keep_best(run, out, stats, best)
             if train_cfg.checkpoint_interval > 0 and run.episode % train_cfg.checkpoint_interval == 0:
                 save_run(run, out, train_cfg.save_replay)
             if train_cfg.progress:
@@ -158,8 +184,9 @@ def train(
         if stats is None or (train_cfg.eval_interval > 0 and run.episode % train_cfg.eval_interval != 0):
             stats = evaluate(run.eval_runner, max(train_cfg.eval_episodes, 1))
             logger.eval(run.episode, learner, run.wall_time, stats)
+            best = keep_best(run, out, stats, best)
         save_run(run, out, train_cfg.save_replay)
     finally:
         bar.close()
         logger.close()
-    return {**stats, "episode": run.episode, "env_steps": learner.env_steps, "wall_time": run.wall_time}
+    return {**stats, "episode": run.episode, "env_steps": learner.env_steps, "wall_time": run.wall_time, "best": best}
