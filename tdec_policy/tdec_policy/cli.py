@@ -19,6 +19,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from tdec_policy.core.config import AlgoConfig, TrainConfig, apply_overrides, field_docs, paper_defaults
+from tdec_policy.core.reproduce import add_parser as _add_reproduce
 
 # Flags with their own dedicated option; every other config field gets a generated --flag.
 _DEDICATED = {"scenario", "algo", "episodes", "seed", "env", "num_agents"}
@@ -171,7 +172,7 @@ def _add_graph(sub: argparse._SubParsersAction) -> None:
 
 # Subcommand registry: append a function here to add a subcommand.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_train, _add_eval, _add_plot, _add_bench, _add_graph]
+    _add_train, _add_eval, _add_plot, _add_bench, _add_graph, _add_reproduce]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,4 +1,4 @@
-"""Learning curves like the paper's Figs. 4, 7 and 10: holistic and per-task team return.
+"""Learning curves like the paper's Figs. 4, 7 and 10: holistic and per-task team return (and success rate).
 
 Each input directory is a run (``eval.csv``) or a directory of ``seed_*`` runs. Runs are grouped
 by algorithm (from their checkpoint, else the directory name); each group is drawn as its mean
@@ -34,7 +34,10 @@ def _label(run: Path) -> str:
 
 
 def read_eval(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(episodes, {"return": ..., "task_<name>": ...}) from a run's eval.csv."""
+    """(episodes, {"return": ..., "task_<name>": ..., "success_rate": ...}) from a run's eval.csv.
+
+    ``success_rate`` only where the env reports success.
+    """
     with (run / "eval.csv").open() as f:
         rows = list(csv.DictReader(f))
     if not rows:
@@ -44,6 +47,8 @@ def read_eval(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     for key in rows[0]:
         if key.startswith("task_"):
             series[key] = np.array([float(r[key]) for r in rows])
+    if all(r.get("success_rate") for r in rows):
+        series["success_rate"] = np.array([float(r["success_rate"]) for r in rows])
     return episodes, series
 
 
@@ -76,7 +81,8 @@ def plot(paths: list[str | Path], out: str | Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
 
     data = curves(paths)
-    keys = ["return", *sorted({k for series in data.values() for k in series if k != "return"})]
+    tasks = sorted({k for series in data.values() for k in series if k.startswith("task_")})
+    keys = ["return", *tasks] + (["success_rate"] if any("success_rate" in s for s in data.values()) else [])
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False)
     for ax, key in zip(axes[0], keys, strict=True):
         for label, series in sorted(data.items()):
@@ -85,9 +91,9 @@ def plot(paths: list[str | Path], out: str | Path, title: str = "") -> Path:
             episodes, mean, half, seeds = series[key]
             (line,) = ax.plot(episodes, mean, label=f"{label} ({seeds} seeds)")
             ax.fill_between(episodes, mean - half, mean + half, color=line.get_color(), alpha=0.2)
-        ax.set_title("holistic task" if key == "return" else key.removeprefix("task_"))
+        ax.set_title({"return": "holistic task", "success_rate": "success rate"}.get(key, key.removeprefix("task_")))
         ax.set_xlabel("episode")
-        ax.set_ylabel("team return")
+        ax.set_ylabel("success rate" if key == "success_rate" else "team return")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)
     if title:

@@ -1,0 +1,762 @@
+"""``tdec reproduce``: the paper's experimental protocol as one command, run serially or on Ray.
+
+The protocol (Sec. VI of the paper): for each algorithm, E independent runs (seeds 1..E) of a fraction
+F of the paper's episodes (Tables I, III, IV); every run evaluated on the paper's schedule (every 50
+episodes on A, 100 on B and C, 10 deterministic trials on fixed seeds: what :func:`train` does with
+the paper's defaults); each run keeps its best checkpoint beside its last; the run whose best
+evaluation is the best has its best model tested over 1,000 trials (Table II, Figs. 5, 8, 11).
+
+Output directory (every file names the budget fraction)::
+
+    sweep.json                 what the sweep is (simulation, budget, overrides); checked on resume
+    <algo>/seed_<k>/           one run: train.csv, eval.csv, checkpoint.pt, best.pt, best.json,
+                               replay.pt (uncommitted), slices.json (each slice's cost and result),
+                               summary.json (written last: the run is finished)
+    <algo>/test.json           the best run's best model over --test-trials episodes
+    results.json               every number, per algorithm and run, and the cost
+    results.md                 the table beside the paper's (Table II on A, the rankings on B and C)
+    curves.png                 learning curves, mean and 95 % band over runs, holistic and per task
+
+How it runs: a run is trained in slices of about 1/``slices`` of its episodes (a multiple of the
+evaluation interval, so slicing adds no evaluation), each one call of :func:`run_slice`. That call
+receives the run's files as bytes, continues the run exactly (``train(..., resume=True,
+stop_after=K)``) in a scratch directory and returns the new files; the driver commits them into the
+run directory (:func:`commit`, journaled). Nothing stays on a worker's disk and a worker that dies
+costs one slice. With Ray each call is a task of 1 CPU (torch at 1 thread) that Ray retries when
+its worker dies; with ``--workers 0`` the same calls run one after another in this process, with
+the same results. An interrupted sweep started again keeps its finished runs (summary.json) and
+continues the others from their last committed slice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import json
+import logging
+import math
+import os
+import shutil
+import socket
+import sys
+import tempfile
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tdec_policy.core.config import AlgoConfig, TrainConfig, apply_overrides, from_dict, paper_defaults, to_dict
+
+# --------------------------------------------------------------------------------------------------
+# The paper's reference results
+# --------------------------------------------------------------------------------------------------
+
+SIMS = {"A": "treasure_hunt", "B": "navigation", "C": "dynamic_targets"}
+
+# Table II of the paper ("Success rate for simulation A with the best performance"): success rate
+# in % over 1,000 trials of the best model of 15 runs per algorithm.
+PAPER_SUCCESS_A = {
+    "maq_tdec": 98.4, "maq": 96.4, "vdn_tdec": 99.4, "vdn": 99.2, "qmix_tdec": 99.9, "qmix": 99.0,
+    "distillation": 90.1,
+}
+# The paper gives no numbers for B and C (Figs. 7-8 and 10-11 are plots); its text orders the
+# algorithms. Each claim (better, worse) is about the best models' average return over 1,000 trials.
+PAPER_CLAIMS = {
+    # Sec. VI-B, text after Fig. 8: "the proposed MADPG-TDec algorithm outperforms the MADPG, VDN, and
+    # QMIX ... both of VDN-TDec and QMIX-TDec achieve significant improvement of the performance and even
+    # outperform MADPG-TDec" (Distillation is not shown on B and C).
+    "B": [("madpg_tdec", "madpg"), ("madpg_tdec", "vdn"), ("madpg_tdec", "qmix"), ("vdn_tdec", "madpg_tdec"),
+          ("qmix_tdec", "madpg_tdec"), ("vdn_tdec", "vdn"), ("qmix_tdec", "qmix")],
+    # Sec. VI-C, text after Fig. 10: "the MADPG-TDec algorithm gets the best performance compared with
+    # others, and all the task decomposition-based approaches get a significant improvement of the
+    # performance compared with the corresponding baselines".
+    "C": [("madpg_tdec", "madpg"), ("madpg_tdec", "vdn_tdec"), ("madpg_tdec", "vdn"), ("madpg_tdec", "qmix_tdec"),
+          ("madpg_tdec", "qmix"), ("vdn_tdec", "vdn"), ("qmix_tdec", "qmix")],
+}
+PAPER_RANKING = {  # the same, as tiers (best first) for the table
+    "B": [["vdn_tdec", "qmix_tdec"], ["madpg_tdec"], ["madpg", "vdn", "qmix"]],
+    "C": [["madpg_tdec"], ["vdn_tdec", "qmix_tdec", "madpg", "vdn", "qmix"]],
+}
+PAPER_RUNS = 15
+TEST_TRIALS = 1000
+
+# --------------------------------------------------------------------------------------------------
+# What a sweep is
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Sweep:
+    """A sweep's definition: simulation, algorithms, runs per algorithm, budget fraction, overrides."""
+
+    sim: str
+    algos: list[str]
+    runs: int
+    budget: float
+    out: Path
+    overrides: dict[str, str] = field(default_factory=dict)
+    test_trials: int = TEST_TRIALS
+    slices: int = 10
+
+    @property
+    def scenario(self) -> str:
+        return SIMS[self.sim]
+
+    @property
+    def paper_episodes(self) -> int:
+        return paper_defaults(self.scenario)[0].episodes
+
+    @property
+    def episodes(self) -> int:
+        return max(1, round(self.budget * self.paper_episodes))
+
+    def budget_text(self) -> str:
+        return (f"budget {self.budget:g} of the paper's {self.paper_episodes:,} episodes = {self.episodes:,} "
+                f"episodes per run")
+
+    def configs(self, algo: str, seed: int) -> tuple[TrainConfig, AlgoConfig]:
+        """The paper's defaults for the simulation, then ``overrides``; the episodes are the budget's."""
+        train_cfg, algo_cfg = apply_overrides(*paper_defaults(self.scenario), self.overrides)
+        train_cfg.algo, train_cfg.seed, train_cfg.episodes = algo, seed, self.episodes
+        train_cfg.progress = train_cfg.tensorboard = False
+        return train_cfg, algo_cfg
+
+    def slice_episodes(self) -> int:
+        """Episodes per slice: about 1/slices of a run, a multiple of the evaluation interval."""
+        interval = max(self.configs(self.algos[0], 1)[0].eval_interval, 1)
+        return interval * max(1, math.ceil(self.episodes / max(self.slices, 1) / interval))
+
+    def run_dir(self, algo: str, seed: int) -> Path:
+        return self.out / algo / f"seed_{seed}"
+
+    def identity(self) -> dict[str, Any]:
+        return {"sim": self.sim, "scenario": self.scenario, "budget": self.budget, "episodes": self.episodes,
+                "overrides": self.overrides}
+
+
+# --------------------------------------------------------------------------------------------------
+# A run's files on the driver: read for shipping, committed back atomically
+# --------------------------------------------------------------------------------------------------
+
+SHIPPED = ("checkpoint.pt", "replay.pt", "best.pt", "best.json", "train.csv", "eval.csv")  # to and from a slice
+SLICES, SUMMARY, INCOMING = "slices.json", "summary.json", ".incoming"
+
+
+def read_files(run_dir: Path) -> dict[str, bytes]:
+    """The files a slice continues from."""
+    return {name: (run_dir / name).read_bytes() for name in SHIPPED if (run_dir / name).is_file()}
+
+
+def commit(run_dir: Path, files: dict[str, bytes]) -> None:
+    """Write ``files`` into ``run_dir`` all or nothing: staged in .incoming/, marked complete, then moved."""
+    incoming = run_dir / INCOMING
+    shutil.rmtree(incoming, ignore_errors=True)
+    incoming.mkdir(parents=True)
+    for name, data in files.items():
+        (incoming / name).write_bytes(data)
+    (incoming / "COMPLETE").touch()
+    finish_commit(run_dir)
+
+
+def finish_commit(run_dir: Path) -> None:
+    """Complete a commit that was marked complete (after a crash too); discard one that was not."""
+    incoming = run_dir / INCOMING
+    if not (incoming / "COMPLETE").is_file():
+        shutil.rmtree(incoming, ignore_errors=True)
+        return
+    for path in incoming.iterdir():
+        if path.name != "COMPLETE":
+            os.replace(path, run_dir / path.name)
+    (incoming / "COMPLETE").unlink()
+    incoming.rmdir()
+
+
+def write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def read_json(path: Path, default: Any = None) -> Any:
+    return json.loads(path.read_text()) if path.is_file() else default
+
+
+# --------------------------------------------------------------------------------------------------
+# The units of work: pure functions of bytes, run on a Ray worker or in this process
+# --------------------------------------------------------------------------------------------------
+
+
+def _where() -> dict[str, Any]:
+    """Host, process and (inside a Ray task) Ray node of the caller."""
+    where: dict[str, Any] = {"host": socket.gethostname(), "pid": os.getpid(), "node": None}
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        where["node"] = ray.get_runtime_context().get_node_id()
+    return where
+
+
+def run_slice(train_cfg: dict, algo_cfg: dict, files: dict[str, bytes], stop_after: int) -> dict[str, Any]:
+    """Continue a run from ``files`` for ``stop_after`` episodes; return its new files, result and cost."""
+    cpu, wall = time.process_time(), time.perf_counter()
+    import torch
+
+    from tdec_policy.core.train import train
+
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory(prefix="tdec-slice-") as tmp:
+        work = Path(tmp)
+        for name, data in files.items():
+            (work / name).write_bytes(data)
+        result = train(from_dict(TrainConfig, train_cfg), from_dict(AlgoConfig, algo_cfg), work, resume=True,
+                       stop_after=stop_after)
+        out = {name: (work / name).read_bytes() for name in SHIPPED if (work / name).is_file()}
+    return {"files": out, "result": result, "cpu_seconds": time.process_time() - cpu,
+            "wall_seconds": time.perf_counter() - wall, **_where()}
+
+
+def test_model(checkpoint: bytes, trials: int) -> dict[str, Any]:
+    """Deterministic test of a checkpoint over ``trials`` episodes (``tdec eval``'s seeds)."""
+    cpu, wall = time.process_time(), time.perf_counter()
+    import torch
+
+    from tdec_policy.core.evaluate import evaluate_checkpoint
+
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory(prefix="tdec-test-") as tmp:
+        path = Path(tmp) / "best.pt"
+        path.write_bytes(checkpoint)
+        result = evaluate_checkpoint(path, trials)
+    result = {k: v for k, v in result.items() if k != "runs"}
+    return {"result": result, "cpu_seconds": time.process_time() - cpu, "wall_seconds": time.perf_counter() - wall,
+            **_where()}
+
+
+# --------------------------------------------------------------------------------------------------
+# Where the work runs: in this process, or as Ray tasks
+# --------------------------------------------------------------------------------------------------
+
+
+class SerialPool:
+    """Runs each submitted call in this process, in order, when its result is asked for."""
+
+    workers = 1
+
+    def __init__(self) -> None:
+        self.queue: deque[tuple[Any, Callable[..., Any], tuple]] = deque()
+
+    def submit(self, token: Any, fn: Callable[..., Any], *args: Any) -> None:
+        self.queue.append((token, fn, args))
+
+    def in_flight(self) -> int:
+        return len(self.queue)
+
+    def next_done(self) -> tuple[Any, Any]:
+        token, fn, args = self.queue.popleft()
+        return token, fn(*args)
+
+    def close(self) -> None:
+        pass
+
+
+class RayPool:
+    """Each call is a Ray task of 1 CPU, retried ``max_retries`` times if its worker or node dies.
+
+    Without ``address`` a local Ray is started with ``workers`` CPUs (default: this machine's cores),
+    on the loopback interface, without dashboard, metrics or usage statistics; with ``address`` the
+    driver joins that cluster (``ray start --head`` / ``ray start --address=...``) and ``workers``
+    defaults to its CPUs.
+    """
+
+    def __init__(self, address: str | None, workers: int | None, max_retries: int) -> None:
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no reports home
+        if not address:
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # local only: bind to the loopback
+        import ray
+
+        self.ray = ray
+        if address:
+            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, logging_level=logging.WARNING,
+                     log_to_driver=False, _system_config={"enable_metrics_collection": False})
+        self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self.remote = {fn: ray.remote(num_cpus=1, max_retries=max_retries)(fn) for fn in (run_slice, test_model)}
+        self.pending: dict[Any, Any] = {}
+
+    def submit(self, token: Any, fn: Callable[..., Any], *args: Any) -> None:
+        self.pending[self.remote[fn].remote(*args)] = token
+
+    def in_flight(self) -> int:
+        return len(self.pending)
+
+    def next_done(self) -> tuple[Any, Any]:
+        [ref], _ = self.ray.wait(list(self.pending), num_returns=1)
+        token = self.pending.pop(ref)
+        return token, self.ray.get(ref)
+
+    def close(self) -> None:
+        self.ray.shutdown()
+
+
+# --------------------------------------------------------------------------------------------------
+# Cost known before it is paid: calibration on this machine, estimate, and the measured cost
+# --------------------------------------------------------------------------------------------------
+
+
+def _cache_file() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tdec" / "calibration.json"
+
+
+def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, learn_steps: int = 400) -> dict[str, float]:
+    """CPU seconds per env step on this machine, acting only (``act_s``) and acting + learning (``learn_s``).
+
+    A few hundred steps of the real learner on its world at 1 thread: evaluation episodes for act_s;
+    training steps with updates from the first batch on (half at the start of the exploration
+    schedule, half near its end: distillation changes phase there) for learn_s; and one save + load
+    of checkpoint and replay (``slice_s``, the fixed cost of a slice).
+    """
+    import torch
+
+    from tdec_policy.core.rollout import episode_seed, evaluate
+    from tdec_policy.core.train import build_run, load_run, save_run
+
+    torch.set_num_threads(1)
+    algo_cfg = from_dict(AlgoConfig, to_dict(algo_cfg))
+    algo_cfg.learning_starts = algo_cfg.batch_size
+    run = build_run(train_cfg, algo_cfg)
+    steps_per_episode = run.runner.max_steps
+    start = time.process_time()
+    evaluate(run.eval_runner, 2)
+    act_s = (time.process_time() - start) / max(run.learner.env_steps + 2 * steps_per_episode, 1)
+    episode = 0
+    while run.learner.env_steps < algo_cfg.batch_size:  # fill one batch: updates start after it
+        run.runner.run_episode(episode_seed(0, episode), explore=True, train=True)
+        episode += 1
+    elapsed, steps = 0.0, 0
+    for progress in (0.25, 0.75):
+        run.learner.set_progress(progress)
+        run.learner.begin_episode(int(progress * train_cfg.episodes))
+        first, start = run.learner.env_steps, time.process_time()
+        while run.learner.env_steps - first < learn_steps // 2:
+            run.runner.run_episode(episode_seed(0, episode), explore=True, train=True)
+            episode += 1
+        elapsed += time.process_time() - start
+        steps += run.learner.env_steps - first
+    with tempfile.TemporaryDirectory(prefix="tdec-calibrate-") as tmp:
+        start = time.process_time()
+        save_run(run, Path(tmp), with_replay=True)
+        load_run(tmp, with_replay=True)
+        slice_s = time.process_time() - start
+    return {"act_s": act_s, "learn_s": elapsed / steps, "slice_s": slice_s}
+
+
+def calibration(sweep: Sweep, algo: str, refresh: bool = False) -> dict[str, float]:
+    """:func:`calibrate` for ``algo`` on the sweep's world, cached per machine, simulation, algorithm and config."""
+    train_cfg, algo_cfg = sweep.configs(algo, 1)
+    digest = hashlib.sha256(json.dumps([to_dict(train_cfg), to_dict(algo_cfg)], sort_keys=True).encode())
+    key = f"{socket.gethostname()}/{sweep.sim}/{algo}/{digest.hexdigest()[:16]}"
+    cache_file = _cache_file()
+    cache = read_json(cache_file, {})
+    if refresh or key not in cache:
+        cache[key] = calibrate(train_cfg, algo_cfg)
+        cache_file.parent.mkdir(parents=True, exist_ok=True)
+        write_json(cache_file, cache)
+    return cache[key]
+
+
+@dataclass
+class RunState:
+    """Where one run stands on the driver's disk."""
+
+    algo: str
+    seed: int
+    slices: list[dict[str, Any]]
+    finished: bool
+
+    @property
+    def episode(self) -> int:
+        return int(self.slices[-1]["result"]["episode"]) if self.slices else 0
+
+
+def run_states(sweep: Sweep) -> list[RunState]:
+    """Every run of the sweep, as far as it got (completing an interrupted commit first)."""
+    states = []
+    for algo in sweep.algos:
+        for seed in range(1, sweep.runs + 1):
+            run_dir = sweep.run_dir(algo, seed)
+            if run_dir.is_dir():
+                finish_commit(run_dir)
+            states.append(RunState(algo, seed, read_json(run_dir / SLICES, []), (run_dir / SUMMARY).is_file()))
+    return states
+
+
+def estimate(sweep: Sweep, states: list[RunState], refresh: bool = False) -> dict[str, Any]:
+    """Environment steps and CPU-hours of what is left to do, from :func:`calibration`."""
+    per_algo: dict[str, dict[str, Any]] = {}
+    for algo in sweep.algos:
+        train_cfg, algo_cfg = sweep.configs(algo, 1)
+        cal = calibration(sweep, algo, refresh)
+        steps_per_episode = train_cfg.max_steps  # every world here runs its T steps (no early termination)
+        row = {"runs_to_do": 0, "train_steps": 0, "eval_steps": 0, "test_steps": 0, "cpu_seconds": 0.0,
+               "calibration": cal}
+        for state in (s for s in states if s.algo == algo and not s.finished):
+            episodes = sweep.episodes - state.episode
+            steps = episodes * steps_per_episode
+            quiet = max(0, min(steps, algo_cfg.learning_starts - state.episode * steps_per_episode))
+            evals = sweep.episodes // max(train_cfg.eval_interval, 1) - state.episode // max(train_cfg.eval_interval, 1)
+            eval_steps = evals * train_cfg.eval_episodes * steps_per_episode if train_cfg.eval_interval > 0 else 0
+            slices = math.ceil(episodes / sweep.slice_episodes())
+            row["runs_to_do"] += 1
+            row["train_steps"] += steps
+            row["eval_steps"] += eval_steps
+            row["cpu_seconds"] += (quiet * cal["act_s"] + (steps - quiet) * cal["learn_s"] + eval_steps * cal["act_s"]
+                                   + slices * cal["slice_s"])
+        if not (sweep.out / algo / "test.json").is_file():
+            row["test_steps"] = sweep.test_trials * steps_per_episode
+            row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + cal["slice_s"]
+        per_algo[algo] = row
+    total_steps = sum(r["train_steps"] + r["eval_steps"] + r["test_steps"] for r in per_algo.values())
+    cpu = sum(r["cpu_seconds"] for r in per_algo.values())
+    return {"algorithms": per_algo, "env_steps": total_steps, "cpu_hours": cpu / 3600}
+
+
+def format_estimate(sweep: Sweep, states: list[RunState], est: dict[str, Any], workers: int) -> str:
+    done = sum(s.finished for s in states)
+    partial = sum(not s.finished and s.episode > 0 for s in states)
+    lines = [f"tdec reproduce: simulation {sweep.sim} ({sweep.scenario}), {sweep.budget_text()}",
+             f"runs: {len(sweep.algos)} algorithms x {sweep.runs} runs (seeds 1-{sweep.runs}) = {len(states)}; "
+             f"finished {done}, partly done {partial}, to do {len(states) - done}; slices of "
+             f"{sweep.slice_episodes()} episodes",
+             f"{'algorithm':<13} {'runs to do':>10} {'train steps':>12} {'eval steps':>11} {'test steps':>11} "
+             f"{'ms/step (act, learn)':>21} {'CPU-h':>7}"]
+    for algo, r in est["algorithms"].items():
+        cal = r["calibration"]
+        lines.append(f"{algo:<13} {r['runs_to_do']:>10} {r['train_steps']:>12,} {r['eval_steps']:>11,} "
+                     f"{r['test_steps']:>11,} {1e3 * cal['act_s']:>10.3f} {1e3 * cal['learn_s']:>10.3f} "
+                     f"{r['cpu_seconds'] / 3600:>7.4f}")
+    parallel = max(1, min(workers, len(states) - done))
+    lines.append(f"total: {est['env_steps']:,} environment steps, estimated {est['cpu_hours']:.4f} CPU-hours "
+                 f"(calibrated on {socket.gethostname()}, cache {_cache_file()}); about "
+                 f"{est['cpu_hours'] / parallel:.4f} h of wall time on {workers} worker(s)")
+    return "\n".join(lines)
+
+
+def format_cost(cost: dict[str, Any]) -> str:
+    """The sweep's closing line: estimate beside the CPU-hours it took, and the speed-up over serial."""
+    est, took = cost["estimated_cpu_hours"], cost["cpu_hours"]
+    error = 100 * (took - est) / est if est > 0 else float("nan")
+    return (f"cost: estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error:+.0f} % from the estimate; target within "
+            f"20 %); wall {cost['wall_hours']:.4f} h; speed-up over the same tasks one after another "
+            f"{cost['speedup']:.2f}x on {cost['workers']} worker(s) (sum of task CPU times / wall; target >= "
+            f"{0.9 * cost['workers']:.2f}x); by task wall times {cost['speedup_wall']:.2f}x")
+
+
+# --------------------------------------------------------------------------------------------------
+# The driver
+# --------------------------------------------------------------------------------------------------
+
+
+def check_identity(sweep: Sweep) -> None:
+    """A sweep directory holds one sweep: the same simulation, budget and overrides on every resume."""
+    sweep.out.mkdir(parents=True, exist_ok=True)
+    saved = read_json(sweep.out / "sweep.json")
+    if saved is not None and saved != sweep.identity():
+        raise SystemExit(f"tdec reproduce: {sweep.out} holds another sweep ({saved}); this one is "
+                         f"{sweep.identity()}. Choose another --out.")
+    write_json(sweep.out / "sweep.json", sweep.identity())
+
+
+def best_run(sweep: Sweep, algo: str) -> tuple[int, dict[str, Any]]:
+    """(seed, best evaluation) of the algorithm's run whose best evaluation is the best (lowest seed on ties)."""
+    from tdec_policy.core.checkpoint import is_better
+
+    best_seed, best = 0, None
+    for seed in range(1, sweep.runs + 1):
+        record = read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"]
+        if is_better(record, best):
+            best_seed, best = seed, record
+    assert best is not None
+    return best_seed, best
+
+
+def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: float,
+              start: float | None = None) -> dict[str, Any]:
+    """Train every unfinished run slice by slice, test each algorithm's best model; return the cost.
+
+    ``start`` (a ``time.perf_counter()``) is when the sweep began, Ray's start-up included.
+    """
+    start = time.perf_counter() if start is None else start
+    states = {(s.algo, s.seed): s for s in run_states(sweep)}
+    for state in states.values():  # trained to the end, but the driver stopped before writing the summary
+        if not state.finished and state.episode >= sweep.episodes:
+            write_json(sweep.run_dir(state.algo, state.seed) / SUMMARY, run_summary(sweep, state))
+            state.finished = True
+    ready: deque[tuple[str, Any]] = deque(("run", key) for key, s in states.items() if not s.finished)
+    ready.extend(("test", algo) for algo in sweep.algos if _test_needed(sweep, algo, states))
+    cpu_seconds = wall_seconds = 0.0
+    tasks, failures = 0, []
+    while ready or pool.in_flight():
+        while ready and pool.in_flight() < pool.workers:
+            kind, key = ready.popleft()
+            if kind == "run":
+                train_cfg, algo_cfg = sweep.configs(*key)
+                files = read_files(sweep.run_dir(*key))
+                pool.submit((kind, key), run_slice, to_dict(train_cfg), to_dict(algo_cfg), files,
+                            sweep.slice_episodes())
+            else:
+                seed, best = best_run(sweep, key)
+                data = (sweep.run_dir(key, seed) / "best.pt").read_bytes()
+                pool.submit((kind, key), test_model, data, sweep.test_trials)
+        try:
+            (kind, key), out = pool.next_done()
+        except Exception as exc:  # a task that raised, or whose retries ran out: the sweep goes on without it
+            failures.append(repr(exc))
+            continue
+        tasks += 1
+        cpu_seconds += out["cpu_seconds"]
+        wall_seconds += out["wall_seconds"]
+        if kind == "run":
+            state = states[key]
+            record = {k: v for k, v in out.items() if k != "files"}
+            state.slices.append(record)
+            run_dir = sweep.run_dir(*key)
+            commit(run_dir, {**out["files"], SLICES: json.dumps(state.slices, indent=1).encode()})
+            if state.episode < sweep.episodes:
+                ready.append((kind, key))
+                continue
+            write_json(run_dir / SUMMARY, run_summary(sweep, state))
+            state.finished = True
+            if _test_needed(sweep, key[0], states):
+                ready.append(("test", key[0]))
+        else:
+            seed, best = best_run(sweep, key)
+            write_json(sweep.out / key / "test.json", {"algo": key, "seed": seed, "best": best,
+                                                       "trials": sweep.test_trials, "budget": sweep.budget,
+                                                       "episodes": sweep.episodes, **out})
+    wall = time.perf_counter() - start
+    if failures:
+        raise SystemExit("tdec reproduce: tasks failed (finished runs are kept; run the same command again to "
+                         "continue):\n" + "\n".join(failures))
+    return {"estimated_cpu_hours": estimated_cpu_hours, "cpu_hours": cpu_seconds / 3600, "wall_hours": wall / 3600,
+            "tasks": tasks, "workers": pool.workers, "speedup": cpu_seconds / wall if wall > 0 else 0.0,
+            "speedup_wall": wall_seconds / wall if wall > 0 else 0.0}
+
+
+def _test_needed(sweep: Sweep, algo: str, states: dict[tuple[str, int], RunState]) -> bool:
+    """All the algorithm's runs are finished and its best model's test is missing or stale."""
+    if not all(states[(algo, seed)].finished for seed in range(1, sweep.runs + 1)):
+        return False
+    done = read_json(sweep.out / algo / "test.json")
+    seed, best = best_run(sweep, algo)
+    return done is None or (done["seed"], done["best"], done["trials"]) != (seed, best, sweep.test_trials)
+
+
+def run_summary(sweep: Sweep, state: RunState) -> dict[str, Any]:
+    """summary.json of a finished run: final and best evaluation, steps and cost."""
+    last = state.slices[-1]["result"]
+    return {
+        "algo": state.algo, "seed": state.seed, "sim": sweep.sim, "scenario": sweep.scenario, "budget": sweep.budget,
+        "episodes": sweep.episodes, "paper_episodes": sweep.paper_episodes, "env_steps": last["env_steps"],
+        "final": {k: last[k] for k in ("episode", "success_rate", "mean_return", "task_returns")},
+        "best": last["best"],
+        "slices": len(state.slices),
+        "cpu_seconds": sum(s["cpu_seconds"] for s in state.slices),
+        "wall_seconds": sum(s["wall_seconds"] for s in state.slices),
+        "hosts": sorted({s["host"] for s in state.slices}),
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# Results: numbers, the table beside the paper's, the curves
+# --------------------------------------------------------------------------------------------------
+
+
+def bootstrap_ci(values: list[float | None], resamples: int = 10_000, seed: int = 0) -> dict[str, Any] | None:
+    """Mean and 95 % percentile-bootstrap interval of the mean over runs (None if a value is missing)."""
+    if not values or any(v is None for v in values):
+        return None
+    x = np.asarray(values, np.float64)
+    means = x[np.random.default_rng(seed).integers(0, len(x), (resamples, len(x)))].mean(1)
+    lo, hi = np.quantile(means, [0.025, 0.975]) if len(x) > 1 else (x[0], x[0])
+    return {"mean": float(x.mean()), "ci95": [float(lo), float(hi)], "n": len(x)}
+
+
+def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
+    """results.json: per algorithm its runs, final and best scores over runs, and its best model's test."""
+    algos = {}
+    for algo in sweep.algos:
+        runs = [read_json(sweep.run_dir(algo, seed) / SUMMARY) for seed in range(1, sweep.runs + 1)]
+        test = read_json(sweep.out / algo / "test.json")
+        t = test["result"]
+        algos[algo] = {
+            "runs": [{"seed": r["seed"], "final": r["final"], "best": r["best"]} for r in runs],
+            "final_success": bootstrap_ci([r["final"]["success_rate"] for r in runs]),
+            "final_return": bootstrap_ci([r["final"]["mean_return"] for r in runs]),
+            "best_success": bootstrap_ci([r["best"]["success_rate"] for r in runs]),
+            "best_return": bootstrap_ci([r["best"]["mean_return"] for r in runs]),
+            "best_model": {"seed": test["seed"], "episode": test["best"]["episode"],
+                           "file": f"{algo}/seed_{test['seed']}/best.pt", "trials": test["trials"],
+                           **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}},
+            "paper_success": PAPER_SUCCESS_A.get(algo) if sweep.sim == "A" else None,
+        }
+    return {"sim": sweep.sim, "scenario": sweep.scenario, "budget": sweep.budget, "episodes": sweep.episodes,
+            "paper_episodes": sweep.paper_episodes, "runs": sweep.runs, "paper_runs": PAPER_RUNS,
+            "test_trials": sweep.test_trials, "overrides": sweep.overrides, "task_names": t["task_names"],
+            "algorithms": algos, "cost": cost}
+
+
+def _pct(ci: dict[str, Any] | None) -> str:
+    if ci is None:
+        return "n/a"
+    lo, hi = ci["ci95"]
+    return f"{100 * ci['mean']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+def _num(ci: dict[str, Any] | None) -> str:
+    if ci is None:
+        return "n/a"
+    lo, hi = ci["ci95"]
+    return f"{ci['mean']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def results_markdown(res: dict[str, Any]) -> str:
+    """results.md: each figure beside the paper's (Table II on A; the paper's ranking on B and C)."""
+    sim, algos = res["sim"], res["algorithms"]
+    lines = [
+        f"# Simulation {sim} ({res['scenario']}): `tdec reproduce` at budget {res['budget']:g}",
+        "",
+        f"Budget fraction **{res['budget']:g}** of the paper's {res['paper_episodes']:,} episodes: "
+        f"{res['episodes']:,} episodes per run, {res['runs']} runs per algorithm (the paper: {res['paper_runs']} "
+        f"runs of {res['paper_episodes']:,}). Evaluations on the paper's schedule (10 deterministic trials on fixed "
+        f"seeds); the best run's best model tested over {res['test_trials']:,} trials. Intervals: 95 % bootstrap "
+        f"over runs." + (f" Overrides: {res['overrides']}." if res["overrides"] else ""),
+        "",
+        "| algorithm | best model: success % | " + ("paper (Table II) success % | " if sim == "A" else "")
+        + "best model: mean return | final success % | final return | best eval success % | best eval return |",
+        "|---|---|" + ("---|" if sim == "A" else "") + "---|---|---|---|---|",
+    ]
+    for algo, a in algos.items():
+        model = a["best_model"]
+        success = "n/a" if model["success_rate"] is None else f"{100 * model['success_rate']:.1f}"
+        paper = ("n/a" if a["paper_success"] is None else f"{a['paper_success']:.1f}") + " | " if sim == "A" else ""
+        lines.append(f"| {algo} | {success} | {paper}{model['mean_return']:.2f} | {_pct(a['final_success'])} | "
+                     f"{_num(a['final_return'])} | {_pct(a['best_success'])} | {_num(a['best_return'])} |")
+    ranked = sorted(algos, key=lambda name: -algos[name]["best_model"]["mean_return"])
+    lines += ["", f"Ranking here by the best models' mean return over {res['test_trials']:,} trials: "
+              + " > ".join(f"{name} ({algos[name]['best_model']['mean_return']:.2f})" for name in ranked) + "."]
+    if sim in PAPER_CLAIMS:
+        tiers = " > ".join(", ".join(tier) for tier in PAPER_RANKING[sim])
+        lines += [f"The paper's ranking (its text; the figures give no numbers): {tiers}.", "",
+                  "| the paper's claim | here (best models' mean return) | holds here |", "|---|---|---|"]
+        for better, worse in PAPER_CLAIMS[sim]:
+            if better in algos and worse in algos:
+                x, y = algos[better]["best_model"]["mean_return"], algos[worse]["best_model"]["mean_return"]
+                lines.append(f"| {better} > {worse} | {x:.2f} vs {y:.2f} | {'yes' if x > y else 'no'} |")
+    cost = res.get("cost")
+    if cost:
+        lines += ["", f"Cost of this invocation, {format_cost(cost)}."]
+    lines += ["", f"Curves: curves.png (mean and 95 % band over runs, budget {res['budget']:g})."]
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
+    """results.json, results.md and curves.png in the sweep directory."""
+    from tdec_policy.core.plotting import plot
+
+    res = results(sweep, cost)
+    write_json(sweep.out / "results.json", res)
+    (sweep.out / "results.md").write_text(results_markdown(res))
+    plot([sweep.out / algo for algo in sweep.algos], sweep.out / "curves.png",
+         title=f"Simulation {sweep.sim} ({sweep.scenario}), budget {sweep.budget:g} ({sweep.episodes:,} episodes), "
+               f"{sweep.runs} runs each")
+    return res
+
+
+def eval_rows(run_dir: Path, name: str = "eval.csv") -> list[dict[str, str]]:
+    """A run's eval.csv (or train.csv) rows without their wall_time (not a result), for comparisons."""
+    with io.StringIO((run_dir / name).read_text()) as f:
+        return [{k: v for k, v in row.items() if k != "wall_time"} for row in csv.DictReader(f)]
+
+
+# --------------------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------------------
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("reproduce", help="the paper's protocol: E runs per algorithm, best models, 1,000-trial tests",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sim", required=True, choices=sorted(SIMS), help="A (treasure_hunt), B (navigation), "
+                   "C (dynamic_targets)")
+    p.add_argument("--algos", required=True, help="comma-separated algorithms, e.g. maq_tdec,maq")
+    p.add_argument("--runs", type=int, default=PAPER_RUNS, help=f"runs per algorithm, seeds 1..E (paper: {PAPER_RUNS})")
+    p.add_argument("--budget", type=float, default=1.0, help="fraction of the paper's episodes (default 1)")
+    p.add_argument("--out", type=Path, required=True, help="sweep directory (continued if it exists)")
+    p.add_argument("--test-trials", type=int, default=TEST_TRIALS, help="test episodes of the best model")
+    p.add_argument("--workers", type=int, default=None,
+                   help="concurrent tasks (default: this machine's cores, or the cluster's CPUs); 0: no Ray, "
+                        "everything in this process")
+    p.add_argument("--address", default=None, help="join this Ray cluster (host:port of `ray start --head`)")
+    p.add_argument("--slices", type=int, default=10, help="a run is trained in about this many tasks (default 10)")
+    p.add_argument("--max-retries", type=int, default=3, help="Ray retries of a task whose worker dies")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="hyper-parameter override for every run (repeatable)")
+    p.add_argument("--dry-run", action="store_true", help="print the runs, environment steps and estimated CPU-hours")
+    p.add_argument("--recalibrate", action="store_true", help="measure the per-step cost again (not the cache)")
+    p.set_defaults(func=cmd_reproduce)
+
+
+def sweep_from_args(args: argparse.Namespace) -> Sweep:
+    from tdec_policy.core.algos import ALGORITHMS
+
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    unknown = [a for a in algos if a not in ALGORITHMS]
+    if not algos or unknown:
+        raise SystemExit(f"tdec reproduce: unknown algorithm(s) {unknown}; choose from {', '.join(ALGORITHMS)}")
+    overrides: dict[str, str] = {}
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip().replace("-", "_")] = value.strip()
+    banned = {"episodes", "seed", "algo", "scenario"} & set(overrides)
+    if banned:
+        raise SystemExit(f"tdec reproduce: {sorted(banned)} are the sweep's own (--budget, --runs, --algos, --sim)")
+    if args.runs < 1 or args.budget <= 0 or args.test_trials < 1:
+        raise SystemExit("tdec reproduce: --runs, --budget and --test-trials must be positive")
+    sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices)
+    try:
+        sweep.configs(algos[0], 1)
+    except (KeyError, ValueError) as exc:
+        raise SystemExit(f"tdec reproduce: {exc}") from None
+    return sweep
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    sweep = sweep_from_args(args)
+    states = run_states(sweep)
+    est = estimate(sweep, states, refresh=args.recalibrate)
+    serial = args.workers == 0
+    planned_workers = 1 if serial else (args.workers or (os.cpu_count() or 1))
+    print(format_estimate(sweep, states, est, planned_workers), flush=True)
+    if args.dry_run:
+        return 0
+    check_identity(sweep)
+    start = time.perf_counter()
+    pool: SerialPool | RayPool = SerialPool() if serial else RayPool(args.address, args.workers, args.max_retries)
+    try:
+        cost = run_sweep(sweep, pool, est["cpu_hours"], start)
+    finally:
+        pool.close()
+    res = write_outputs(sweep, cost)
+    print((sweep.out / "results.md").read_text())
+    print(format_cost(cost))
+    print(json.dumps({"results": str(sweep.out / "results.json"), "budget": res["budget"],
+                      **{a: r["best_model"]["success_rate"] for a, r in res["algorithms"].items()}}))
+    return 0

@@ -1,0 +1,134 @@
+"""`tdec reproduce` without Ray: outputs, the paper's table, dry run, the journaled commit, resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tdec_policy.cli import main
+from tdec_policy.core import reproduce
+from tdec_policy.core.algos import ALGORITHMS
+from tdec_policy.core.evaluate import evaluate_checkpoint
+
+TINY = ["--sim", "A", "--algos", "maq_tdec", "--runs", "2", "--budget", "0.004", "--test-trials", "10",
+        "--workers", "0"]
+
+
+@pytest.fixture(autouse=True)
+def _calibration_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def results_without_cost(out: Path) -> dict:
+    res = json.loads((out / "results.json").read_text())
+    res.pop("cost")
+    return res
+
+
+def test_paper_reference_table_names_known_algorithms() -> None:
+    assert reproduce.PAPER_SUCCESS_A == {"maq_tdec": 98.4, "maq": 96.4, "vdn_tdec": 99.4, "vdn": 99.2,
+                                         "qmix_tdec": 99.9, "qmix": 99.0, "distillation": 90.1}
+    for sim, claims in reproduce.PAPER_CLAIMS.items():
+        ranked = [a for tier in reproduce.PAPER_RANKING[sim] for a in tier]
+        assert set(ranked) <= set(ALGORITHMS) and len(ranked) == len(set(ranked))
+        for better, worse in claims:
+            assert better in ALGORITHMS and worse in ALGORITHMS and better != worse
+
+
+def test_bootstrap_interval_brackets_the_mean_and_is_deterministic() -> None:
+    ci = reproduce.bootstrap_ci([1.0, 2.0, 3.0, 4.0])
+    assert ci["mean"] == 2.5 and ci["ci95"][0] < 2.5 < ci["ci95"][1] and ci["n"] == 4
+    assert reproduce.bootstrap_ci([1.0, 2.0, 3.0, 4.0]) == ci
+    assert reproduce.bootstrap_ci([0.5]) == {"mean": 0.5, "ci95": [0.5, 0.5], "n": 1}
+    assert reproduce.bootstrap_ci([None, 1.0]) is None
+
+
+def test_commit_is_all_or_nothing(tmp_path: Path) -> None:
+    reproduce.commit(tmp_path, {"a.txt": b"1", "b.txt": b"1"})
+    incoming = tmp_path / reproduce.INCOMING
+    incoming.mkdir()
+    (incoming / "a.txt").write_bytes(b"2")  # a driver that died while staging: discarded
+    reproduce.finish_commit(tmp_path)
+    assert (tmp_path / "a.txt").read_bytes() == b"1" and not incoming.exists()
+    incoming.mkdir()
+    (incoming / "b.txt").write_bytes(b"2")  # staged and marked complete, died while moving: completed
+    (incoming / "COMPLETE").touch()
+    reproduce.finish_commit(tmp_path)
+    assert (tmp_path / "b.txt").read_bytes() == b"2" and not incoming.exists()
+
+
+def test_dry_run_prints_runs_steps_and_cpu_hours_and_trains_nothing(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["reproduce", *TINY, "--out", str(tmp_path / "sweep"), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert "budget 0.004 of the paper's 25,000 episodes = 100 episodes per run" in text
+    assert "= 2; finished 0" in text and "slices of 50 episodes" in text
+    # 2 runs x 100 episodes x 20 steps, 2 evaluations x 10 trials x 20 steps each, 10 test trials x 20 steps
+    assert "total: 5,000 environment steps, estimated" in text and "CPU-hours" in text
+    assert not (tmp_path / "sweep" / "maq_tdec").exists()
+
+
+def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_sweep_exactly(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    ref = tmp_path / "ref"
+    assert main(["reproduce", *TINY, "--out", str(ref)]) == 0
+    printed = capsys.readouterr().out
+    assert "cost: estimated" in printed and "speed-up over the same tasks one after another" in printed
+    res = json.loads((ref / "results.json").read_text())
+    assert res["budget"] == 0.004 and res["episodes"] == 100 and res["runs"] == 2
+    algo = res["algorithms"]["maq_tdec"]
+    assert [r["seed"] for r in algo["runs"]] == [1, 2] and algo["paper_success"] == 98.4
+    assert algo["final_return"]["n"] == 2 and algo["best_model"]["trials"] == 10
+    best_file = ref / algo["best_model"]["file"]
+    seed = algo["best_model"]["seed"]
+    summary = json.loads((ref / "maq_tdec" / f"seed_{seed}" / "summary.json").read_text())
+    assert summary["best"] == json.loads((best_file.parent / "best.json").read_text())
+    assert summary["best"]["mean_return"] == max(r["best"]["mean_return"] for r in algo["runs"])
+    assert summary["final"]["episode"] == 100 and summary["slices"] == 2 and summary["budget"] == 0.004
+    assert evaluate_checkpoint(best_file, 10)["mean_return"] == algo["best_model"]["mean_return"]
+    markdown = (ref / "results.md").read_text()
+    assert "budget 0.004" in markdown and "| maq_tdec |" in markdown and "98.4" in markdown
+    assert (ref / "curves.png").stat().st_size > 0
+
+    # The driver killed after staging and marking the third commit (run 1's last slice), then started again
+    # and killed while staging the next one (run 2's last slice), then started a third time.
+    again = tmp_path / "again"
+    real_finish, real_commit = reproduce.finish_commit, reproduce.commit
+    calls = {"n": 0}
+
+    def dies_on_third_commit(run_dir: Path) -> None:
+        if (run_dir / reproduce.INCOMING / "COMPLETE").is_file():
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+        real_finish(run_dir)
+
+    def dies_while_staging(run_dir: Path, files: dict[str, bytes]) -> None:
+        (run_dir / reproduce.INCOMING).mkdir(exist_ok=True)
+        (run_dir / reproduce.INCOMING / "eval.csv").write_bytes(files["eval.csv"])
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(reproduce, "finish_commit", dies_on_third_commit)
+    with pytest.raises(KeyboardInterrupt):
+        main(["reproduce", *TINY, "--out", str(again)])
+    monkeypatch.setattr(reproduce, "finish_commit", real_finish)
+    run1, run2 = again / "maq_tdec" / "seed_1", again / "maq_tdec" / "seed_2"
+    assert (run1 / reproduce.INCOMING / "COMPLETE").is_file() and not (run1 / "summary.json").exists()
+    monkeypatch.setattr(reproduce, "commit", dies_while_staging)
+    with pytest.raises(KeyboardInterrupt):
+        main(["reproduce", *TINY, "--out", str(again)])
+    monkeypatch.setattr(reproduce, "commit", real_commit)
+    assert (run1 / "summary.json").is_file()  # its last slice was committed: finished without another task
+    assert len(json.loads((run2 / "slices.json").read_text())) == 1  # continues from its first slice
+    first_summary = (run1 / "summary.json").read_text()
+    assert main(["reproduce", *TINY, "--out", str(again)]) == 0
+    assert results_without_cost(again) == results_without_cost(ref)
+    for run in (Path("maq_tdec") / "seed_1", Path("maq_tdec") / "seed_2"):
+        assert reproduce.eval_rows(again / run) == reproduce.eval_rows(ref / run)
+        assert reproduce.eval_rows(again / run, "train.csv") == reproduce.eval_rows(ref / run, "train.csv")
+    assert (run1 / "summary.json").read_text() == first_summary  # a finished run is kept as it is
+
+    with pytest.raises(SystemExit, match="holds another sweep"):
+        main(["reproduce", *TINY[:-2], "--budget", "0.008", "--workers", "0", "--out", str(again)])
