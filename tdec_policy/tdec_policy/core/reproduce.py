@@ -313,7 +313,8 @@ def _cache_file() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tdec" / "calibration.json"
 
 
-def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, learn_steps: int = 400) -> dict[str, float]:
+def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, act_steps: int = 400,
+              learn_steps: int = 400) -> dict[str, float]:
     """CPU seconds per env step on this machine, acting only (``act_s``) and acting + learning (``learn_s``).
 
     A few hundred steps of the real learner on its world at 1 thread: evaluation episodes for act_s;
@@ -330,10 +331,10 @@ def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, learn_steps: int = 4
     algo_cfg = from_dict(AlgoConfig, to_dict(algo_cfg))
     algo_cfg.learning_starts = algo_cfg.batch_size
     run = build_run(train_cfg, algo_cfg)
-    steps_per_episode = run.runner.max_steps
+    episodes = math.ceil(act_steps / run.runner.max_steps)
     start = time.process_time()
-    evaluate(run.eval_runner, 2)
-    act_s = (time.process_time() - start) / max(run.learner.env_steps + 2 * steps_per_episode, 1)
+    evaluate(run.eval_runner, episodes)  # acting only, T steps each
+    act_s = (time.process_time() - start) / (episodes * run.runner.max_steps)
     episode = 0
     while run.learner.env_steps < algo_cfg.batch_size:  # fill one batch: updates start after it
         run.runner.run_episode(episode_seed(0, episode), explore=True, train=True)
@@ -357,9 +358,11 @@ def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, learn_steps: int = 4
 
 
 def calibration(sweep: Sweep, algo: str, refresh: bool = False) -> dict[str, float]:
-    """:func:`calibrate` for ``algo`` on the sweep's world, cached per machine, simulation, algorithm and config."""
+    """:func:`calibrate` for ``algo`` on the sweep's world, cached per machine, simulation, algorithm and config
+    (the budget aside: the cost of a step does not depend on it)."""
     train_cfg, algo_cfg = sweep.configs(algo, 1)
-    digest = hashlib.sha256(json.dumps([to_dict(train_cfg), to_dict(algo_cfg)], sort_keys=True).encode())
+    config = {**to_dict(train_cfg), "episodes": None}
+    digest = hashlib.sha256(json.dumps([config, to_dict(algo_cfg)], sort_keys=True).encode())
     key = f"{socket.gethostname()}/{sweep.sim}/{algo}/{digest.hexdigest()[:16]}"
     cache_file = _cache_file()
     cache = read_json(cache_file, {})
@@ -451,7 +454,7 @@ def format_cost(cost: dict[str, Any]) -> str:
     """The sweep's closing line: estimate beside the CPU-hours it took, and the speed-up over serial."""
     est, took = cost["estimated_cpu_hours"], cost["cpu_hours"]
     error = 100 * (took - est) / est if est > 0 else float("nan")
-    return (f"cost: estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error:+.0f} % from the estimate; target within "
+    return (f"estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error:+.0f} % from the estimate; target within "
             f"20 %); wall {cost['wall_hours']:.4f} h; speed-up over the same tasks one after another "
             f"{cost['speedup']:.2f}x on {cost['workers']} worker(s) (sum of task CPU times / wall; target >= "
             f"{0.9 * cost['workers']:.2f}x); by task wall times {cost['speedup_wall']:.2f}x")
@@ -660,7 +663,7 @@ def results_markdown(res: dict[str, Any]) -> str:
                 lines.append(f"| {better} > {worse} | {x:.2f} vs {y:.2f} | {'yes' if x > y else 'no'} |")
     cost = res.get("cost")
     if cost:
-        lines += ["", f"Cost of this invocation, {format_cost(cost)}."]
+        lines += ["", f"Cost of this invocation: {format_cost(cost)}."]
     lines += ["", f"Curves: curves.png (mean and 95 % band over runs, budget {res['budget']:g})."]
     return "\n".join(lines) + "\n"
 
@@ -756,7 +759,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         pool.close()
     res = write_outputs(sweep, cost)
     print((sweep.out / "results.md").read_text())
-    print(format_cost(cost))
+    print(f"cost: {format_cost(cost)}")
     print(json.dumps({"results": str(sweep.out / "results.json"), "budget": res["budget"],
                       **{a: r["best_model"]["success_rate"] for a, r in res["algorithms"].items()}}))
     return 0
