@@ -26,6 +26,7 @@ from tdec_policy.core.config import (
     paper_defaults,
     parse_assignments,
 )
+from tdec_policy.core.reproduce import add_parser as _add_reproduce
 
 # Flags with their own dedicated option; every other config field gets a generated --flag.
 _DEDICATED = {"scenario", "algo", "episodes", "seed", "env", "num_agents"}
@@ -224,7 +225,7 @@ def _run_graph(args: argparse.Namespace) -> int:
 
 # Subcommand registry: append a function here to add a subcommand.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_train, _add_eval, _add_plot, _add_render, _add_bench, _add_graph]
+    _add_train, _add_eval, _add_plot, _add_render, _add_bench, _add_graph, _add_reproduce]
 
 
 def build_parser() -> argparse.ArgumentParser:
