@@ -20,6 +20,8 @@
   <exec_depend>tdec_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
+  <!-- pymunk and pettingzoo have no rosdep key: `pip install pymunk==7.4.0 pettingzoo==1.27.0` (see the README). -->
 
   <test_depend>python3-pytest</test_depend>
 

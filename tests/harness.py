@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
 from rclpy.context import Context
@@ -62,3 +63,24 @@ class Probe:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
+
+
+def stock_graph(processes, trainer: list[str] | None = None) -> dict:
+    """The README's stock commands with default parameters: world (example YAML), agents `--id 1..3`, trainer.
+
+    ``trainer`` replaces the trainer's command line (a slowed trainer, say); it takes no parameters either.
+    """
+    from ament_index_python.packages import get_package_share_directory
+
+    config = Path(get_package_share_directory("tdec_sim")) / "config" / "navigation.yaml"
+    nodes = {"world": processes.ros2_run("tdec_sim", "world", "--ros-args", "--params-file", str(config))}
+    for rid in (1, 2, 3):
+        nodes[f"agent{rid}"] = processes.ros2_run("tdec_policy", "agent", "--id", str(rid), name=f"agent{rid}")
+    nodes["trainer"] = (processes.ros2_run("tdec_policy", "trainer") if trainer is None
+                        else processes.start(trainer, name="trainer"))
+    return nodes
+
+
+def ended(nodes: dict) -> list[str]:
+    """The names of ``nodes`` whose process has ended."""
+    return [name for name, proc in nodes.items() if proc.poll() is not None]

@@ -72,6 +72,26 @@ def test_packages_declare_standard_format_3_manifests() -> None:
         assert f"<name>{package}</name>" in manifest
 
 
+# Third-party Python imports -> rosdep keys (rosdistro's rosdep/python.yaml); None: no key exists (pip).
+PYTHON_DEPENDENCIES = {
+    "tdec_sim": {"numpy": "python3-numpy", "yaml": "python3-yaml", "gymnasium": "python3-gymnasium-pip",
+                 "pymunk": None, "pettingzoo": None},
+    "tdec_policy": {"numpy": "python3-numpy", "yaml": "python3-yaml", "torch": "python3-torch",
+                    "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm", "gymnasium": "python3-gymnasium-pip",
+                    "tensorboard": "python3-tensorboard-pip", "mcap": "mcap-ros2-support"},
+}
+
+
+def test_manifests_declare_the_python_dependencies_that_have_rosdep_keys() -> None:
+    for package, deps in PYTHON_DEPENDENCIES.items():
+        manifest = (ROOT / package / "package.xml").read_text()
+        for module, key in deps.items():
+            if key is None:
+                assert module in manifest, f"{package}: say that {module} has no rosdep key"
+            else:
+                assert f"<exec_depend>{key}</exec_depend>" in manifest, f"{package}: {module} needs {key}"
+
+
 def run_publisher(processes, kind: str, count: int, floats: int = 0):
     return processes.start([sys.executable, str(ROOT / "tests" / "cross_process_publisher.py"), kind, str(count),
                             str(floats)], name=f"publisher-{kind}")

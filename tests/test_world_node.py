@@ -160,6 +160,7 @@ def test_bad_actions_are_rejected_counted_and_the_world_keeps_stepping(processes
     assert stats.missing_actions == 0, "the valid action of every step must have been used"
     assert stats.rejected_actions == bad_per_step
     assert world.wait(10) == 0
+    assert "rejected action of robot_id 2 on robot1/action, which takes robot_id 1" in processes.log_of(world)
 
 
 def test_realtime_watchdog_stops_a_robot_whose_actions_stop(processes, probe):
@@ -204,6 +205,8 @@ def test_step_and_reset_services_control_the_world(processes, probe):
     assert [r.step for r in agents.rewards(1)] == [0, 1, 2]
     assert all(r.action_missing for r in agents.rewards(1)), "forced steps zero-fill and say so"
     assert call(step, StepSimulation.Request(steps=0)).result == 4, "zero steps is refused"
+    assert call(reset, ResetSimulation.Request(scope=ResetSimulation.Request.SCOPE_SPAWNED)).result == 4, \
+        "a scope the world does not implement is refused, not ignored"
     assert call(reset, ResetSimulation.Request(scope=ResetSimulation.Request.SCOPE_ALL, seed=7)).result == 1
     assert call(step, StepSimulation.Request(steps=1)).result == 1
     probe.spin_until(lambda: len(agents.rewards(1)) == 4, 10, "a step after the reset")

@@ -24,3 +24,8 @@ uint32 collisions
 # timeout, realtime watchdog or forced service step) and actions rejected as invalid.
 uint32 missing_actions
 uint32 rejected_actions
+
+# The world's publishes that failed since it started, per topic (counted, logged, skipped: the world
+# goes on; see the README's QoS section). Empty when none failed.
+string[] publish_failure_topics
+uint64[] publish_failures

@@ -1,6 +1,6 @@
 # Progress of the trainer, published on /trainer/stats after each training round.
 
-# stamp: sim time of publication.
+# stamp: the trainer's ROS time at publication: wall time, or /clock under use_sim_time.
 std_msgs/Header header
 
 # Algorithm trained ("madpg_tdec" or "madpg").
@@ -19,6 +19,10 @@ float64 update_to_data
 uint64 missing_transitions
 uint64 misaligned_messages
 
+# Steps before the first transition the trainer assembled that it could not complete: what was
+# published before it joined (a trainer started after the world, or restarted). Not counted as missing.
+uint64 skipped_at_join
+
 # Mean critic loss per sub-task (one entry for madpg), and the actor loss, of the last round.
 float64[] critic_losses
 float64 actor_loss
@@ -29,3 +33,7 @@ string[] task_names
 
 # Version of the actor weights most recently published.
 uint64 weights_version
+
+# The trainer's publishes that failed since it started, per topic (counted, logged, skipped).
+string[] publish_failure_topics
+uint64[] publish_failures

@@ -62,3 +62,21 @@ def test_realtime_keeps_the_latest_action_across_steps_and_refuses_older_ones() 
     assert gate.offer(1, 0, 4, np.array([0.0, 0.0])) == "stale"
     gate.drop(1)
     assert gate.take()[1] == [1], "a dropped robot (watchdog) gets the zero action"
+
+
+def test_the_most_specific_reason_is_given_before_the_timing() -> None:
+    gate = ActionGate((1, 2), BOX)
+    gate.open(episode=5, step=7)
+    # `ros2 topic pub` with a default header (episode 0, step 0) and a wrong length: the length is what is wrong.
+    assert gate.offer(1, 0, 0, np.array([0.1])) == "wrong_length"
+    assert gate.offer(1, 0, 0, np.array([np.nan, 0.0])) == "not_finite"
+    assert gate.offer(1, 0, 0, np.array([0.1, 0.1])) == "stale"
+    assert gate.offer(1, 5, 7, np.array([0.1, 0.1])) == "accepted"
+    assert gate.offer(1, 5, 7, np.array([0.1])) == "wrong_length", "a malformed repeat is malformed first"
+
+
+def test_realtime_refuses_an_action_older_than_its_max_age() -> None:
+    gate = ActionGate((1,), BOX, latest_wins=True, max_age=5)
+    gate.open(episode=0, step=20)
+    assert gate.offer(1, 0, 14, np.array([0.1, 0.1])) == "stale", "6 steps old: a queue replayed after a stop"
+    assert gate.offer(1, 0, 15, np.array([0.1, 0.1])) == "accepted"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import textwrap
@@ -70,3 +71,53 @@ def test_the_shutdown_work_runs_even_when_spinning_fails(ros_domain: int):
         run_node(node, until=broken_stop_condition, before_exit=lambda: finished.append("bag closed"))
     assert finished == ["bag closed"]
     assert not context.ok(), "rclpy is shut down after the node's life"
+
+
+class _FailingPublisher:
+    topic_name = "/robot1/observation"
+
+    def publish(self, _msg) -> None:
+        from rclpy._rclpy_pybind11 import RCLError
+
+        raise RCLError("Failed to publish: cannot publish data")
+
+
+def test_a_failed_publish_is_counted_per_topic_and_never_raises(ros_domain: int):
+    from tdec_sim.ros.plumbing import PublishGuard, RateLimitedLog
+
+    context = Context()
+    rclpy.init(context=context)
+    node = Node("guarded", context=context)
+    try:
+        guard = PublishGuard(RateLimitedLog(node))
+        assert [guard.publish(_FailingPublisher(), object()) for _ in range(3)] == [False] * 3
+        assert guard.fields() == (["/robot1/observation"], [3])
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_parameter_tables_check_types_and_values_and_take_an_integer_for_a_float(ros_domain: int):
+    from tdec_sim.ros.plumbing import OneOf, Param, ParameterError, Range, declare_parameters
+
+    table = {"rate": Param(10.0, "steps per second", Range(0, above=True), runtime=True),
+             "mode": Param("lockstep", "mode", OneOf(("lockstep", "realtime"))),
+             "robots": Param(3, "robots", Range(1, 64))}
+    cases = [(["rate:=20"], {"rate": 20.0, "mode": "lockstep", "robots": 3}),
+             (["robots:=abc"], "parameter robots:='abc' is not allowed (expects an integer)"),
+             (["mode:=bogus"], "parameter mode:='bogus' is not allowed (allowed: one of lockstep, realtime)"),
+             (["rate:=0.0"], "parameter rate:=0.0 is not allowed (allowed: > 0)")]
+    for assignments, expected in cases:
+        context = Context()
+        rclpy.init(context=context, args=["x", "--ros-args", *[a for s in assignments for a in ("-p", s)]])
+        node = Node("table", context=context)
+        try:
+            if isinstance(expected, dict):
+                assert declare_parameters(node, table) == expected
+                assert node.describe_parameter("mode").read_only and not node.describe_parameter("rate").read_only
+            else:
+                with pytest.raises(ParameterError, match=re.escape(expected)):
+                    declare_parameters(node, table)
+        finally:
+            node.destroy_node()
+            rclpy.shutdown(context=context)

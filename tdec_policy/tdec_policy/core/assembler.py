@@ -11,6 +11,9 @@ whatever the robot sends late.
 
 Accounting, so that loss is visible rather than silent:
 - ``missing``: a slot still incomplete after ``max_lag`` further messages arrived is dropped;
+- ``skipped``: the same for a slot before the first transition assembled: a trainer that joins a
+  running world (or starts after it) cannot have what was published before it subscribed, and
+  its topics match one by one; once one transition is complete, every topic is delivering;
 - ``misaligned``: a message for a step already assembled, a repeated one, one whose robot id or
   sizes do not fit, is counted and ignored.
 """
@@ -65,8 +68,10 @@ class TransitionAssembler:
         self.assembled: set[tuple[int, int]] = set()  # recent keys already emitted, to spot late repeats
         self.received = 0
         self.missing = 0
+        self.skipped = 0
         self.misaligned = 0
         self.emitted = 0
+        self.first_emitted: tuple[int, int] | None = None
 
     # -- intake -------------------------------------------------------------------------------
 
@@ -141,6 +146,8 @@ class TransitionAssembler:
         transition = Transition(episode, step, self._stack(now.obs), self._stack(now.act), self._stack(now.reward),
                                 self._stack(nxt.obs), next_act, now.terminated, now.done)
         now.emitted = True
+        if self.first_emitted is None:
+            self.first_emitted = (episode, step)
         nxt.predecessor_emitted = True
         nxt.emitted |= now.done  # no transition starts at the episode's terminal observation
         for key, slot in (((episode, step), now), ((episode, step + 1), nxt)):
@@ -164,7 +171,10 @@ class TransitionAssembler:
             del self.slots[key]
             self._remember(key)
             if not slot.emitted:
-                self.missing += 1
+                if self.first_emitted is not None and key < self.first_emitted:
+                    self.skipped += 1
+                else:
+                    self.missing += 1
             successor = self.slots.get((key[0], key[1] + 1))
             if successor is not None:  # its predecessor is gone for good
                 successor.predecessor_emitted = True

@@ -7,6 +7,9 @@
 
 * :func:`ros_graph` -- the ROS 2 graph's lockstep steps/s and action round trip
   (:mod:`tdec_policy.ros.bench`).
+* :func:`ros_training` -- the graph's training throughput (world + 3 agents + trainer, UTD 1)
+  beside headless training, and :func:`ros_soak` -- 100,000 lockstep steps with a bystander reader
+  suspended for 30 s in the middle (``tdec bench --only soak``).
 
 More benchmarks plug in by adding a function that returns a dict and listing it in
 :data:`BENCHMARKS`.
@@ -126,11 +129,27 @@ def ros_graph() -> dict[str, Any]:
     return ros_figures()
 
 
+def ros_training() -> dict[str, Any]:
+    """Transitions learned per second by the ROS graph beside headless training (the same run)."""
+    from tdec_policy.ros.bench import training_figures
+
+    return training_figures()
+
+
+def ros_soak() -> dict[str, Any]:
+    """100,000 lockstep steps of the training graph with a bystander stopped for 30 s mid-run."""
+    from tdec_policy.ros.bench import soak
+
+    return soak()
+
+
 BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
     "updates": update_times,
     "threads": thread_comparison,
     "training": training_throughput,
     "ros_graph": ros_graph,
+    "ros_training": ros_training,
+    "soak": ros_soak,
 }
 
 
@@ -155,4 +174,12 @@ def format_results(results: dict[str, dict[str, Any]]) -> str:
         from tdec_policy.ros.bench import format_ros_figures
 
         lines += format_ros_figures(results["ros_graph"])
+    if "ros_training" in results:
+        from tdec_policy.ros.bench import format_training_figures
+
+        lines += format_training_figures(results["ros_training"])
+    if "soak" in results:
+        from tdec_policy.ros.bench import format_soak
+
+        lines += format_soak(results["soak"])
     return "\n".join(lines)

@@ -18,11 +18,13 @@ sees every robot's topics (see the README for why).
 from __future__ import annotations
 
 import argparse
+import re
 import sys
+import time
 
 import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 
 from tdec_msgs.msg import Action, ActorWeights, Observation
@@ -31,9 +33,16 @@ from tdec_policy.ros.weights_msg import WeightsRejected, unpack_actor
 from tdec_sim.ros.plumbing import (
     TRAINING_QOS,
     WEIGHTS_QOS,
+    Param,
+    ParameterError,
+    PublishGuard,
+    Range,
     RateLimitedLog,
+    StartupError,
     as_numpy,
+    create_node_or_exit,
     declare_parameters,
+    fleet_namespace,
     init,
     peer_topic,
     robot_node_args,
@@ -42,32 +51,45 @@ from tdec_sim.ros.plumbing import (
     wall_timer,
 )
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
-    "num_agents": (3, "robots in the team; the agent follows the actions of robots 1..N but itself"),
-    "checkpoint": ("", "tdec checkpoint (file or run directory) to act from; empty: wait for the trainer"),
-    "explore": (False, "add Gaussian exploration noise with the sigma the trainer sends (training runs)"),
-    "seed": (0, "seed of the exploration noise (offset by robot_id)"),
-    "min_action_subscribers": (0, "before the first action, wait until the action topic has this many matched "
-                                  "subscribers (world, trainer, recorder, peers), so none misses step 0"),
-    "follow_peers": (True, "subscribe the peers' actions to report their progress in the status line"),
-    "status_period": (10.0, "seconds between status log lines; 0 disables them"),
+BUILT = "the node's subscriptions are built from it at start"
+PARAMETERS: dict[str, Param] = {
+    "num_agents": Param(3, "robots in the team; the agent follows the actions of robots 1..N but itself", Range(1, 64),
+                        fixed=BUILT),
+    "checkpoint": Param("", "tdec checkpoint (file or run directory) to act from; empty: wait for the trainer",
+                        fixed="the policy is loaded once at start (a trainer's weights replace it live)"),
+    "explore": Param(True, "add Gaussian exploration noise with the sigma the trainer sends with its weights (it "
+                           "decays over the run); a checkpoint's actor comes with sigma 0 and acts greedily; "
+                           "false: always greedy", runtime=True),
+    "seed": Param(0, "seed of the exploration noise (offset by robot_id)", Range(0),
+                  fixed="the noise generator is seeded once at start"),
+    "min_action_subscribers": Param(0, "before the first action, wait until the action topic has this many matched "
+                                       "subscribers (world, trainer, recorder, peers), so none misses step 0", Range(0),
+                                    fixed="it only matters before the first action"),
+    "follow_peers": Param(True, "subscribe the peers' actions to report their progress in the status line",
+                          fixed=BUILT),
+    "status_period": Param(10.0, "seconds of wall time between status log lines; 0 disables them", Range(0),
+                           runtime=True),
 }
+SERVED_CHECK_AFTER = 3.0  # seconds without a world serving this robot before the agent says so
 
 
 class AgentNode(Node):
     """Observation in, action out; weights from the trainer or a checkpoint."""
 
-    def __init__(self, robot_id: int | None = None) -> None:
-        overrides = [] if robot_id is None else [Parameter("robot_id", value=robot_id)]
-        rid = robot_id if robot_id is not None else 1
-        super().__init__("agent", namespace=f"/robot{rid}", parameter_overrides=overrides)
-        declare_parameters(self, PARAMETERS)
-        self.robot_id: int = self.get_parameter("robot_id").value
-        if robot_id is None and self.robot_id != rid:
-            raise ValueError("set the robot with `--id N` (it also picks the /robot<N> namespace)")
-        self.explore: bool = self.get_parameter("explore").value
-        self.rng = np.random.default_rng(self.get_parameter("seed").value + 1000 * self.robot_id)
+    def __init__(self, robot_id: int) -> None:
+        super().__init__("agent", namespace=f"/robot{robot_id}")
+        given = self._parameter_overrides.get("robot_id")
+        if given is not None and given.value != robot_id:
+            raise ParameterError("agent", "robot_id", given.value,
+                                 "the robot is chosen with --id N, which also picks the /robot<N> namespace")
+        self.declare_parameter("robot_id", robot_id, ParameterDescriptor(
+            description="this robot's id, set by --id (read-only: the node lives in <namespace>/robot<id>)",
+            read_only=True),
+            ignore_override=True)
+        self.robot_id = robot_id
+        p = declare_parameters(self, PARAMETERS, on_change=self._on_parameter)
+        self.explore: bool = p["explore"]
+        self.rng = np.random.default_rng(p["seed"] + 1000 * self.robot_id)
         self.actor: Actor | None = None
         self.version: int | None = None
         self.sigma = 0.0
@@ -76,26 +98,59 @@ class AgentNode(Node):
         self.counts = {"actions": 0, "weights_accepted": 0, "weights_rejected": 0, "terminal_observations": 0}
         self.peer_steps: dict[int, tuple[int, int]] = {}
         self.log = RateLimitedLog(self)
+        self.guard = PublishGuard(self.log)
 
-        checkpoint = self.get_parameter("checkpoint").value
+        checkpoint = p["checkpoint"]
         if checkpoint:
-            self.actor = load_actor(checkpoint, self.robot_id)
+            try:
+                self.actor = load_actor(checkpoint, self.robot_id)
+            except (OSError, ValueError, KeyError, IndexError) as err:
+                raise StartupError(f"agent: parameter checkpoint:={checkpoint!r} gives no actor for robot "
+                                   f"{self.robot_id}: {err}") from None
             self.version = 0
             self.get_logger().info(f"acting from checkpoint {checkpoint}")
         self.action_pub = self.create_publisher(Action, "action", TRAINING_QOS)
-        self.create_subscription(Observation, "observation", self._on_observation, TRAINING_QOS)
+        self.obs_sub = self.create_subscription(Observation, "observation", self._on_observation, TRAINING_QOS)
         self.create_subscription(ActorWeights, "actor_weights", self._on_weights, WEIGHTS_QOS)
-        follow = self.get_parameter("follow_peers").value
-        for peer in range(1, self.get_parameter("num_agents").value + 1):
-            if follow and peer != self.robot_id:
+        for peer in range(1, p["num_agents"] + 1):
+            if p["follow_peers"] and peer != self.robot_id:
                 self.create_subscription(Action, peer_topic(self.get_namespace(), self.robot_id, peer, "action"),
                                          lambda msg, peer=peer: self._on_peer_action(peer, msg), TRAINING_QOS)
-        period = self.get_parameter("status_period").value
-        if period > 0:
-            wall_timer(self, period, self._log_status)
-        self.min_action_subscribers: int = self.get_parameter("min_action_subscribers").value
+        self.status_timer = None
+        self._on_parameter("status_period", p["status_period"])
+        self.min_action_subscribers: int = p["min_action_subscribers"]
         self.observers_ready = self.min_action_subscribers <= 0
         self.observers_timer = None if self.observers_ready else wall_timer(self, 0.02, self._release_held)
+        self.started = time.monotonic()
+        self.served_timer = wall_timer(self, 1.0, self._check_served)
+
+    def _on_parameter(self, name: str, value: object) -> None:
+        """Apply a runtime parameter change (already validated against PARAMETERS)."""
+        if name == "explore":
+            self.explore = bool(value)
+        elif name == "status_period":
+            if self.status_timer is not None:
+                self.destroy_timer(self.status_timer)
+            self.status_timer = wall_timer(self, float(value), self._log_status) if value > 0 else None
+
+    def _check_served(self) -> None:
+        """Say so, within a few seconds, when the graph has a world that does not serve this robot."""
+        if self.obs_sub.get_publisher_count() > 0:
+            self.destroy_timer(self.served_timer)
+            return
+        if time.monotonic() - self.started < SERVED_CHECK_AFTER:
+            return
+        fleet = fleet_namespace(self.get_namespace(), self.robot_id)
+        served = sorted(int(m.group(1)) for name, _ in self.get_topic_names_and_types()
+                        if (m := re.fullmatch(rf"{re.escape(fleet)}/robot(\d+)/observation", name))
+                        and self.count_publishers(name) > 0)
+        if served:
+            self.log.warn("served", f"no world serves robot {self.robot_id}: the world on this graph serves robots "
+                                    f"{served[0]}..{served[-1]} (start this agent with --id in that range, or the "
+                                    f"world with more robots)", period=10.0)
+        else:
+            self.log.warn("served", f"waiting for a world that serves robot {self.robot_id} "
+                                    f"(no observation publisher yet)", period=30.0)
 
     def _on_observation(self, obs: Observation) -> None:
         if obs.done:  # the episode's last observation: nothing to act on
@@ -140,7 +195,7 @@ class AgentNode(Node):
         msg.header.stamp = obs.header.stamp
         msg.header.frame_id = f"robot{self.robot_id}/base_link"
         msg.data = to_field(action)
-        self.action_pub.publish(msg)
+        self.guard.publish(self.action_pub, msg)
         self.answered = (obs.episode, obs.step)
         self.counts["actions"] += 1
 
@@ -165,21 +220,28 @@ class AgentNode(Node):
         self.get_logger().info(f"{policy}, {self.counts}, peers last acted: {peers}")
 
 
-def parse_robot_id(argv: list[str]) -> int | None:
-    """The `--id N` of `ros2 run tdec_policy agent --id N` (ROS arguments are left to rclpy)."""
-    parser = argparse.ArgumentParser(prog="agent", description="one robot's policy node")
+class _OneLineParser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse would print the usage first)
+        self.exit(2, f"{self.prog}: {message} (usage: agent --id N [--ros-args ...])\n")
+
+
+def parse_robot_id(argv: list[str]) -> int:
+    """The `--id N` of `ros2 run tdec_policy agent --id N` (ROS arguments are left to rclpy); required."""
+    parser = _OneLineParser(prog="agent", description="one robot's policy node")
     parser.add_argument("--id", type=int, dest="robot_id", help="robot id 1..N (namespace /robot<id>)")
     known, _ = parser.parse_known_args(remove_ros_args(argv)[1:])
-    if known.robot_id is not None and known.robot_id < 1:
-        parser.error("--id must be 1 or more")
+    if known.robot_id is None:
+        parser.error("--id N is required: the robot this agent drives (1..N); it also picks the /robot<N> namespace")
+    if known.robot_id < 1:
+        parser.error(f"--id must be 1 or more, not {known.robot_id}")
     return known.robot_id
 
 
 def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
     robot_id = parse_robot_id(argv)
-    init(robot_node_args(argv, robot_id or 1))  # `-r __ns:=/fleet1` puts it in /fleet1/robot<id>
-    run_node(AgentNode(robot_id))
+    init(robot_node_args(argv, robot_id))  # `-r __ns:=/fleet1` puts it in /fleet1/robot<id>
+    run_node(create_node_or_exit(lambda: AgentNode(robot_id)))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""ROS-graph figures for `tdec bench`: lockstep steps/s of world + N agents, and action round-trip latency.
+"""ROS-graph figures for `tdec bench`: lockstep steps/s, action round trip, training throughput, and a soak.
 
 Measured beside the headless core in the same run, so the ratio is meaningful on a noisy machine:
 
@@ -8,12 +8,26 @@ Measured beside the headless core in the same run, so the ratio is meaningful on
 * ``headless_steps_per_second``: the same scenario and N actors stepped in one Python loop.
 * ``action_round_trip``: this process publishes an observation to one agent process and times the
   answer, observation published -> action received, for many sequential pings.
+* ``graph_training``: world + 3 agents + trainer (UTD 1), transitions learned per second once
+  updates run, beside headless ``tdec train`` (``core.bench.training_throughput``) measured in the
+  same run, with each process's CPU share over the window (where the time goes).
+* ``soak``: 100,000 lockstep steps of the training graph while one bystander reader of a training
+  topic is SIGSTOPped for 30 s in the middle: transitions missing at the trainer, steps/s before,
+  during and after the stall.
+
+``python -m tdec_policy.ros.bench bystander TOPIC`` is the soak's bystander: a plain subscriber
+(reliable, depth 10, as `ros2 topic echo` reads) that counts.
 """
 
 from __future__ import annotations
 
 import array
+import contextlib
+import os
+import signal
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -160,6 +174,136 @@ def action_round_trip(pings: int = 1000, log_dir: str = "/tmp/tdec-bench") -> di
         lease.release()
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a live process (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class _TrainingGraph:
+    """World + N agents + trainer as processes (the stock graph, markers off), watched from this process."""
+
+    def __init__(self, name: str, log_dir: str, trainer_params: list[str], world_params: list[str] = (),
+                 num_agents: int = 3) -> None:
+        from tdec_msgs.msg import EpisodeStats, TrainingStats
+        from tdec_sim.ros.plumbing import STATS_QOS
+
+        self.lease = acquire_domain()
+        os.environ.update(ROS_DOMAIN_ID=str(self.lease.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        self.group = ProcessGroup(f"{log_dir}/{name}", env={**os.environ})
+        self.bench = _BenchNode()
+        self.episodes: list[tuple[float, int]] = []  # (arrival, steps)
+        self.stats: list[tuple[float, object]] = []
+        self.bench.node.create_subscription(EpisodeStats, "/world/episode_stats",
+                                            lambda m: self.episodes.append((time.perf_counter(), m.steps)), STATS_QOS)
+        self.bench.node.create_subscription(TrainingStats, "/trainer/stats",
+                                            lambda m: self.stats.append((time.perf_counter(), m)), STATS_QOS)
+        n = f"num_agents:={num_agents}"
+        self.procs = {"trainer": self.group.ros2_run("tdec_policy", "trainer", "--ros-args", "-p", n,
+                                                     *[a for x in trainer_params for a in ("-p", x)], name="trainer")}
+        for rid in range(1, num_agents + 1):
+            self.procs[f"agent{rid}"] = self.group.ros2_run(
+                "tdec_policy", "agent", "--id", str(rid), "--ros-args", "-p", n, name=f"agent{rid}")
+        self.procs["world"] = self.group.ros2_run(
+            "tdec_sim", "world", "--ros-args", "-p", n, "-p", "marker_period:=0.0", "-p", "odom_period:=0.02",
+            *[a for x in world_params for a in ("-p", x)], name="world")
+
+    def spin_until(self, condition, timeout: float, what: str) -> None:
+        self.bench.spin_until(condition, timeout, what)
+
+    def transitions(self) -> int:
+        return self.stats[-1][1].transitions if self.stats else 0
+
+    def steps(self) -> int:
+        return sum(steps for _, steps in self.episodes)
+
+    def cpu(self) -> dict[str, float]:
+        return {name: _cpu_seconds(proc.pid) for name, proc in self.procs.items() if proc.poll() is None}
+
+    def close(self) -> None:
+        self.group.stop_all()
+        self.bench.close()
+        self.lease.release()
+
+
+def graph_training(transitions: int = 3000, warmup: int = 300, log_dir: str = "/tmp/tdec-bench") -> dict:
+    """Transitions learned per second by world + 3 agents + trainer at UTD 1, with each process's CPU share."""
+    graph = _TrainingGraph("training", log_dir, ["learning_starts:=64", "stats_period:=0.25"])
+    try:
+        graph.spin_until(lambda: graph.transitions() >= warmup, 300, f"{warmup} transitions learned")
+        t0, first, cpu0 = graph.stats[-1][0], graph.stats[-1][1], graph.cpu()
+        graph.spin_until(lambda: graph.transitions() >= warmup + transitions, 600, f"{transitions} more transitions")
+        t1, last, cpu1 = graph.stats[-1][0], graph.stats[-1][1], graph.cpu()
+        seconds = t1 - t0
+        rate = (last.transitions - first.transitions) / seconds
+        cores = {name: (cpu1[name] - cpu0[name]) / seconds for name in cpu1 if name in cpu0}
+        return {"transitions_per_s": rate, "updates_per_s": (last.updates - first.updates) / seconds,
+                "missing": last.missing_transitions, "cores": cores}
+    finally:
+        graph.close()
+
+
+def _bystander(topic: str) -> None:
+    """The soak's bystander process: reads TOPIC like `ros2 topic echo` and prints a count every second."""
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from tdec_msgs.msg import Observation
+
+    rclpy.init()
+    node = rclpy.create_node("bystander")
+    count = [0]
+    node.create_subscription(Observation, topic, lambda _: count.__setitem__(0, count[0] + 1),
+                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_timer(1.0, lambda: print(count[0], flush=True))
+    with contextlib.suppress(KeyboardInterrupt):
+        rclpy.spin(node)
+
+
+def soak(steps: int = 100_000, stall: float = 30.0, log_dir: str = "/tmp/tdec-bench", recorder: bool = False) -> dict:
+    """``steps`` lockstep steps of the training graph; a bystander SIGSTOPped for ``stall`` seconds mid-run.
+
+    The bystander reads /robot1/observation like `ros2 topic echo`, or (``recorder``) is a recorder of
+    every topic. The world starts once the trainer reads the rewards, so the trainer can have every step.
+    """
+    graph = _TrainingGraph("soak", log_dir, ["stats_period:=0.5"], [f"max_episodes:={steps // 50}",
+                                                                     "min_reward_subscribers:=1"])
+    if recorder:
+        bag = Path(log_dir) / "soak" / "bag"
+        if bag.exists():
+            import shutil
+
+            shutil.rmtree(bag)
+        bystander = graph.group.ros2_run("tdec_policy", "record", "--ros-args", "-p", f"output:={bag}",
+                                         name="bystander")
+    else:
+        bystander = graph.group.start([sys.executable, "-m", "tdec_policy.ros.bench", "bystander",
+                                       "/robot1/observation"], name="bystander")
+    try:
+        graph.spin_until(lambda: graph.steps() >= steps // 2, 3600, f"{steps // 2} steps")
+        stopped_at, stopped_steps = time.perf_counter(), graph.steps()
+        os.kill(bystander.pid, signal.SIGSTOP)
+        try:
+            graph.spin_until(lambda: time.perf_counter() - stopped_at >= stall, stall + 60, "the stall")
+        finally:
+            os.kill(bystander.pid, signal.SIGCONT)
+        continued_at, continued_steps = time.perf_counter(), graph.steps()
+        graph.spin_until(lambda: graph.procs["world"].poll() is not None, 3600, f"the world's {steps} steps")
+        graph.spin_until(lambda: graph.transitions() >= steps - 1, 600, "the trainer to learn every step")
+        ended, final = graph.episodes[-1][0], graph.stats[-1][1]
+        start = graph.episodes[0][0]
+        first_steps = graph.episodes[0][1]
+        alive = bystander.poll() is None
+        return {"steps": graph.steps(), "transitions": final.transitions, "missing": final.missing_transitions,
+                "misaligned": final.misaligned_messages, "bystander_alive": alive, "stall_s": continued_at - stopped_at,
+                "before_steps_per_s": (stopped_steps - first_steps) / (stopped_at - start),
+                "during_steps_per_s": (continued_steps - stopped_steps) / (continued_at - stopped_at),
+                "after_steps_per_s": (graph.steps() - continued_steps) / (ended - continued_at),
+                "bystander": "recorder of every topic" if recorder else "reader of /robot1/observation"}
+    finally:
+        graph.close()
+
+
 def ros_figures(agent_counts: tuple[int, ...] = (3, 8)) -> dict:
     """Every ROS figure of `tdec bench`, each beside its headless counterpart measured in the same run."""
     rows = []
@@ -169,6 +313,16 @@ def ros_figures(agent_counts: tuple[int, ...] = (3, 8)) -> dict:
         rows.append({"num_agents": n, "graph_steps_per_s": graph, "headless_steps_per_s": headless,
                      "graph_over_headless": graph / headless})
     return {"lockstep": rows, "round_trip": action_round_trip()}
+
+
+def training_figures() -> dict:
+    """The graph's training throughput beside headless `tdec train`, measured back to back in one run."""
+    from tdec_policy.core.bench import training_throughput
+
+    headless = training_throughput()
+    graph = graph_training()
+    return {"graph": graph, "headless_steps_per_s": headless["steps_per_s"],
+            "graph_over_headless": graph["transitions_per_s"] / headless["steps_per_s"]}
 
 
 def format_ros_figures(figures: dict) -> list[str]:
@@ -181,3 +335,23 @@ def format_ros_figures(figures: dict) -> list[str]:
     lines.append(f"action round trip (observation published -> action received, {rt['pings']} pings): "
                  f"median {rt['median_us']:.0f} us, p99 {rt['p99_us']:.0f} us")
     return lines
+
+
+def format_training_figures(figures: dict) -> list[str]:
+    g = figures["graph"]
+    cores = ", ".join(f"{name} {share:.2f}" for name, share in sorted(g["cores"].items()))
+    return [f"training over ROS 2 (world + 3 agents + trainer, UTD 1): {g['transitions_per_s']:.0f} transitions "
+            f"learned/s vs headless tdec train {figures['headless_steps_per_s']:.0f} steps/s: "
+            f"{figures['graph_over_headless']:.2f}x ({g['missing']} missing)",
+            f"  cores used per process over that window: {cores}"]
+
+
+def format_soak(s: dict) -> list[str]:
+    return [f"soak: {s['steps']} lockstep steps, bystander ({s['bystander']}) SIGSTOPped {s['stall_s']:.0f} s "
+            f"mid-run: trainer {s['transitions']} transitions, {s['missing']} missing, {s['misaligned']} misaligned; "
+            f"steps/s before {s['before_steps_per_s']:.0f}, during {s['during_steps_per_s']:.0f}, "
+            f"after {s['after_steps_per_s']:.0f}; bystander alive {s['bystander_alive']}"]
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["bystander"]:
+    _bystander(sys.argv[2])

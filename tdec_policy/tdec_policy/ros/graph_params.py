@@ -1,4 +1,9 @@
-"""Every node's parameters for a `tdec graph` run (and for the launch file): one table, written as params.yaml."""
+"""Every node's parameters for a `tdec graph` run (and for the launch file): one table, written as params.yaml.
+
+The nodes' defaults already train (agents explore with the trainer's noise, the world's flow control
+holds it for a trainer on the graph); what is set here is the run's shape (scenario, robots, episodes,
+seed, output paths) and the start-up counts that make the bag and episodes.csv hold step 0 too.
+"""
 
 from __future__ import annotations
 
@@ -18,9 +23,8 @@ def graph_parameters(args: argparse.Namespace) -> dict:
     """Every node's ROS parameters, keyed by node name (with the fleet namespace) as a params file wants them."""
     out = args.out.resolve()
     ns = getattr(args, "namespace", "")
-    world = {"scenario": args.scenario, "num_agents": args.agents, "seed": args.seed, "mode": "lockstep",
-             "max_episodes": args.episodes, "action_timeout": 2.0, "wait_for_agents": True, "odom_period": 0.02,
-             "max_trainer_lag": 200,
+    world = {"scenario": args.scenario, "num_agents": args.agents, "seed": args.seed, "max_episodes": args.episodes,
+             "odom_period": 0.02,
              "min_observation_subscribers": 2 if args.no_record else 3,
              "min_reward_subscribers": 1 if args.no_record else 2,
              "min_stats_subscribers": 1 if args.no_record else 2}  # this process's monitor (and the recorder)
@@ -32,7 +36,7 @@ def graph_parameters(args: argparse.Namespace) -> dict:
     params = {node_key(ns, "world"): {"ros__parameters": world}, node_key(ns, "trainer"): {"ros__parameters": trainer}}
     for rid in range(1, args.agents + 1):
         params[node_key(ns, f"robot{rid}/agent")] = {"ros__parameters": {
-            "num_agents": args.agents, "explore": True, "seed": args.seed, "status_period": 30.0,
+            "num_agents": args.agents, "seed": args.seed, "status_period": 30.0,
             # world, trainer, the recorder and the peers (which follow each other's actions): the bag misses nothing
             "min_action_subscribers": 2 + (0 if args.no_record else 1) + args.agents - 1}}
     if not args.no_record:

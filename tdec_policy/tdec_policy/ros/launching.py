@@ -10,7 +10,7 @@ Used by ``tdec graph`` and by the test suite, so both isolate and stop processes
   PyPI, so this is what stands in for it here).
 * ``ProcessGroup`` starts children in their own sessions with their output in log files, asks the
   kernel to SIGTERM them if the parent dies (no orphans even if the parent is killed), and stops
-  them with SIGINT, escalating to SIGKILL.
+  them with SIGINT (all at once, so they shut down in parallel), escalating to SIGKILL.
 """
 
 from __future__ import annotations
@@ -116,8 +116,16 @@ class ProcessGroup:
         return proc.returncode
 
     def stop_all(self, timeout: float = 15.0) -> None:
-        for _, proc, _ in reversed(self.procs):
-            self.stop(proc, timeout=timeout)
+        """SIGINT to every child at once (each shuts down in parallel), then wait; SIGKILL after ``timeout``."""
+        running = [proc for _, proc, _ in reversed(self.procs) if proc.poll() is None]
+        for proc in running:
+            proc.send_signal(signal.SIGINT)
+        for proc in running:
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
     def dump_logs(self, tail: int = 4000) -> str:
         return "\n".join(f"--- {log.name}\n{log.read_text(errors='replace')[-tail:]}" for _, _, log in self.procs)

@@ -30,7 +30,16 @@ from rclpy.subscription import Subscription
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from tdec_policy.ros.bag import BagWriter, message_class, message_definition
-from tdec_sim.ros.plumbing import init, run_node, wall_timer
+from tdec_sim.ros.plumbing import (
+    Param,
+    ParameterError,
+    StartupError,
+    create_node_or_exit,
+    declare_parameters,
+    init,
+    run_node,
+    wall_timer,
+)
 
 # Topics every node offers: recording them by default would only add noise.
 _DEFAULT_EXCLUDED = frozenset({"/rosout", "/parameter_events"})
@@ -38,6 +47,13 @@ _DISCOVERY_PERIOD_S = 0.25
 _REFRESH_PERIOD_S = 2.0
 # Reader queue per topic: absorbs bursts and the pauses of chunk writes and metadata refreshes.
 _DEPTH = 1000
+PARAMETERS = {
+    "topics": Param(Parameter.Type.STRING_ARRAY, "topics to record; empty records every topic but /rosout and "
+                                                 "/parameter_events, including topics that appear later",
+                    fixed="the bag's topics are chosen at start"),
+    "output": Param("", "bag directory to create (must not exist); empty: bag_<YYYY_MM_DD-HH_MM_SS>",
+                    fixed="the bag is opened at start"),
+}
 
 
 def request_qos(offers: list[TopicEndpointInfo]) -> QoSProfile:
@@ -55,9 +71,17 @@ class Recorder(Node):
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        topics = self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or []
-        output = self.declare_parameter("output", "").value or time.strftime("bag_%Y_%m_%d-%H_%M_%S")
-        self._wanted = {self.resolve_topic_name(topic) for topic in topics}
+        p = declare_parameters(self, PARAMETERS)
+        topics = p["topics"] or []
+        output = p["output"] or time.strftime("bag_%Y_%m_%d-%H_%M_%S")
+        try:
+            self._wanted = {self.resolve_topic_name(topic) for topic in topics}
+        except (ValueError, RuntimeError) as err:
+            raise StartupError(f"recorder: parameter topics:={list(topics)} holds an invalid topic name: {err}"
+                               ) from None
+        if Path(output).exists():
+            raise ParameterError("recorder", "output", output, "a bag directory that does not exist yet: "
+                                 "a bag is never appended to or overwritten")
         self._bag = BagWriter(Path(output))
         self._recorded: dict[str, Subscription] = {}
         self._ignored: set[str] = set()  # topics that cannot be recorded, warned about once
@@ -128,7 +152,7 @@ class Recorder(Node):
 
 def main(args: list[str] | None = None) -> None:
     init(args)  # a signal only asks the spin loop to stop: the bag is closed after the last callback returned
-    recorder = Recorder()
+    recorder = create_node_or_exit(Recorder)
     run_node(recorder, before_exit=recorder.close)
 
 

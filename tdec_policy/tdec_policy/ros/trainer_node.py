@@ -8,8 +8,10 @@ its actor (versioned, latched), publishes TrainingStats, and every ``checkpoint_
 (and at shutdown) writes a checkpoint it resumes from after a restart.
 
 Updates follow the update-to-data ratio ``utd``: each assembled transition owes ``utd`` updates,
-done before the next message is taken, so the achieved ratio equals the parameter; a trainer
-slower than the world builds a backlog in the KEEP_ALL queues instead of losing data.
+done before the next message is taken, so the achieved ratio equals the parameter. A trainer
+slower than the world loses nothing: it reads with KEEP_ALL queues, and the world's flow control
+(`max_trainer_lag`, on by default) holds the world before the writers' bounded histories could
+overwrite anything it has not received (see the README's QoS section).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from rclpy.clock import Clock, ClockType
+import torch
 from std_msgs.msg import UInt64
 
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
@@ -33,32 +35,55 @@ from tdec_sim.core.action_gate import applied_action
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
+    PROGRESS_QOS,
     STATS_QOS,
     TRAINER_PROGRESS,
+    TRAINER_QOS,
     TRAINER_STATS,
-    TRAINING_QOS,
     WEIGHTS_QOS,
+    OneOf,
+    Param,
+    PublishGuard,
+    Range,
+    RateLimitedLog,
+    StartupError,
     as_numpy,
+    create_node_or_exit,
     declare_parameters,
     init,
     robot_topic,
     run_node,
+    wall_timer,
 )
 
 PROGRESS_EVERY = 10  # transitions between /trainer/progress messages (the world's flow control)
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scenario": ("navigation", "scenario the world serves (navigation or dynamic_targets): fixes the shapes"),
-    "num_agents": (0, "number of robots N; 0 keeps the scenario's (3 navigation, 4 dynamic_targets)"),
-    "algo": ("madpg_tdec", f"one of {', '.join(ROS_TRAINABLE)} (the algorithms whose actors agents run)"),
-    "seed": (1, "seed of the networks, the replay sampler and the exploration schedule"),
-    "episodes": (200, "planned episodes of the run: the exploration noise decays over it"),
-    "weights_period": (1.0, "seconds between actor-weight publications"),
-    "stats_period": (1.0, "seconds between TrainingStats messages"),
-    "checkpoint_dir": ("", "directory of checkpoint.pt; empty: no checkpoints"),
-    "checkpoint_period": (30.0, "seconds between checkpoints (one is always written at shutdown)"),
-    "resume": (True, "continue from checkpoint_dir/checkpoint.pt when it exists"),
-    "max_lag": (5000, "messages after which an incomplete step counts as missing"),
+JOIN_TIMEOUT = 10.0  # seconds the first weights wait for the world and every agent to be matched
+SHAPES = "the learner's networks and topics are built from it at start"
+PARAMETERS: dict[str, Param] = {
+    "scenario": Param("navigation", "scenario the world serves: fixes the observation, action and task shapes",
+                      OneOf(("navigation", "dynamic_targets")), fixed=SHAPES),
+    # declared after `scenario`, whose robot count is its default (3 navigation, 4 dynamic_targets)
+    "num_agents": Param(0, "number of robots N (default: the scenario's)", Range(1, 64), fixed=SHAPES),
+    "algo": Param("madpg_tdec", "the algorithm (one whose actors agents run)", OneOf(ROS_TRAINABLE), fixed=SHAPES),
+    "seed": Param(1, "seed of the networks, the replay sampler and the exploration schedule", Range(0),
+                  fixed="the random streams are seeded once at start"),
+    "episodes": Param(200, "planned episodes of the run: the exploration noise decays over it", Range(1),
+                      fixed="the exploration schedule (and the checkpoint's run record) is fixed at start"),
+    "weights_period": Param(1.0, "seconds between actor-weight publications", Range(0, above=True), runtime=True),
+    "stats_period": Param(1.0, "seconds between TrainingStats messages; 0 stops them", Range(0), runtime=True),
+    "checkpoint_dir": Param("", "directory of checkpoint.pt; empty: no checkpoints",
+                            fixed="resuming reads it at start"),
+    "checkpoint_period": Param(30.0, "seconds between checkpoints (one is always written at shutdown); 0: only "
+                                     "at shutdown", Range(0), runtime=True),
+    "resume": Param(True, "continue from checkpoint_dir/checkpoint.pt when it exists",
+                    fixed="resuming happens at start"),
+    "num_threads": Param(1, "torch threads of the updates: 1, since world and agents need the other cores "
+                            "(more threads spin-wait against them)", Range(1, 64),
+                         fixed="torch's thread pool is sized once at start"),
+    "max_lag": Param(5000, "messages after which an incomplete step counts as missing", Range(1),
+                     fixed="the assembler is built with it"),
 }
+HYPER = "the learner (networks, optimisers, replay) is built from it at start"
 
 
 class TrainerNode(ManagedNode):
@@ -72,20 +97,31 @@ class TrainerNode(ManagedNode):
 
     def __init__(self) -> None:
         super().__init__("trainer")
-        p = declare_parameters(self, PARAMETERS)
-        if p["algo"] not in ROS_TRAINABLE:
-            raise ValueError(f"parameter algo must be one of {', '.join(ROS_TRAINABLE)}, not {p['algo']!r}")
+        scenario = declare_parameters(self, {"scenario": PARAMETERS["scenario"]})["scenario"]
+        rest = {name: row for name, row in PARAMETERS.items() if name != "scenario"}
+        p = {"scenario": scenario, **declare_parameters(
+            self, rest, on_change=self._on_parameter,
+            defaults={"num_agents": len(make_env(scenario).possible_agents)})}
+        try:  # the scenario refuses what it does not take; say so before the node starts
+            make_env(scenario, num_agents=p["num_agents"])
+        except ValueError as err:
+            raise StartupError(f"trainer: scenario {scenario} refuses these parameters: {err}") from None
+        torch.set_num_threads(p["num_threads"])
         self.algo: str = p["algo"]
         self.scenario: str = p["scenario"]
         self.episodes_planned: int = max(int(p["episodes"]), 1)
         self.cfg = self._declare_algo_config(paper_defaults(p["scenario"])[1], algo_info(self.algo).reads)
         self.params = p
         self.working: list = []  # subscriptions and the timer, while active
+        self.experience_subs: list = []
+        self.guard = PublishGuard(RateLimitedLog(self))
+        self.periods: dict[str, float] = {}
+        self.joined = False
 
     def configure(self) -> None:
         """The learner (resumed from checkpoint_dir when asked) and the publishers."""
         p = self.params
-        env = make_env(p["scenario"], num_agents=p["num_agents"] or None)
+        env = make_env(p["scenario"], num_agents=p["num_agents"])
         self.spec = spec_from_env(env, seed=p["seed"])
         self.learner = make_algo(self.algo, self.spec, self.cfg, p["seed"])
         self.robot_ids = tuple(range(1, self.spec.num_agents + 1))
@@ -107,26 +143,30 @@ class TrainerNode(ManagedNode):
         self.weight_pubs = {rid: self.create_publisher(ActorWeights, robot_topic(rid, "actor_weights"), WEIGHTS_QOS)
                             for rid in self.robot_ids}
         self.stats_pub = self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS)
-        self.progress_pub = self.create_publisher(UInt64, TRAINER_PROGRESS, TRAINING_QOS)
+        self.progress_pub = self.create_publisher(UInt64, TRAINER_PROGRESS, PROGRESS_QOS)
         # Periodic work runs from the learning path and from a timer, whichever comes first: under
         # a message backlog the executor may not get to timers for a long time.
-        self.periods = {"weights": p["weights_period"], "stats": p["stats_period"],
-                        "checkpoint": p["checkpoint_period"] if self.checkpoint_dir is not None else 0.0}
+        period = {name: self.get_parameter(f"{name}_period").value for name in ("weights", "stats", "checkpoint")}
+        self.periods = {**period, "checkpoint": period["checkpoint"] if self.checkpoint_dir is not None else 0.0}
         self.get_logger().info(
             f"trainer: {self.algo} on {p['scenario']} with {self.spec.num_agents} robots and "
             f"{self.learner.num_tasks} critic(s) per robot, utd {self.cfg.utd}")
 
     def activate(self) -> None:
-        """Subscribe every robot's topics, send the current actors, and run the periodic work."""
+        """Subscribe every robot's topics, send the current actors (once joined), and run the periodic work."""
+        self.experience_subs = []
         for rid in self.robot_ids:
-            self.working += [
+            self.experience_subs += [
                 self.create_subscription(Observation, robot_topic(rid, "observation"), self._on_observation,
-                                         TRAINING_QOS),
-                self.create_subscription(Action, robot_topic(rid, "action"), self._on_action, TRAINING_QOS),
-                self.create_subscription(RewardVector, robot_topic(rid, "reward"), self._on_reward, TRAINING_QOS)]
+                                         TRAINER_QOS),
+                self.create_subscription(Action, robot_topic(rid, "action"), self._on_action, TRAINER_QOS),
+                self.create_subscription(RewardVector, robot_topic(rid, "reward"), self._on_reward, TRAINER_QOS)]
+        self.working += self.experience_subs
         self.last_done = dict.fromkeys(self.periods, time.monotonic())
-        self.working.append(self.create_timer(0.1, self._periodic, clock=Clock(clock_type=ClockType.STEADY_TIME)))
-        self.publish_weights()
+        self.working.append(wall_timer(self, 0.1, self._periodic))
+        self.activated = time.monotonic()
+        self.joined = False
+        self._join()
 
     def deactivate(self) -> None:
         """Unsubscribe and stop the periodic work; the learner and its replay stay."""
@@ -148,15 +188,25 @@ class TrainerNode(ManagedNode):
 
         A given value for a hyper-parameter it does not read is refused rather than silently ignored.
         """
-        check_reads(self.algo, set(self._parameter_overrides) & {f.name for f in dataclasses.fields(AlgoConfig)})
+        given = set(self._parameter_overrides) & {f.name for f in dataclasses.fields(AlgoConfig)}
+        try:
+            check_reads(self.algo, given)
+        except ValueError as err:
+            raise StartupError(f"trainer: {err}") from None
         docs = field_docs(AlgoConfig)
         defaults_by_name = {name: getattr(defaults, name) for name in sorted(reads)}
-        table = {name: (list(d) if isinstance(d, tuple) else d, docs.get(name, ""))
+        table = {name: Param(list(d) if isinstance(d, tuple) else d, docs.get(name, ""), fixed=HYPER)
                  for name, d in defaults_by_name.items()}
         values = declare_parameters(self, table)
         return dataclasses.replace(defaults, **{
             name: tuple(values[name]) if isinstance(d, tuple) else type(d)(values[name])
             for name, d in defaults_by_name.items()})
+
+    def _on_parameter(self, name: str, value: object) -> None:
+        """Apply a runtime parameter change (already validated against PARAMETERS)."""
+        kind = name.removesuffix("_period")
+        if kind in self.periods and (kind != "checkpoint" or self.checkpoint_dir is not None):
+            self.periods[kind] = float(value)
 
     # -- experience ---------------------------------------------------------------------------
 
@@ -188,7 +238,7 @@ class TrainerNode(ManagedNode):
             self.learner.train_step()
             self.learned += 1
             if t.done or self.learned - self.progress_sent >= PROGRESS_EVERY:
-                self.progress_pub.publish(UInt64(data=self.learned))
+                self.guard.publish(self.progress_pub, UInt64(data=self.learned))
                 self.progress_sent = self.learned
             if t.done:
                 self.episodes_seen += 1
@@ -199,8 +249,31 @@ class TrainerNode(ManagedNode):
         if transitions:
             self._periodic()
 
+    def _join(self) -> None:
+        """Publish the first weights once every experience topic has its publisher and the world hears our progress.
+
+        Agents act only once they have weights, so the world's steps wait for this: a trainer
+        started after the world and the agents misses at most the first step (published before it
+        subscribed), instead of the steps during which its subscriptions matched one by one. After
+        JOIN_TIMEOUT seconds it publishes anyway (an agent may never come), and says what is missing.
+        """
+        unmatched = [sub.topic_name for sub in self.experience_subs if sub.get_publisher_count() < 1]
+        if self.progress_pub.get_subscription_count() < 1:
+            unmatched.append(f"{self.progress_pub.topic_name} (the world's flow control)")
+        waited = time.monotonic() - self.activated
+        if unmatched and waited < JOIN_TIMEOUT:
+            return
+        if unmatched:
+            self.get_logger().warning(f"publishing weights after {waited:.0f} s without a peer on: "
+                                      f"{', '.join(unmatched)}")
+        self.joined = True
+        self.publish_weights()
+
     def _periodic(self) -> None:
         """Weights, statistics and checkpoints, each when its period has passed."""
+        if not self.joined:
+            self._join()
+            return
         now = time.monotonic()
         for kind, action in (("weights", self.publish_weights), ("stats", self.publish_stats),
                              ("checkpoint", self.save)):
@@ -219,13 +292,13 @@ class TrainerNode(ManagedNode):
         for rid, state in zip(self.robot_ids, self.learner.export_actors(), strict=True):
             msg = pack_actor(state, rid, version, self.algo, sigma)
             msg.header.stamp = self.get_clock().now().to_msg()
-            self.weight_pubs[rid].publish(msg)
+            self.guard.publish(self.weight_pubs[rid], msg)
         self.published_version = version
 
     def publish_stats(self) -> None:
         msg = TrainingStats(algo=self.algo, updates=self.learner.updates, transitions=self.assembler.emitted,
                             buffer_size=len(self.learner.buffer),
-                            missing_transitions=self.assembler.missing,
+                            missing_transitions=self.assembler.missing, skipped_at_join=self.assembler.skipped,
                             misaligned_messages=self.assembler.misaligned,
                             weights_version=self.published_version or 0)
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -236,7 +309,8 @@ class TrainerNode(ManagedNode):
             msg.actor_loss = float(sum(losses["actor_losses"]) / len(losses["actor_losses"]))
         msg.task_returns = [float(v) for v in self.last_returns]
         msg.task_names = list(self.spec.task_names)
-        self.stats_pub.publish(msg)
+        msg.publish_failure_topics, msg.publish_failures = self.guard.fields()
+        self.guard.publish(self.stats_pub, msg)
 
     def save(self) -> None:
         """The checkpoint format of `tdec train`, so `tdec eval`, agents and a restarted trainer read it."""
@@ -248,7 +322,8 @@ class TrainerNode(ManagedNode):
     def finish(self) -> None:
         """Report once the node stops (Ctrl-C, SIGTERM: the shutdown transition, whose cleanup checkpoints)."""
         self.get_logger().info(f"stopped after {self.learner.updates} updates, {self.assembler.emitted} transitions, "
-                               f"{self.assembler.missing} missing, {self.assembler.misaligned} misaligned")
+                               f"{self.assembler.missing} missing, {self.assembler.misaligned} misaligned, "
+                               f"{self.assembler.skipped} skipped before its first complete transition")
 
     def _resume(self) -> None:
         ckpt = load_checkpoint(self.checkpoint_dir)
@@ -261,7 +336,7 @@ class TrainerNode(ManagedNode):
 
 def main(args: list[str] | None = None) -> None:
     init(args)
-    node = TrainerNode()
+    node = create_node_or_exit(TrainerNode)
     node.start()  # autostart: configure and activate, as `ros2 run` always did
     run_node(node, until=lambda: node.finalized, before_exit=node.stop)  # shutdown: checkpoint
 

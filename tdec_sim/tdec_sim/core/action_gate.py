@@ -6,12 +6,14 @@ corrupt an episode:
 
 - an action for another episode, or for a step other than the one being collected, is rejected
   (``stale`` if older, ``future`` if newer) -- in realtime mode any step up to the current one is
-  accepted and the latest wins;
+  accepted and the latest wins, unless it is more than ``max_age`` steps old (the world sets the
+  watchdog timeout's worth: an agent that resumes after a stop does not replay its queue);
 - a second action from the same robot for the same step is rejected (``duplicate``): the first
   one counts, so a flood cannot change what was taken;
 - a wrong length, a non-finite value, an unknown robot id, or (discrete worlds) a non-integer or
   out-of-range index is rejected; a finite continuous value outside [low, high] is clipped and
-  counted as ``clipped``.
+  counted as ``clipped``. These are checked before the timing, so the reason given is the most
+  specific one.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ class ActionGate:
     robot_ids: tuple[int, ...]
     action_space: spaces.Box | spaces.Discrete
     latest_wins: bool = False  # realtime mode: keep each robot's newest action of this episode
+    max_age: int | None = None  # realtime mode: an action more than this many steps old is stale
     episode: int = 0
     step: int = 0
     counts: Counter[str] = field(default_factory=Counter)
@@ -79,22 +82,24 @@ class ActionGate:
         return verdict
 
     def _judge(self, robot_id: int, episode: int, step: int, data: np.ndarray) -> str:
+        # The most specific reason first: what is wrong with the action itself, then its timing (an
+        # action sent with a default header, episode 0 step 0, is usually malformed as well).
         if robot_id not in self.robot_ids:
             return "unknown_robot"
+        action, verdict = applied_action(data, self.action_space)
+        if action is None:
+            return verdict
         if episode != self.episode:
             return "stale" if episode < self.episode else "future"
         if step > self.step:
             return "future"
         if self.latest_wins:
-            if step < self._steps.get(robot_id, -1):
+            if step < self._steps.get(robot_id, -1) or (self.max_age is not None and self.step - step > self.max_age):
                 return "stale"
         elif step < self.step:
             return "stale"
         elif robot_id in self._actions:
             return "duplicate"
-        action, verdict = applied_action(data, self.action_space)
-        if action is None:
-            return verdict
         self._actions[robot_id] = action
         self._steps[robot_id] = step
         return verdict

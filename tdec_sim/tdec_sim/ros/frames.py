@@ -98,11 +98,14 @@ class TfBroadcaster:
         return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, base_link(rid), *positions[i])
                                              for i, rid in enumerate(self.robot_ids)])
 
-    def publish(self, stamp: Time, positions: np.ndarray) -> None:
-        """Each robot's transform; the static ones once (latched, so late listeners get them)."""
+    def publish(self, stamp: Time, positions: np.ndarray, send=None) -> None:
+        """Each robot's transform; the static ones once (latched, so late listeners get them).
+
+        ``send(publisher, msg)`` publishes (the world's ``PublishGuard.publish``, which never raises).
+        """
         if not self.enabled:
             return
+        send = send or (lambda publisher, msg: publisher.publish(msg) or True)
         if not self.static_sent:
-            self.static_pub.publish(self.static_message(stamp))
-            self.static_sent = True
-        self.tf_pub.publish(self.dynamic_message(stamp, positions))
+            self.static_sent = send(self.static_pub, self.static_message(stamp)) is not False
+        send(self.tf_pub, self.dynamic_message(stamp, positions))

@@ -23,18 +23,24 @@ Spinning, two choices measured in this rclpy (7.1.x):
 from __future__ import annotations
 
 import array
+import dataclasses
 import re
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.timer import Timer
@@ -143,12 +149,26 @@ def to_field(values: np.ndarray, typecode: str = "f") -> array.array:
 
 # -- QoS --------------------------------------------------------------------------------------
 
-# Training depends on observations, actions and rewards: reliable KEEP_ALL, so a sample stays in the
-# writer until every reader acknowledged it. Measured here with a reader slowed to 2 ms/message:
-# KEEP_LAST depth 1000 lost 1980 of 3000 messages, KEEP_ALL lost none.
+# Observations, actions and rewards. Both guarantees at once (measurements in the README's QoS section):
+# - Writers keep the last TRAINING_DEPTH samples (reliable KEEP_LAST), so a reader that stops reading
+#   (a suspended `ros2 topic echo`, a SIGSTOPped recorder) can only lose its own samples: the writer
+#   overwrites what that reader never acknowledged instead of blocking. A KEEP_ALL writer here blocks
+#   each publish for Fast DDS's max_blocking_time (100 ms) once 5000 samples wait for a stopped reader,
+#   then fails ("RCLError: Failed to publish"), which stopped the world.
+# - The trainer loses nothing: the world's flow control (max_trainer_lag) never lets it fall more than
+#   MAX_TRAINER_LAG steps behind, far fewer samples per topic than TRAINING_DEPTH, and it reads with
+#   TRAINER_QOS (KEEP_ALL on the reader side: its queue never overwrites what it has not taken yet).
+TRAINING_DEPTH = 1000
+MAX_TRAINER_LAG = 400  # per topic at most 2 x (lag + one progress report) samples wait: under TRAINING_DEPTH
 TRAINING_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=TRAINING_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+TRAINER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+# The trainer's progress (transitions learned) is state: the newest count is all the world's flow control needs.
+PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Odometry and clock are state: a viewer wants the newest; reliable so RViz's defaults match.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Markers are latched so a viewer that connects late still draws the world.
@@ -174,14 +194,183 @@ TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Reli
 TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-# -- parameters and logs ----------------------------------------------------------------------
+# -- parameters -------------------------------------------------------------------------------
 
 
-def declare_parameters(node: Node, table: dict[str, tuple[object, str]]) -> dict[str, object]:
-    """Declare each ``name: (default, description)`` read-only with its description; return the values."""
-    for name, (default, description) in table.items():
-        node.declare_parameter(name, default, ParameterDescriptor(description=description, read_only=True))
-    return {name: node.get_parameter(name).value for name in table}
+@dataclass(frozen=True)
+class Range:
+    """Numbers from ``low`` to ``high`` (either may be open); ``above``: strictly greater than ``low``."""
+
+    low: float | None = None
+    high: float | None = None
+    above: bool = False
+
+    def allows(self, value: object) -> bool:
+        if isinstance(value, bool) or not isinstance(value, int | float) or value != value:  # NaN
+            return False
+        if self.low is not None and (value <= self.low if self.above else value < self.low):
+            return False
+        return self.high is None or value <= self.high
+
+    def __str__(self) -> str:
+        if self.low is not None and self.high is not None and not self.above:
+            return f"{self.low}..{self.high}"
+        parts = [] if self.low is None else [f"{'>' if self.above else '>='} {self.low}"]
+        return " and ".join(parts + ([] if self.high is None else [f"<= {self.high}"]))
+
+
+@dataclass(frozen=True)
+class OneOf:
+    """One of a few values."""
+
+    values: tuple
+
+    def allows(self, value: object) -> bool:
+        return value in self.values
+
+    def __str__(self) -> str:
+        return "one of " + ", ".join(map(str, self.values))
+
+
+@dataclass(frozen=True)
+class Param:
+    """One row of a node's parameter table.
+
+    ``runtime``: ``ros2 param set`` may change it while the node runs (validated, then applied by
+    the node's ``on_change``); otherwise it is read-only and ``fixed`` says why.
+    """
+
+    default: object
+    description: str
+    allowed: Range | OneOf | None = None
+    runtime: bool = False
+    fixed: str = "read at start"
+
+
+ParameterTable = dict[str, "Param | tuple[object, str]"]
+_TYPE_NAMES = {bool: "a boolean (true/false)", int: "an integer", float: "a number", str: "a string"}
+
+
+class StartupError(ValueError):
+    """A node cannot start with what it was given; :func:`create_node_or_exit` prints this one line, exits 2."""
+
+
+class ParameterError(StartupError):
+    """A parameter value of the wrong type or outside what its table row allows."""
+
+    def __init__(self, node: str, name: str, value: object, allowed: str) -> None:
+        super().__init__(f"{node}: parameter {name}:={_shown(value)} is not allowed ({allowed})")
+
+
+def _shown(value: object) -> str:
+    return str(value).lower() if isinstance(value, bool) else (repr(value) if isinstance(value, str) else str(value))
+
+
+def _row(entry: Param | tuple[object, str]) -> Param:
+    return entry if isinstance(entry, Param) else Param(*entry)
+
+
+def _expected(default: object) -> str:
+    if isinstance(default, Parameter.Type):
+        return {Parameter.Type.STRING_ARRAY: "a list of strings"}.get(default, default.name.lower())
+    if isinstance(default, list | tuple):
+        inner = _TYPE_NAMES.get(type(default[0]), "values") if default else "values"
+        return f"a list of {inner.removeprefix('an ').removeprefix('a ')}s"
+    return _TYPE_NAMES.get(type(default), type(default).__name__)
+
+
+def check_value(name: str, row: Param, value: object) -> str | None:
+    """Why ``value`` is not allowed for parameter ``name`` (None when it is)."""
+    if row.allowed is not None and not row.allowed.allows(value):
+        return f"allowed: {row.allowed}"
+    if isinstance(row.default, list | tuple) and isinstance(value, list | tuple) and row.default and not value:
+        return "expects a non-empty list"
+    return None
+
+
+def _descriptor(row: Param) -> ParameterDescriptor:
+    status = "settable at runtime" if row.runtime else f"read-only: {row.fixed}"
+    allowed = f"; allowed: {row.allowed}" if row.allowed is not None else ""
+    return ParameterDescriptor(description=f"{row.description} ({status}{allowed})",
+                               additional_constraints=str(row.allowed or ""), read_only=not row.runtime)
+
+
+def declare_parameters(node: Node, table: ParameterTable, on_change: Callable[[str, object], None] | None = None,
+                       defaults: dict[str, object] | None = None) -> dict[str, object]:
+    """Declare a node's parameters from its table, check every value, and return them by name.
+
+    A row is a :class:`Param` (or a plain ``(default, description)``: read-only, anything of the
+    default's type). A value of the wrong type (``num_agents:=abc``) or outside what the row allows
+    raises :class:`ParameterError`; an integer given for a float parameter is taken as that float.
+    Runtime rows accept ``ros2 param set``: the same check runs in a parameter callback, which
+    refuses a bad value with the reason, and ``on_change(name, value)`` applies a good one.
+    ``defaults`` replaces rows' defaults that depend on parameters declared before (the scenario's robots).
+    """
+    rows = {name: _row(entry) for name, entry in table.items()}
+    for name, value in (defaults or {}).items():
+        rows[name] = dataclasses.replace(rows[name], default=value)
+    values: dict[str, object] = {}
+    for name, row in rows.items():
+        default = list(row.default) if isinstance(row.default, tuple) else row.default
+        override = node._parameter_overrides.get(name)
+        given = override.value if override is not None else default
+        ignore_override = False
+        if isinstance(default, float) and isinstance(given, int) and not isinstance(given, bool):
+            default, ignore_override = float(given), True  # `rate:=20` means 20.0
+        try:
+            node.declare_parameter(name, default, _descriptor(row), ignore_override=ignore_override)
+        except InvalidParameterTypeException:
+            raise ParameterError(node.get_name(), name, given, f"expects {_expected(default)}") from None
+        values[name] = node.get_parameter_or(name).value  # a typed row without a default: None unless given
+        reason = check_value(name, row, values[name])
+        if reason is not None:
+            raise ParameterError(node.get_name(), name, values[name], reason)
+    runtime = {name: row for name, row in rows.items() if row.runtime}
+    if runtime:
+        _accept_runtime_changes(node, runtime, on_change)
+    return values
+
+
+def _accept_runtime_changes(node: Node, rows: dict[str, Param], on_change: Callable[[str, object], None] | None
+                            ) -> None:
+    def coerce(parameters: list[Parameter]) -> list[Parameter]:  # `ros2 param set /world rate 20` means 20.0
+        return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                if p.name in rows and isinstance(rows[p.name].default, float) and p.type_ == Parameter.Type.INTEGER
+                else p for p in parameters]
+
+    def validate(parameters: list[Parameter]) -> SetParametersResult:
+        for p in parameters:
+            if p.name in rows:
+                reason = check_value(p.name, rows[p.name], p.value)
+                if reason is not None:
+                    why = f"{p.name}:={_shown(p.value)} refused: {reason}"
+                    return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+
+    def apply(parameters: list[Parameter]) -> None:
+        for p in parameters:
+            if p.name in rows:
+                if on_change is not None:
+                    on_change(p.name, p.value)
+                node.get_logger().info(f"parameter {p.name} set to {_shown(p.value)}")
+
+    node.add_pre_set_parameters_callback(coerce)
+    node.add_on_set_parameters_callback(validate)
+    node.add_post_set_parameters_callback(apply)
+
+
+def create_node_or_exit(factory: Callable[[], Node]) -> Node:
+    """Construct a node; a :class:`StartupError` ends the process with its one line and exit code 2."""
+    try:
+        return factory()
+    except StartupError as err:
+        sys.stderr.write(f"{err}\n")
+        sys.stderr.flush()
+        rclpy.try_shutdown()
+        sys.exit(2)
+
+
+# -- logs and publishing ------------------------------------------------------------------------
 
 
 def wall_timer(node: Node, period: float, callback: Callable[[], None]) -> Timer:
@@ -207,6 +396,34 @@ class RateLimitedLog:
         if now - self._last.get(key, float("-inf")) >= (self.period if period is None else period):
             self._last[key] = now
             self._logger.warning(text)
+
+
+class PublishGuard:
+    """Publishes without ever raising: a failed publish is counted per topic, logged at a limited rate, and skipped.
+
+    With the bounded writers above a publish does not block or fail because of a reader; what
+    remains (a full transport, a context shutting down) must not stop a node either.
+    """
+
+    def __init__(self, log: RateLimitedLog) -> None:
+        self.log = log
+        self.failures: dict[str, int] = {}
+
+    def publish(self, publisher: Publisher, msg: object) -> bool:
+        try:
+            publisher.publish(msg)
+            return True
+        except Exception as err:
+            topic = publisher.topic_name
+            self.failures[topic] = self.failures.get(topic, 0) + 1
+            self.log.warn(f"publish {topic}", f"publish on {topic} failed ({err}); {self.failures[topic]} "
+                                              f"failed on this topic so far; going on")
+            return False
+
+    def fields(self) -> tuple[list[str], list[int]]:
+        """The failures as the ``publish_failure_topics`` / ``publish_failures`` fields of the stats messages."""
+        topics = sorted(self.failures)
+        return topics, [self.failures[t] for t in topics]
 
 
 # -- life of a node ---------------------------------------------------------------------------

@@ -24,6 +24,7 @@ itself: ``ros2 run`` starts stepping at once, ``autostart:=false`` waits for a l
 
 from __future__ import annotations
 
+import re
 import time
 from dataclasses import dataclass
 from enum import Enum
@@ -42,7 +43,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult
 from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
-from tdec_sim.core.scenarios import make_env
+from tdec_sim.core.scenarios import SCENARIOS, make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
 from tdec_sim.ros.frames import TfBroadcaster, odometry
 from tdec_sim.ros.managed import ManagedNode
@@ -52,6 +53,8 @@ from tdec_sim.ros.plumbing import (
     INPUT_QOS,
     MARKER_QOS,
     MARKERS,
+    MAX_TRAINER_LAG,
+    PROGRESS_QOS,
     RESET_SERVICE,
     STATE_QOS,
     STATS_QOS,
@@ -61,14 +64,21 @@ from tdec_sim.ros.plumbing import (
     TRAINER_PROGRESS,
     TRAINING_QOS,
     WORLD_FRAME,
+    OneOf,
+    Param,
+    PublishGuard,
+    Range,
     RateLimitedLog,
+    StartupError,
     as_numpy,
     base_link,
+    create_node_or_exit,
     declare_parameters,
     init,
     robot_topic,
     run_node,
     to_field,
+    wall_timer,
 )
 
 # World parameters that are scenario constructor arguments (world name -> scenario name).
@@ -76,29 +86,52 @@ SCENARIO_KWARGS = {"num_agents": "num_agents", "episode_length": "max_steps", "p
                    "substeps": "substeps", "half_extent": "half_extent", "target_speed": "target_speed"}
 MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
 
-PARAMETERS: dict[str, tuple[object, str]] = {
-    "scenario": ("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)"),
-    "num_agents": (0, "number of robots N, ids 1..N; 0 keeps the scenario's (3 navigation, 4 dynamic_targets, 2 grid)"),
-    "seed": (0, "seed of the first reset; later episodes continue the world's random stream"),
-    "seed_each_episode": (False, "reset episode j with seed + j instead (tdec eval's episodes: seed 20000000)"),
-    "episode_length": (0, "steps per episode; 0 keeps the scenario's paper value (50, or 20 for the grid)"),
-    "physics_dt": (0.0, "seconds of simulated time per step; 0 keeps the scenario default (0.1)"),
-    "substeps": (0, "physics substeps per step; 0 keeps the scenario default"),
-    "half_extent": (0.0, "continuous worlds: walls at +-half_extent metres; 0 keeps the default (1.0)"),
-    "target_speed": (0.0, "dynamic_targets: target speed in m/s; 0 keeps the default"),
-    "mode": ("lockstep", "lockstep (step when every action arrived) or realtime (fixed rate)"),
-    "rate": (10.0, "realtime: steps per second"),
-    "action_timeout": (1.0, "lockstep: seconds to wait for all actions before zero-filling the missing"),
-    "first_action_timeout": (30.0, "lockstep: the same for the very first step, while agents load their policies"),
-    "watchdog_timeout": (0.5, "realtime: seconds without actions after which a robot's command is zeroed"),
-    "wait_for_agents": (True, "lockstep: start only when every robot's action topic has a publisher"),
-    "min_observation_subscribers": (1, "lockstep: start when each observation topic has this many subscribers"),
-    "min_reward_subscribers": (0, "lockstep: start when each reward topic has this many (trainer, recorder)"),
-    "min_stats_subscribers": (0, "lockstep: start when /world/episode_stats has this many (monitors, recorder)"),
-    "max_trainer_lag": (0, "lockstep: pause while the trainer is more than this many steps behind (0: never)"),
-    "max_episodes": (0, "stop and exit after this many episodes; 0 runs until shut down"),
-    "odom_period": (0.0, "seconds of wall time between odometry messages; 0 publishes every step"),
-    "marker_period": (0.1, "seconds of wall time between MarkerArray updates; 0 disables markers"),
+SHAPES = "the scenario, its robots and topics are built from it at start"
+START = "it only matters when lockstep starts"
+NONNEG = Range(0)
+PARAMETERS: dict[str, Param] = {
+    "scenario": Param("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)",
+                      OneOf(tuple(SCENARIOS)), fixed=SHAPES),
+    # declared after `scenario`, whose robot count is its default (3 navigation, 4 dynamic_targets, 2 grid)
+    "num_agents": Param(0, "number of robots N, ids 1..N (default: the scenario's)", Range(1, 64), fixed=SHAPES),
+    "seed": Param(0, "seed of the first reset; later episodes continue the world's random stream", NONNEG,
+                  fixed="it seeds the first reset only (reseed with the world/reset service)"),
+    "seed_each_episode": Param(False, "reset episode j with seed + j instead (tdec eval's episodes: seed 20000000)",
+                               fixed="it fixes the episodes' seeds from the start"),
+    "episode_length": Param(0, "steps per episode; 0 keeps the scenario's paper value (50, or 20 for the grid)",
+                            NONNEG, fixed=SHAPES),
+    "physics_dt": Param(0.0, "seconds of simulated time per step; 0 keeps the scenario default (0.1)", NONNEG,
+                        fixed=SHAPES),
+    "substeps": Param(0, "physics substeps per step; 0 keeps the scenario default", NONNEG, fixed=SHAPES),
+    "half_extent": Param(0.0, "continuous worlds: walls at +-half_extent metres; 0 keeps the default (1.0)", NONNEG,
+                         fixed=SHAPES),
+    "target_speed": Param(0.0, "dynamic_targets: target speed in m/s; 0 keeps the default", NONNEG, fixed=SHAPES),
+    "mode": Param("lockstep", "lockstep (step when every action arrived) or realtime (fixed rate)",
+                  OneOf(("lockstep", "realtime")), fixed="the action rules and timers follow the mode"),
+    "rate": Param(10.0, "realtime: steps per second", Range(0, 10_000, above=True), runtime=True),
+    "action_timeout": Param(1.0, "lockstep: seconds to wait for all actions before zero-filling the missing",
+                            Range(0, 3600, above=True), runtime=True),
+    "first_action_timeout": Param(30.0, "lockstep: the same for the very first step, while agents load their "
+                                        "policies", Range(0, 3600, above=True), runtime=True),
+    "watchdog_timeout": Param(0.5, "realtime: seconds without actions after which a robot's command is zeroed "
+                                   "(older actions are stale)", Range(0, 3600, above=True), runtime=True),
+    "wait_for_agents": Param(True, "lockstep: start only when every robot's action topic has a publisher",
+                             fixed=START),
+    "min_observation_subscribers": Param(1, "lockstep: start when each observation topic has this many subscribers",
+                                         NONNEG, fixed=START),
+    "min_reward_subscribers": Param(0, "lockstep: start when each reward topic has this many (trainer, recorder)",
+                                    NONNEG, fixed=START),
+    "min_stats_subscribers": Param(0, "lockstep: start when world/episode_stats has this many (monitors, recorder)",
+                                   NONNEG, fixed=START),
+    "max_trainer_lag": Param(200, "lockstep: while a trainer is on the graph, hold the next step while it is more "
+                                  "than this many steps behind (0: never wait for it; then a slow trainer loses data)",
+                             Range(0, MAX_TRAINER_LAG), runtime=True),
+    "max_episodes": Param(0, "stop and exit after this many episodes; 0 runs until shut down", NONNEG,
+                          runtime=True),
+    "odom_period": Param(0.0, "seconds of wall time between odometry messages; 0 publishes every step", NONNEG,
+                         runtime=True),
+    "marker_period": Param(0.1, "seconds of wall time between MarkerArray updates; 0 disables markers", NONNEG,
+                           runtime=True),
 }
 
 
@@ -137,9 +170,14 @@ class WorldNode(ManagedNode):
     def __init__(self) -> None:
         super().__init__("world")
         self._refuse_sim_time()
-        p = declare_parameters(self, PARAMETERS)
-        if p["mode"] not in ("lockstep", "realtime"):
-            raise ValueError(f"parameter mode must be 'lockstep' or 'realtime', not {p['mode']!r}")
+        scenario = declare_parameters(self, {"scenario": PARAMETERS["scenario"]})["scenario"]
+        rest = {name: row for name, row in PARAMETERS.items() if name != "scenario"}
+        p = {"scenario": scenario, **declare_parameters(
+            self, rest, on_change=self._on_parameter, defaults={"num_agents": len(make_env(scenario).possible_agents)})}
+        try:  # the scenario refuses what it does not take; say so before the node starts
+            make_env(scenario, **self._scenario_kwargs(p))
+        except ValueError as err:
+            raise StartupError(f"world: scenario {scenario} refuses these parameters: {err}") from None
         self.mode: str = p["mode"]
         self.max_episodes: int = p["max_episodes"]
         self.action_timeout: float = p["action_timeout"]
@@ -154,16 +192,27 @@ class WorldNode(ManagedNode):
         self.trainer_transitions = 0  # as the connected trainer reports them since it started
         self.trainer_baseline = 0  # steps_done when that trainer connected
         self.trainer_connected = False
+        self.rate: float = p["rate"]
+        self.marker_period: float = p["marker_period"]
+        self.odom_period: float = p["odom_period"]
         self.params = p
         self.state = WorldState.WAITING
         self.log = RateLimitedLog(self)
+        self.guard = PublishGuard(self.log)
         self.running_timers: list = []  # while active
+        self.tick_timer = self.timeout_timer = None
+        self.gate: ActionGate | None = None
+
+    @staticmethod
+    def _scenario_kwargs(p: dict) -> dict:
+        """The scenario's constructor arguments; 0 keeps the scenario's default."""
+        return {**{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()}, "num_agents": p["num_agents"]}
 
     def configure(self) -> None:
         """The scenario, every topic and service, and the first episode (nothing steps until activated)."""
         p = self.params
         # 0 keeps the scenario's default; the scenario itself refuses what it does not take.
-        self.env = make_env(p["scenario"], **{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()})
+        self.env = make_env(p["scenario"], **self._scenario_kwargs(p))
         self.seed: int = p["seed"]
         self.seed_each_episode: bool = p["seed_each_episode"]
         self.dynamics = getattr(self.env, "dynamics", None)  # continuous worlds: what cmd_vel is tracked with
@@ -171,7 +220,7 @@ class WorldNode(ManagedNode):
         self.agent_names = [agent_name(rid) for rid in self.robot_ids]
         self.task_names = list(self.env.task_names)
         self.gate = ActionGate(self.robot_ids, self.env.action_space(self.agent_names[0]),
-                               latest_wins=self.mode == "realtime")
+                               latest_wins=self.mode == "realtime", max_age=self._max_action_age())
 
         self.clock_pub = self.create_publisher(Clock, CLOCK, STATE_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS, MARKER_QOS)
@@ -192,8 +241,9 @@ class WorldNode(ManagedNode):
             if self.dynamics is not None:
                 self.create_subscription(Twist, robot_topic(rid, "cmd_vel"),
                                          lambda msg, rid=rid: self._on_cmd_vel(rid, msg), INPUT_QOS)
+        # Always subscribed, so flow control starts by itself whenever a trainer joins the graph.
         self.progress_sub = self.create_subscription(UInt64, TRAINER_PROGRESS, self._on_trainer_progress,
-                                                     TRAINING_QOS) if self.max_trainer_lag > 0 else None
+                                                     PROGRESS_QOS)
         self.create_service(ResetSimulation, RESET_SERVICE, self._on_reset)
         self.create_service(StepSimulation, STEP_SERVICE, self._on_step)
 
@@ -207,37 +257,39 @@ class WorldNode(ManagedNode):
         self.step_opened_wall = time.monotonic()
         self.observations: dict[str, np.ndarray] = {}
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
-        self.marker_period: float = p["marker_period"]
-        self.odom_period: float = p["odom_period"]
         self.last_odom_wall = 0.0
         self.last_marker_wall = 0.0
 
         self._reset_episode(seed=self.seed)
+        wall_timer(self, 2.0, self._check_foreign_robots)
         self.get_logger().info(
             f"world: {p['scenario']} with {len(self.robot_ids)} robots, tasks {self.task_names}, mode {self.mode}")
 
     def activate(self) -> None:
         """Step: lockstep waits for the graph (or resumes the step it paused in), realtime runs at the rate."""
         self.step_opened_wall = time.monotonic()
+        # Timers run on the steady clock: the world is the /clock source, never its follower.
         if self.mode == "lockstep":
             if self.state is WorldState.WAITING:
-                self.start_timer = self.create_timer(0.05, self._try_start)
+                self.start_timer = wall_timer(self, 0.05, self._try_start)
                 self.running_timers.append(self.start_timer)
-            self.running_timers.append(
-                self.create_timer(min(0.1, max(self.action_timeout / 5.0, 0.005)), self._check_timeout))
+            self.timeout_timer = wall_timer(self, self._timeout_check_period(), self._check_timeout)
+            self.running_timers.append(self.timeout_timer)
             if self.state is WorldState.STEPPING and self.gate.complete:  # actions that came while inactive
                 self._advance()
         else:
             if self.state is WorldState.WAITING:
                 self.state = WorldState.STEPPING
             self._publish_observations(done=False)
-            self.running_timers.append(self.create_timer(1.0 / self.params["rate"], self._realtime_tick))
+            self.tick_timer = wall_timer(self, 1.0 / self.rate, self._realtime_tick)
+            self.running_timers.append(self.tick_timer)
 
     def deactivate(self) -> None:
         """Pause: no step until activated again; the episode, its step and the actions held are kept."""
         for timer in self.running_timers:
             self.destroy_timer(timer)
         self.running_timers = []
+        self.tick_timer = self.timeout_timer = None
 
     def cleanup(self) -> None:
         self.env = None
@@ -247,6 +299,45 @@ class WorldNode(ManagedNode):
         """A finished world waits until its last messages are acknowledged."""
         if self.state is WorldState.FINISHED:
             self.flush()
+
+    # -- parameters at runtime ----------------------------------------------------------------
+
+    def _on_parameter(self, name: str, value: object) -> None:
+        """Apply a runtime parameter change (already validated against PARAMETERS)."""
+        if name == "rate":
+            self.rate = float(value)
+            if self.tick_timer is not None:
+                self.tick_timer.timer_period_ns = int(1e9 / self.rate)
+        elif name in ("action_timeout", "first_action_timeout"):
+            setattr(self, name, float(value))
+            if self.timeout_timer is not None:
+                self.timeout_timer.timer_period_ns = int(1e9 * self._timeout_check_period())
+        elif name in ("watchdog_timeout", "odom_period", "marker_period"):
+            setattr(self, name, float(value))
+        elif name in ("max_trainer_lag", "max_episodes"):
+            setattr(self, name, int(value))
+            if name == "max_trainer_lag" and self.state is WorldState.HELD:
+                self._offer_next_step()
+        if name in ("rate", "watchdog_timeout") and self.gate is not None:
+            self.gate.max_age = self._max_action_age()
+
+    def _timeout_check_period(self) -> float:
+        return min(0.1, max(min(self.action_timeout, self.first_action_timeout) / 5.0, 0.005))
+
+    def _max_action_age(self) -> int | None:
+        """Realtime: steps after which an action is stale (one older than the watchdog timeout)."""
+        return max(1, int(np.ceil(self.watchdog_timeout * self.rate))) if self.mode == "realtime" else None
+
+    def _check_foreign_robots(self) -> None:
+        """Warn about action publishers for robots this world does not have (an agent with a wrong --id)."""
+        prefix = self.get_namespace().rstrip("/")
+        served = set(self.robot_ids)
+        for name, _ in self.get_topic_names_and_types():
+            match = re.fullmatch(rf"{re.escape(prefix)}/robot(\d+)/action", name)
+            if match and int(match.group(1)) not in served and self.count_publishers(name) > 0:
+                self.log.warn(f"foreign {name}", f"{name} has a publisher, but this world serves robots "
+                                                 f"{self.robot_ids[0]}..{self.robot_ids[-1]}: its actions are "
+                                                 "ignored (an agent started with a wrong --id?)", period=30.0)
 
     # -- episode flow -------------------------------------------------------------------------
 
@@ -324,7 +415,7 @@ class WorldNode(ManagedNode):
 
     def _offer_next_step(self) -> None:
         """Publish the observations that ask for the next actions, unless the trainer has fallen behind."""
-        if self.mode == "lockstep" and self._trainer_lag() > self.max_trainer_lag:
+        if self.mode == "lockstep" and self.max_trainer_lag > 0 and self._trainer_lag() > self.max_trainer_lag:
             self.state = WorldState.HELD
             self.log.warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps behind",
                        period=10.0)
@@ -334,13 +425,13 @@ class WorldNode(ManagedNode):
         self._publish_observations(done=False)
 
     def _trainer_lag(self) -> int:
-        """Steps the connected trainer has not learned from yet (0 without flow control or trainer).
+        """Steps the connected trainer has not learned from yet (0 without a trainer).
 
         A (re)started trainer counts from the step at which it connected, so a restart never
-        deadlocks the world; while no trainer is connected the world does not wait.
+        deadlocks the world; while no trainer is connected the world does not wait. A trainer that
+        stops (SIGSTOP) counts as connected until DDS declares it gone (the participant lease, 20 s
+        by default in Fast DDS), so it holds the world that long, then the world runs free.
         """
-        if self.progress_sub is None:
-            return 0
         connected = self.progress_sub.get_publisher_count() > 0
         if connected and not self.trainer_connected:
             self.trainer_baseline, self.trainer_transitions = self.steps_done, 0
@@ -364,7 +455,8 @@ class WorldNode(ManagedNode):
         stats.collisions = self.tally.collisions
         stats.missing_actions = self.tally.missing_actions
         stats.rejected_actions = self.tally.rejected_actions
-        self.stats_pub.publish(stats)
+        stats.publish_failure_topics, stats.publish_failures = self.guard.fields()
+        self.guard.publish(self.stats_pub, stats)
         self.episodes_done += 1
         if self.max_episodes and self.episodes_done >= self.max_episodes:
             self.get_logger().info(f"finished {self.episodes_done} episodes; stopping")
@@ -380,12 +472,15 @@ class WorldNode(ManagedNode):
         if msg.robot_id != topic_robot:
             verdict = "unknown_robot"
             self.gate.counts[verdict] += 1
+            why = f"robot_id {msg.robot_id} on {robot_topic(topic_robot, 'action')}, which takes robot_id {topic_robot}"
         else:
             verdict = self.gate.offer(topic_robot, msg.episode, msg.step, as_numpy(msg.data))
+            why = f"robot {topic_robot}"
         if verdict not in (ACCEPTED, CLIPPED):
             self.tally.rejected_actions += 1
-            self.log.warn(f"reject-{verdict}", f"rejected action of robot {topic_robot} "
-                       f"(episode {msg.episode} step {msg.step}): {verdict}; total {dict(self.gate.counts)}")
+            self.log.warn(f"reject-{verdict}", f"rejected action of {why} (episode {msg.episode} step {msg.step}; "
+                          f"collecting episode {self.gate.episode} step {self.gate.step}): {verdict}; "
+                          f"total {dict(self.gate.counts)}")
             return
         self.last_action_wall[topic_robot] = time.monotonic()
         self.velocity_commands.pop(topic_robot, None)  # the latest command wins: now an Action
@@ -432,6 +527,13 @@ class WorldNode(ManagedNode):
     def _on_reset(self, request: ResetSimulation.Request, response: ResetSimulation.Response):
         if not self.is_active:
             return self._refused_while_inactive(response)
+        scopes = ResetSimulation.Request
+        if request.scope not in (scopes.SCOPE_DEFAULT, scopes.SCOPE_STATE, scopes.SCOPE_ALL):
+            response.result.result = SimulationResult.RESULT_OPERATION_FAILED
+            response.result.error_message = (
+                f"scope {request.scope} is not supported: {scopes.SCOPE_DEFAULT} (default) or {scopes.SCOPE_STATE} "
+                f"(state) start the next episode, {scopes.SCOPE_ALL} (all) also restarts episodes and sim time")
+            return response
         if request.scope == ResetSimulation.Request.SCOPE_ALL:
             self.episode = 0
             self.episodes_done = 0
@@ -493,19 +595,20 @@ class WorldNode(ManagedNode):
             obs.step = self.step_index
             obs.data = to_field(self.observations[agent_name(rid)])
             obs.done = done
-            self.obs_pubs[rid].publish(obs)
+            self.guard.publish(self.obs_pubs[rid], obs)
             if not publish_odom:
                 continue
-            self.odom_pubs[rid].publish(odometry(rid, stamp, snap.robot_positions[i], snap.robot_velocities[i]))
+            self.guard.publish(self.odom_pubs[rid], odometry(rid, stamp, snap.robot_positions[i],
+                                                                    snap.robot_velocities[i]))
         if publish_odom:
-            self.targets_pub.publish(self._targets(snap, stamp))
-            self.tf.publish(stamp, snap.robot_positions)
+            self.guard.publish(self.targets_pub, self._targets(snap, stamp))
+            self.tf.publish(stamp, snap.robot_positions, send=self.guard.publish)
         if done:
             return
-        self.clock_pub.publish(Clock(clock=stamp))
+        self.guard.publish(self.clock_pub, Clock(clock=stamp))
         if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
             self.last_marker_wall = time.monotonic()
-            self.marker_pub.publish(self._markers(snap, stamp))
+            self.guard.publish(self.marker_pub, self._markers(snap, stamp))
 
     def _publish_rewards(self, step: int, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
         stamp = _stamp(self.sim_time)
@@ -523,7 +626,7 @@ class WorldNode(ManagedNode):
             msg.action_missing = rid in missing
             msg.done = done
             msg.terminated = terminated
-            self.reward_pubs[rid].publish(msg)
+            self.guard.publish(self.reward_pubs[rid], msg)
 
     @staticmethod
     def _targets(snap: WorldSnapshot, stamp: Time) -> PoseArray:
@@ -591,7 +694,7 @@ class WorldNode(ManagedNode):
 
 def main(args: list[str] | None = None) -> None:
     init(args)
-    node = WorldNode()
+    node = create_node_or_exit(WorldNode)
     node.start()  # autostart: configure and activate, as `ros2 run` always did
 
     def finished() -> bool:

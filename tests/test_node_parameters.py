@@ -1,0 +1,143 @@
+"""Every node's parameters: bad ones end the process in one line with exit code 2; runtime ones take `ros2 param set`.
+
+`ros2 param set` is a SetParameters service call; this test makes the same calls from its own node.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+
+from harness import Probe
+from tdec_msgs.msg import Action, EpisodeStats, Observation
+from tdec_policy.ros.launching import executable_path
+from tdec_sim.ros.plumbing import STATS_QOS, TRAINING_QOS
+
+
+def command(package: str, executable: str, *args: str) -> list[str]:
+    return [str(executable_path(package, executable)), *args]
+
+
+def p(*assignments: str) -> list[str]:
+    return ["--ros-args", *[arg for a in assignments for arg in ("-p", a)]]
+
+
+BAD = [  # (command, what the one line must name)
+    (command("tdec_sim", "world", *p("mode:=bogus")), "parameter mode:='bogus' is not allowed (allowed: one of"),
+    (command("tdec_sim", "world", *p("num_agents:=0")), "parameter num_agents:=0 is not allowed (allowed: 1..64)"),
+    (command("tdec_sim", "world", *p("num_agents:=abc")), "parameter num_agents:='abc' is not allowed (expects an"),
+    (command("tdec_sim", "world", *p("action_timeout:=-1.0")), "parameter action_timeout:=-1.0 is not allowed"),
+    (command("tdec_sim", "world", *p("scenario:=treasure_hunt", "num_agents:=3")), "exactly 2 agents, not 3"),
+    (command("tdec_policy", "agent"), "--id N is required"),
+    (command("tdec_policy", "agent", "--id", "0"), "--id must be 1 or more"),
+    (command("tdec_policy", "agent", "--id", "1", *p("robot_id:=2")), "parameter robot_id:=2 is not allowed"),
+    (command("tdec_policy", "agent", "--id", "1", *p("num_agents:=0")), "parameter num_agents:=0 is not allowed"),
+    (command("tdec_policy", "trainer", *p("algo:=maq")), "parameter algo:='maq' is not allowed (allowed: one of"),
+    (command("tdec_policy", "trainer", *p("num_agents:=abc")), "parameter num_agents:='abc' is not allowed"),
+    (command("tdec_policy", "trainer", *p("epsilon_init:=0.5")), "madpg_tdec does not read epsilon_init"),
+    (command("tdec_policy", "record", *p("topics:=5")), "parameter topics:=5 is not allowed (expects a list"),
+]
+
+
+def test_every_bad_parameter_exits_2_with_one_line_and_no_traceback(ros_domain: int, tmp_path: Path):
+    existing = tmp_path / "bag"
+    existing.mkdir()
+    cases = [*BAD, (command("tdec_policy", "record", *p(f"output:={existing}")), "parameter output:=")]
+    started = [(subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), argv, expected)
+               for argv, expected in cases]  # all at once: each only imports and declares
+    for proc, argv, expected in started:
+        out, err = proc.communicate(timeout=120)
+        shown = " ".join(Path(argv[0]).name if i == 0 else a for i, a in enumerate(argv))
+        assert proc.returncode == 2, f"{shown}: exit {proc.returncode}\n{out}{err}"
+        assert "Traceback" not in out + err, f"{shown}: traceback\n{err}"
+        lines = [line for line in (out + err).splitlines() if line.strip()]
+        assert len(lines) == 1 and expected in lines[0], f"{shown}: {lines}"
+
+
+class ParameterClient:
+    """What `ros2 param get/set/describe` do, as service calls from the probe's node."""
+
+    def __init__(self, probe: Probe, node: str) -> None:
+        self.probe = probe
+        self.set = probe.node.create_client(SetParameters, f"{node}/set_parameters")
+        self.get = probe.node.create_client(GetParameters, f"{node}/get_parameters")
+        self.describe = probe.node.create_client(DescribeParameters, f"{node}/describe_parameters")
+
+    def _call(self, client, request):
+        self.probe.spin_until(client.service_is_ready, 60, f"service {client.srv_name}")
+        future = client.call_async(request)
+        self.probe.spin_until(future.done, 30, f"the answer of {client.srv_name}")
+        return future.result()
+
+    def set_one(self, name: str, value: object):
+        if isinstance(value, bool):
+            v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+        elif isinstance(value, int):
+            v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+        else:
+            v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        return self._call(self.set, SetParameters.Request(parameters=[ParameterMsg(name=name, value=v)])).results[0]
+
+    def get_one(self, name: str):
+        value = self._call(self.get, GetParameters.Request(names=[name])).values[0]
+        return {ParameterType.PARAMETER_DOUBLE: value.double_value, ParameterType.PARAMETER_INTEGER:
+                value.integer_value, ParameterType.PARAMETER_BOOL: value.bool_value}.get(value.type)
+
+    def descriptor(self, name: str):
+        return self._call(self.describe, DescribeParameters.Request(names=[name])).descriptors[0]
+
+
+@pytest.fixture
+def probe(ros_domain: int):
+    pr = Probe()
+    yield pr
+    pr.close()
+
+
+def test_runtime_parameters_are_validated_applied_and_the_rest_are_read_only(processes, probe):
+    episodes = probe.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
+    for r in (1, 2, 3):  # with the action publishers below, the world starts lockstep
+        probe.collect(Observation, f"/robot{r}/observation")
+    actions = [probe.node.create_publisher(Action, f"/robot{r}/action", TRAINING_QOS) for r in (1, 2, 3)]
+    world = processes.ros2_run("tdec_sim", "world")
+    agent = processes.ros2_run("tdec_policy", "agent", "--id", "1")
+    world_params, agent_params = ParameterClient(probe, "/world"), ParameterClient(probe, "/robot1/agent")
+
+    refused = world_params.set_one("num_agents", 5)
+    assert not refused.successful and "read-only" in refused.reason
+    assert "read-only: the scenario" in world_params.descriptor("num_agents").description
+    bad = world_params.set_one("action_timeout", -1.0)
+    assert not bad.successful and "action_timeout:=-1.0 refused" in bad.reason
+    assert world_params.get_one("action_timeout") == 1.0, "a refused value leaves the parameter as it was"
+    assert world_params.set_one("rate", 20).successful, "an integer for a float parameter means that float"
+    assert world_params.get_one("rate") == 20.0
+    assert "settable at runtime" in world_params.descriptor("rate").description
+
+    # Applied, not just stored: without agents the world steps on timeouts we shorten, and stops after one episode.
+    for name, value in (("first_action_timeout", 0.05), ("action_timeout", 0.01), ("max_episodes", 1)):
+        assert world_params.set_one(name, value).successful, name
+    probe.spin_until(lambda: world.poll() is not None, 60, "the world to finish the one episode it was set to")
+    assert world.returncode == 0 and len(episodes) == 1 and episodes[0].missing_actions == 3 * 50
+
+    assert agent_params.set_one("explore", False).successful
+    assert agent_params.get_one("explore") is False
+    assert not agent_params.set_one("num_agents", 2).successful
+    assert agent_params.set_one("status_period", 0.2).successful
+    probe.spin_until(lambda: processes.log_of(agent).count("no policy yet") >= 2, 30,
+                     "the agent's status lines at the new period")
+    del actions
+
+
+def test_an_agent_for_a_robot_the_world_does_not_have_says_so_and_so_does_the_world(processes, probe):
+    world = processes.ros2_run("tdec_sim", "world")
+    agent = processes.ros2_run("tdec_policy", "agent", "--id", "7")
+    probe.spin_until(lambda: "no world serves robot 7: the world on this graph serves robots 1..3"
+                     in processes.log_of(agent), 30, "the agent to say the world does not serve robot 7")
+    probe.spin_until(lambda: "/robot7/action has a publisher, but this world serves robots 1..3"
+                     in processes.log_of(world), 30, "the world to warn about robot 7's action publisher")
+    assert world.poll() is None and agent.poll() is None

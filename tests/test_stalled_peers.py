@@ -1,0 +1,72 @@
+"""Stalled peers: a stopped agent takes the world's timeout path, a stopped trainer holds the world, a killed one not.
+
+The README's stock commands with default parameters; agents and the trainer are suspended with
+SIGSTOP (shorter than Fast DDS's 20 s participant lease, so DDS still counts them as alive) or killed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+
+from harness import Probe, ended, stock_graph
+from tdec_msgs.msg import EpisodeStats, RewardVector, TrainingStats
+from tdec_sim.ros.plumbing import STATS_QOS
+
+AGENT_STOP = 4.0  # seconds: four lockstep timeouts of the default action_timeout (1 s)
+TRAINER_STOP = 6.0
+
+
+@pytest.fixture
+def probe(ros_domain: int):
+    p = Probe()
+    p.episodes = p.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
+    p.stats = p.collect(TrainingStats, "/trainer/stats", STATS_QOS)
+    p.rewards = p.collect(RewardVector, "/robot2/reward")
+    yield p
+    p.close()
+
+
+def test_stopped_agent_and_trainer_then_a_killed_trainer(processes, probe):
+    nodes = stock_graph(processes)
+    probe.spin_until(lambda: len(probe.episodes) >= 2, 90, "two episodes")
+
+    # A stopped agent: the world zero-fills its actions after each timeout and goes on.
+    os.kill(nodes["agent2"].pid, signal.SIGSTOP)
+    stopped = len(probe.rewards)
+    try:
+        probe.spin_for(AGENT_STOP)
+    finally:
+        os.kill(nodes["agent2"].pid, signal.SIGCONT)
+    during = probe.rewards[stopped:]
+    assert len(during) >= 2, "the world must keep stepping (on timeouts) while an agent is stopped"
+    assert sum(r.action_missing for r in during) >= 2, "robot 2 was zero-filled while stopped"
+    # After SIGCONT it acts again: a step of robot 2 with its own action. What it sends for the
+    # steps it slept through is stale and refused (EpisodeStats.rejected_actions), never taken.
+    resumed = len(probe.rewards)
+    probe.spin_until(lambda: any(not r.action_missing for r in probe.rewards[resumed:]), 30,
+                     "robot 2 to act again after SIGCONT")
+
+    # A stopped trainer holds the world within the flow-control window; continued, it loses nothing.
+    os.kill(nodes["trainer"].pid, signal.SIGSTOP)
+    try:
+        probe.spin_for(TRAINER_STOP / 2)
+        held = len(probe.rewards)
+        probe.spin_for(TRAINER_STOP / 2)
+        assert len(probe.rewards) == held, "the world must be held while the trainer is stopped"
+    finally:
+        os.kill(nodes["trainer"].pid, signal.SIGCONT)
+    probe.spin_until(lambda: len(probe.rewards) > held + 50, 30, "the world to go on once the trainer continues")
+    steps = sum(e.steps for e in probe.episodes)
+    probe.spin_until(lambda: probe.stats and probe.stats[-1].transitions >= steps - 1, 60,
+                     "the continued trainer to learn every step")
+    assert probe.stats[-1].missing_transitions == 0, "a stopped trainer loses nothing"
+
+    # A killed trainer holds the world only until DDS declares it gone (its 20 s lease); then it runs free.
+    processes.stop(nodes["trainer"], signal.SIGKILL)
+    before = len(probe.rewards)  # more than the 200 steps of the flow-control window: the world no longer waits
+    probe.spin_until(lambda: len(probe.rewards) > before + 300, 60, "the world to run free without its trainer")
+    del nodes["trainer"]
+    assert not ended(nodes), f"{ended(nodes)} ended"

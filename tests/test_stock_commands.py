@@ -1,0 +1,65 @@
+"""The README's stock commands -- one `ros2 run` per node, default parameters, `--id` for agents -- train.
+
+Nothing but what the README tells a new ROS user to type: the world from its example YAML, three
+agents, the trainer. Their defaults are the training path: agents explore with the trainer's noise,
+and the world's flow control waits for the trainer that is on the graph.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from harness import Probe, ended, stock_graph
+from tdec_msgs.msg import EpisodeStats, TrainingStats
+from tdec_sim.ros.plumbing import STATS_QOS
+
+HERE = Path(__file__).parent
+
+
+def make_probe() -> Probe:
+    p = Probe()
+    p.episodes = p.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
+    p.stats = p.collect(TrainingStats, "/trainer/stats", STATS_QOS)
+    return p
+
+
+def wait_for_learning(probe: Probe, episodes: int, timeout: float) -> TrainingStats:
+    """Wait for ``episodes`` episodes and for the trainer to have learned from all their steps."""
+    probe.spin_until(lambda: len(probe.episodes) >= episodes, timeout, f"{episodes} episodes")
+    steps = sum(e.steps for e in probe.episodes[:episodes])
+    probe.spin_until(lambda: bool(probe.stats) and probe.stats[-1].transitions >= steps - 1, 60,
+                     f"the trainer to learn from the {steps} steps of {episodes} episodes")
+    return probe.stats[-1]
+
+
+def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain):
+    probe = make_probe()
+    try:
+        nodes = stock_graph(processes)
+        final = wait_for_learning(probe, 100, 600)
+        assert not ended(nodes), f"{ended(nodes)} ended"
+        assert (final.missing_transitions, final.misaligned_messages) == (0, 0)
+        returns = np.array([e.task_returns for e in probe.episodes[:100]])
+        first, last = returns[:25].mean(axis=0), returns[75:].mean(axis=0)
+        assert (last > first).all(), f"per-task returns, first quarter {first.round(1)}, last {last.round(1)}"
+        assert final.updates > 0 and probe.episodes[-1].missing_actions == 0
+    finally:
+        probe.close()
+
+
+def test_a_slow_trainer_with_default_parameters_loses_nothing(processes, ros_domain):
+    probe = make_probe()
+    try:
+        trainer = [sys.executable, str(HERE / "slow_trainer.py"), "0.003"]  # 3 ms per message, 9 messages a step
+        nodes = stock_graph(processes, trainer=trainer)
+        final = wait_for_learning(probe, 6, 180)
+        assert not ended(nodes), f"{ended(nodes)} ended"
+        assert (final.missing_transitions, final.misaligned_messages) == (0, 0)
+        assert final.transitions >= 6 * 50 - 1
+        world_log = processes.log_of(nodes["world"])
+        assert "the trainer is" in world_log, "the world's flow control should have held it for the slow trainer"
+    finally:
+        probe.close()
