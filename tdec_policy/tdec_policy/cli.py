@@ -1,4 +1,4 @@
-"""The ``tdec`` command: train, eval, plot and bench (ROS-free), and graph (the ROS 2 graph, ``tdec_policy.ros``).
+"""The ``tdec`` command: train, eval, plot, render, reproduce and bench (ROS-free), and graph (``tdec_policy.ros``).
 
 Each subcommand is registered by one function in :data:`SUBCOMMANDS` that adds its parser
 and sets ``func``; a new subcommand (e.g. ``tdec graph``) is one more such function appended
