@@ -53,6 +53,13 @@ class Probe:
                 raise AssertionError(f"timed out after {timeout:.1f}s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.01)
 
+    def call(self, client, request, ready_timeout: float = 60.0, answer_timeout: float = 30.0):
+        """Call a service of another process once it is ready, and wait for its answer."""
+        self.spin_until(client.service_is_ready, ready_timeout, f"service {client.srv_name}")
+        future = client.call_async(request)
+        self.spin_until(future.done, answer_timeout, f"the answer of {client.srv_name}")
+        return future.result()
+
     def spin_for(self, seconds: float) -> None:
         """Keep processing callbacks for a while: only for asserting that something does NOT happen."""
         deadline = time.monotonic() + seconds

@@ -23,17 +23,11 @@ class Lifecycle:
         self.change = probe.node.create_client(ChangeState, f"/{node}/change_state")
         self.get = probe.node.create_client(GetState, f"/{node}/get_state")
 
-    def _call(self, client, request):
-        self.probe.spin_until(client.service_is_ready, 30, f"service {client.srv_name}")
-        future = client.call_async(request)
-        self.probe.spin_until(future.done, 30, f"the answer of {client.srv_name}")
-        return future.result()
-
     def state(self) -> str:
-        return self._call(self.get, GetState.Request()).current_state.label
+        return self.probe.call(self.get, GetState.Request()).current_state.label
 
     def set(self, transition: int) -> bool:
-        return self._call(self.change, ChangeState.Request(transition=Transition(id=transition))).success
+        return self.probe.call(self.change, ChangeState.Request(transition=Transition(id=transition))).success
 
 
 def test_the_world_configures_activates_pauses_resumes_cleans_up_and_shuts_down(processes, ros_domain):

@@ -68,12 +68,6 @@ class ParameterClient:
         self.get = probe.node.create_client(GetParameters, f"{node}/get_parameters")
         self.describe = probe.node.create_client(DescribeParameters, f"{node}/describe_parameters")
 
-    def _call(self, client, request):
-        self.probe.spin_until(client.service_is_ready, 60, f"service {client.srv_name}")
-        future = client.call_async(request)
-        self.probe.spin_until(future.done, 30, f"the answer of {client.srv_name}")
-        return future.result()
-
     def set_one(self, name: str, value: object):
         if isinstance(value, bool):
             v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
@@ -81,15 +75,16 @@ class ParameterClient:
             v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
         else:
             v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-        return self._call(self.set, SetParameters.Request(parameters=[ParameterMsg(name=name, value=v)])).results[0]
+        request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=v)])
+        return self.probe.call(self.set, request).results[0]
 
     def get_one(self, name: str):
-        value = self._call(self.get, GetParameters.Request(names=[name])).values[0]
+        value = self.probe.call(self.get, GetParameters.Request(names=[name])).values[0]
         return {ParameterType.PARAMETER_DOUBLE: value.double_value, ParameterType.PARAMETER_INTEGER:
                 value.integer_value, ParameterType.PARAMETER_BOOL: value.bool_value}.get(value.type)
 
     def descriptor(self, name: str):
-        return self._call(self.describe, DescribeParameters.Request(names=[name])).descriptors[0]
+        return self.probe.call(self.describe, DescribeParameters.Request(names=[name])).descriptors[0]
 
 
 @pytest.fixture
