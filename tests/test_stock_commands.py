@@ -3,6 +3,10 @@
 Nothing but what the README tells a new ROS user to type: the world from its example YAML, three
 agents, the trainer. Their defaults are the training path: agents explore with the trainer's noise,
 and the world's flow control waits for the trainer that is on the graph.
+
+The learning check runs 150 episodes, not 100: with the paper's hyper-parameters (learning starts
+after 1,000 transitions, tau 1e-3) the last quarter's per-task returns beat the first quarter's in
+1 of 4 seeds after 100 episodes even headless (`tdec train`), in 4 of 4 after 150 (by 4.7 or more).
 """
 
 from __future__ import annotations
@@ -35,15 +39,19 @@ def wait_for_learning(probe: Probe, episodes: int, timeout: float) -> TrainingSt
     return probe.stats[-1]
 
 
+LEARNING_EPISODES = 150
+
+
 def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain):
     probe = make_probe()
     try:
         nodes = stock_graph(processes)
-        final = wait_for_learning(probe, 100, 600)
+        final = wait_for_learning(probe, LEARNING_EPISODES, 900)
         assert not ended(nodes), f"{ended(nodes)} ended"
         assert (final.missing_transitions, final.misaligned_messages) == (0, 0)
-        returns = np.array([e.task_returns for e in probe.episodes[:100]])
-        first, last = returns[:25].mean(axis=0), returns[75:].mean(axis=0)
+        returns = np.array([e.task_returns for e in probe.episodes[:LEARNING_EPISODES]])
+        quarter = LEARNING_EPISODES // 4
+        first, last = returns[:quarter].mean(axis=0), returns[-quarter:].mean(axis=0)
         assert (last > first).all(), f"per-task returns, first quarter {first.round(1)}, last {last.round(1)}"
         assert final.updates > 0 and probe.episodes[-1].missing_actions == 0
     finally:
