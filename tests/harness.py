@@ -72,10 +72,11 @@ class Probe:
         rclpy.shutdown(context=self.context)
 
 
-def stock_graph(processes, trainer: list[str] | None = None) -> dict:
+def stock_graph(processes, trainer: list[str] | None = None, bag: Path | None = None) -> dict:
     """The README's stock commands with default parameters: world (example YAML), agents `--id 1..3`, trainer.
 
     ``trainer`` replaces the trainer's command line (a slowed trainer, say); it takes no parameters either.
+    With ``bag``, the README's recorder too (`record --ros-args -p output:=<bag>`).
     """
     from ament_index_python.packages import get_package_share_directory
 
@@ -85,6 +86,9 @@ def stock_graph(processes, trainer: list[str] | None = None) -> dict:
         nodes[f"agent{rid}"] = processes.ros2_run("tdec_policy", "agent", "--id", str(rid), name=f"agent{rid}")
     nodes["trainer"] = (processes.ros2_run("tdec_policy", "trainer") if trainer is None
                         else processes.start(trainer, name="trainer"))
+    if bag is not None:
+        nodes["recorder"] = processes.ros2_run("tdec_policy", "record", "--ros-args", "-p", f"output:={bag}",
+                                               name="recorder")
     return nodes
 
 

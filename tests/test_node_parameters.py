@@ -101,7 +101,9 @@ def test_runtime_parameters_are_validated_applied_and_the_rest_are_read_only(pro
     actions = [probe.node.create_publisher(Action, f"/robot{r}/action", TRAINING_QOS) for r in (1, 2, 3)]
     world = processes.ros2_run("tdec_sim", "world")
     agent = processes.ros2_run("tdec_policy", "agent", "--id", "1")
+    processes.ros2_run("tdec_policy", "trainer")
     world_params, agent_params = ParameterClient(probe, "/world"), ParameterClient(probe, "/robot1/agent")
+    trainer_params = ParameterClient(probe, "/trainer")
 
     refused = world_params.set_one("num_agents", 5)
     assert not refused.successful and "read-only" in refused.reason
@@ -122,8 +124,12 @@ def test_runtime_parameters_are_validated_applied_and_the_rest_are_read_only(pro
     assert agent_params.set_one("explore", False).successful
     assert agent_params.get_one("explore") is False
     assert not agent_params.set_one("num_agents", 2).successful
+    assert trainer_params.set_one("weights_period", 0.5).successful
+    assert trainer_params.get_one("weights_period") == 0.5
+    assert not trainer_params.set_one("stats_period", -1.0).successful
+    assert not trainer_params.set_one("batch_size", 32).successful, "hyper-parameters are read-only"
     assert agent_params.set_one("status_period", 0.2).successful
-    probe.spin_until(lambda: processes.log_of(agent).count("no policy yet") >= 2, 30,
+    probe.spin_until(lambda: processes.log_of(agent).count("peers last acted") >= 2, 30,
                      "the agent's status lines at the new period")
     del actions
 

@@ -1,8 +1,9 @@
 """The README's stock commands -- one `ros2 run` per node, default parameters, `--id` for agents -- train.
 
 Nothing but what the README tells a new ROS user to type: the world from its example YAML, three
-agents, the trainer. Their defaults are the training path: agents explore with the trainer's noise,
-and the world's flow control waits for the trainer that is on the graph.
+agents, the trainer (and, for the learning test, the recorder). Their defaults are the training path:
+agents explore with the trainer's noise, and the world's flow control waits for the trainer that is
+on the graph.
 
 The learning check runs 150 episodes, not 100: with the paper's hyper-parameters (learning starts
 after 1,000 transitions, tau 1e-3) the last quarter's per-task returns beat the first quarter's in
@@ -42,10 +43,10 @@ def wait_for_learning(probe: Probe, episodes: int, timeout: float) -> TrainingSt
 LEARNING_EPISODES = 150
 
 
-def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain):
+def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain, tmp_path: Path):
     probe = make_probe()
     try:
-        nodes = stock_graph(processes)
+        nodes = stock_graph(processes, bag=tmp_path / "bag")
         final = wait_for_learning(probe, LEARNING_EPISODES, 900)
         assert not ended(nodes), f"{ended(nodes)} ended"
         assert (final.missing_transitions, final.misaligned_messages) == (0, 0)
