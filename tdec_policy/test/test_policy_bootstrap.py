@@ -47,8 +47,10 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
     n, d, m = spec.num_agents, spec.obs_dim, spec.num_tasks
     rng = np.random.default_rng(0)
     next_obs = rng.normal(size=(n, d)).astype(np.float32)
+    published: list[object] = []
     node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), learned=0, progress_sent=0,
-                           progress_pub=SimpleNamespace(publish=lambda msg: None), episodes_seen=0,
+                           progress_pub=object(), guard=SimpleNamespace(publish=lambda pub, msg: published.append(msg)),
+                           episodes_seen=0,
                            episodes_planned=10, episode_returns={}, last_returns=np.zeros(m),
                            _periodic=lambda: None)
     cut = Transition(episode=0, step=49, obs=rng.normal(size=(n, d)).astype(np.float32),
@@ -56,4 +58,5 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
                      next_act=None, terminated=False, done=True)
     TrainerNode._learn(node, [cut])  # type: ignore[arg-type]
     assert len(learner.buffer) == 1
+    assert [msg.data for msg in published] == [1], "the episode's end reports the trainer's progress"
     np.testing.assert_allclose(learner.buffer.next_act[0], learner.bootstrap_actions(next_obs), rtol=1e-6)
