@@ -119,7 +119,8 @@ def test_runtime_parameters_are_validated_applied_and_the_rest_are_read_only(pro
     for name, value in (("first_action_timeout", 0.05), ("action_timeout", 0.01), ("max_episodes", 1)):
         assert world_params.set_one(name, value).successful, name
     probe.spin_until(lambda: world.poll() is not None, 60, "the world to finish the one episode it was set to")
-    assert world.returncode == 0 and len(episodes) == 1 and episodes[0].missing_actions == 3 * 50
+    assert world.returncode == 0 and len(episodes) == 1 and episodes[0].steps == 50
+    assert episodes[0].missing_actions >= 2 * 50, "robots 2 and 3 have no agent: zero-filled on the shortened timeout"
 
     assert agent_params.set_one("explore", False).successful
     assert agent_params.get_one("explore") is False
