@@ -319,10 +319,12 @@ def training_figures() -> dict:
     """The graph's training throughput beside headless `tdec train`, measured back to back in one run."""
     from tdec_policy.core.bench import training_throughput
 
-    headless = training_throughput()
+    before = training_throughput()["steps_per_s"]  # headless before and after: the machine's load drifts
     graph = graph_training()
-    return {"graph": graph, "headless_steps_per_s": headless["steps_per_s"],
-            "graph_over_headless": graph["transitions_per_s"] / headless["steps_per_s"]}
+    after = training_throughput()["steps_per_s"]
+    headless = (before + after) / 2
+    return {"graph": graph, "headless_steps_per_s": headless, "headless_before_after": [before, after],
+            "graph_over_headless": graph["transitions_per_s"] / headless}
 
 
 def format_ros_figures(figures: dict) -> list[str]:
@@ -341,7 +343,8 @@ def format_training_figures(figures: dict) -> list[str]:
     g = figures["graph"]
     cores = ", ".join(f"{name} {share:.2f}" for name, share in sorted(g["cores"].items()))
     return [f"training over ROS 2 (world + 3 agents + trainer, UTD 1): {g['transitions_per_s']:.0f} transitions "
-            f"learned/s vs headless tdec train {figures['headless_steps_per_s']:.0f} steps/s: "
+            f"learned/s vs headless tdec train {figures['headless_steps_per_s']:.0f} steps/s (mean of "
+            f"{figures['headless_before_after'][0]:.0f} before, {figures['headless_before_after'][1]:.0f} after): "
             f"{figures['graph_over_headless']:.2f}x ({g['missing']} missing)",
             f"  cores used per process over that window: {cores}"]
 
