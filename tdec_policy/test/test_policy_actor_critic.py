@@ -71,12 +71,12 @@ def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, p
         np.testing.assert_allclose(value, reference.loss_breakdown()[key], rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.parametrize("peers", ["policy", "replay"])
-def test_one_update_has_the_gradients_of_the_reference(peers: str) -> None:
+@pytest.mark.parametrize(("peers", "penalty"), [("policy", 0.0), ("replay", 0.0), ("policy", 0.5)])
+def test_one_update_has_the_gradients_of_the_reference(peers: str, penalty: float) -> None:
     """The sharpest diagnostic: per-parameter gradients of one update, before Adam scales them."""
-    fused, reference = _learner(peer_next_actions=peers), _learner(peer_next_actions=peers, update_impl="reference")
-    fused.update()
-    reference.update()
+    fused = _learner(peer_next_actions=peers, actor_preact_penalty=penalty)
+    reference = _learner(peer_next_actions=peers, actor_preact_penalty=penalty, update_impl="reference")
+    assert fused.update() == pytest.approx(reference.update(), rel=1e-4, abs=1e-6)
     ref_grad = torch.cat([p.grad.reshape(-1) for p in [*reference.actor.parameters(), *reference.critic.parameters()]])
     torch.testing.assert_close(fused._grad, ref_grad, rtol=1e-4, atol=1e-6)
 
@@ -140,3 +140,18 @@ def test_policy_reading_uses_each_peers_target_actor_on_its_own_next_observation
     _replace_next_actions(unread, np.full((len(unread.buffer), N, 2), 0.9, np.float32))
     unread.update()
     _assert_same_state(policy, unread)
+
+
+def test_preactivation_penalty_pulls_a_saturated_actor_back() -> None:
+    """Under a saturated tanh the critic's gradient vanishes; the penalty's points every output back to 0."""
+    moves = {}
+    for penalty in (0.0, 1.0):
+        learner = _learner(actor_preact_penalty=penalty)
+        bias = learner.actor.layers[-1].bias
+        with torch.no_grad():
+            bias.add_(6.0)  # every action component near tanh(6) = 0.99998
+        before = bias.detach().clone()
+        learner.update()
+        moves[penalty] = (bias.detach() - before).reshape(-1)
+    assert (moves[1.0] < 0).all()  # Adam's first step: lr against the sign of the gradient, all towards 0
+    assert (moves[0.0] > 0).any()  # without it, some outputs are pushed further into saturation

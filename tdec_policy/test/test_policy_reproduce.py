@@ -31,7 +31,7 @@ def test_paper_reference_table_names_known_algorithms() -> None:
     assert reproduce.PAPER_SUCCESS_A == {"maq_tdec": 98.4, "maq": 96.4, "vdn_tdec": 99.4, "vdn": 99.2,
                                          "qmix_tdec": 99.9, "qmix": 99.0, "distillation": 90.1}
     for sim, claims in reproduce.PAPER_CLAIMS.items():
-        ranked = [a for tier in reproduce.PAPER_RANKING[sim] for a in tier]
+        ranked = [a for tier in reproduce.PAPER_RANKING.get(sim, [[]]) for a in tier]
         assert set(ranked) <= set(ALGORITHMS) and len(ranked) == len(set(ranked))
         for better, worse in claims:
             assert better in ALGORITHMS and worse in ALGORITHMS and better != worse
@@ -77,7 +77,7 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     printed = capsys.readouterr().out
     assert "cost: estimated" in printed and "speed-up over the same tasks one after another" in printed
     res = json.loads((ref / "results.json").read_text())
-    assert res["budget"] == 0.004 and res["episodes"] == 100 and res["runs"] == 2
+    assert res["budget"] == 0.004 and res["episodes"] == 100
     algo = res["algorithms"]["maq_tdec"]
     assert [r["seed"] for r in algo["runs"]] == [1, 2] and algo["paper_success"] == 98.4
     assert algo["final_return"]["n"] == 2 and algo["best_model"]["trials"] == 10
@@ -130,5 +130,46 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
         assert reproduce.eval_rows(again / run, "train.csv") == reproduce.eval_rows(ref / run, "train.csv")
     assert (run1 / "summary.json").read_text() == first_summary  # a finished run is kept as it is
 
+    # A second invocation adds another algorithm to the same folder: the report covers both, with the claim
+    assert main(["reproduce", *TINY[:3], "maq", *TINY[4:], "--out", str(ref)]) == 0
+    both = json.loads((ref / "results.json").read_text())
+    assert list(both["algorithms"]) == ["maq", "maq_tdec"] and both["algorithms"]["maq_tdec"] == algo
+    claim = next(c for c in both["claims"] if (c["better"], c["worse"]) == ("maq_tdec", "maq"))
+    assert claim["n"] == [2, 2] and claim["verdict"].startswith("undecided")
+    assert "| maq_tdec > maq |" in (ref / "results.md").read_text()
+
     with pytest.raises(SystemExit, match="holds another sweep"):
         main(["reproduce", *TINY[:-2], "--budget", "0.008", "--workers", "0", "--out", str(again)])
+
+
+def test_claim_verdicts_follow_the_rank_test_over_runs() -> None:
+    clear = reproduce.compare([10.0, 11.0, 12.0, 13.0, 14.0], [1.0, 2.0, 3.0, 4.0, 5.0])
+    assert clear["verdict"] == "holds" and clear["mann_whitney_p"] < 0.05 and clear["difference"] == 9.0
+    reversed_ = reproduce.compare([1.0, 2.0, 3.0, 4.0, 5.0], [10.0, 11.0, 12.0, 13.0, 14.0])
+    assert reversed_["verdict"].startswith("does not hold")
+    mixed = reproduce.compare([1.0, 5.0, 3.0, 12.0, 4.0], [2.0, 4.0, 6.0, 3.0, 5.0])
+    assert mixed["verdict"] == "undecided at this budget" and mixed["mann_whitney_p"] >= 0.05
+    assert reproduce.compare([1.0, 1.0], [1.0, 1.0])["verdict"] == "undecided at this budget"
+    assert reproduce.compare([1.0], [0.0, 2.0])["verdict"].startswith("undecided (fewer")
+
+
+def _fake_run(sweep: reproduce.Sweep, algo: str, seed: int, curve: list[float]) -> None:
+    run = sweep.run_dir(algo, seed)
+    run.mkdir(parents=True)
+    rows = ["episode,env_steps,wall_time,mean_return,std_return,success_rate"]
+    rows += [f"{100 * (k + 1)},0,0,{v},0,0" for k, v in enumerate(curve)]
+    (run / "eval.csv").write_text("\n".join(rows) + "\n")
+    (run / "summary.json").write_text(json.dumps({"algo": algo, "seed": seed, "episodes": 100 * len(curve)}))
+
+
+def test_stall_verdict_compares_the_late_window_with_the_thousand_episodes_before(tmp_path: Path) -> None:
+    sweep = reproduce.Sweep("C", ["madpg"], 5, 0.1, tmp_path)
+    for seed in range(1, 6):  # 3,500 episodes: flat to 2,000, then rising by 10 per evaluation
+        _fake_run(sweep, "madpg", seed, [-50.0 - seed] * 20 + [-50.0 - seed + 10 * k for k in range(1, 16)])
+    rising = reproduce.stall(sweep, "madpg", 2000)
+    assert rising["verdict"].startswith("does not hold") and rising["wilcoxon_p"] < 0.05
+    assert rising["change"]["mean"] > 100
+    flat = reproduce.Sweep("C", ["madpg"], 5, 0.1, tmp_path / "flat")
+    for seed in range(1, 6):
+        _fake_run(flat, "madpg", seed, [-50.0] * 20 + [-50.0 - (seed % 2)] * 15)
+    assert reproduce.stall(flat, "madpg", 2000)["verdict"] == "holds"

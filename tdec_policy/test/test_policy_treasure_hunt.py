@@ -1,8 +1,12 @@
-"""Exact tabular MAQ-TDec (eq. 12, Algorithm 1's tabular form) solves simulation A, the treasure hunt."""
+"""Simulation A, the treasure hunt: tabular MAQ-TDec solves it; a diverging neural MAQ-TDec is caught early."""
 
 from __future__ import annotations
 
+import csv
+import logging
 from pathlib import Path
+
+import pytest
 
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.evaluate import evaluate_checkpoint
@@ -25,3 +29,25 @@ def test_tabular_maq_tdec_reaches_95_percent_success(tmp_path: Path) -> None:
     train(t, a, tmp_path)
     result = evaluate_checkpoint(tmp_path, episodes=200)
     assert result["success_rate"] >= 0.95, result
+
+
+def _value_ratios(run: Path) -> list[float]:
+    with (run / "train.csv").open() as f:
+        return [float(r["value_ratio"]) for r in csv.DictReader(f) if r["value_ratio"]]
+
+
+@pytest.mark.parametrize(("lr", "diverges"), [(1e-3, False), (3e-2, True)])
+def test_td_targets_beyond_the_return_bound_flag_a_diverging_run_within_600_episodes(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture, lr: float, diverges: bool) -> None:
+    """Table I's lr keeps every TD target inside max|r| / (1 - gamma); 30x that lr breaks the bound
+    (measured: at episode 446, the loss at 6,000 by episode 1,000) and training says so."""
+    t, a = paper_defaults("treasure_hunt")
+    t.algo, t.episodes, t.seed = "maq_tdec", 600, 1
+    t.eval_interval, t.progress, t.tensorboard, t.save_replay = 0, False, False, False
+    a.lr = lr
+    with caplog.at_level(logging.WARNING, logger="tdec_policy.core.train"):
+        train(t, a, tmp_path)
+    ratios = _value_ratios(tmp_path)
+    assert len(ratios) > 500  # updates began after learning_starts and every episode logged its ratio
+    assert (max(ratios) > 1.0) == diverges, max(ratios)
+    assert ("the values are diverging" in caplog.text) == diverges

@@ -44,12 +44,39 @@ def test_penalty_fires_when_robots_overlap_and_only_for_them():
     vec1, vec3 = infos["robot1"][REWARD_VECTOR_KEY], infos["robot3"][REWARD_VECTOR_KEY]
     np.testing.assert_array_equal(vec1, vec3 - 1.0)  # same -min distances, plus rho = -1 per task
     assert rewards["robot1"] == pytest.approx(rewards["robot3"] - 3.0)
-    # the solver pushes them apart down to pymunk's collision slop; resting in contact is touching
+
+
+@pytest.mark.parametrize(("rule", "charged_while_resting"), [("onset", 0), ("every_step", 1)])
+def test_resting_contact_is_one_collision_under_onset_and_charged_every_step_under_every_step(
+    rule: str, charged_while_resting: int
+):
+    env = NavigationEnv(num_agents=3, collision_rule=rule)
+    env.reset(options={"robot_positions": [[0.0, 0.0], [2 * R - 0.01, 0.0], [-0.6, -0.6]]})
+    _, _, _, _, infos = env.step(_still(env))
+    assert [infos[a][COLLISIONS_KEY] for a in env.possible_agents] == [1, 1, 0]  # the contact begins
+    # the solver pushes them apart down to pymunk's collision slop; they then rest in contact
     for _ in range(30):
         _, _, _, _, infos = env.step(_still(env))
+        assert infos["robot1"][COLLISIONS_KEY] == charged_while_resting
     p = env.snapshot().robot_positions
     assert 2 * R - 0.01 * R - 1e-6 < np.linalg.norm(p[0] - p[1]) < 2 * R
-    assert infos["robot1"][COLLISIONS_KEY] == 1
+
+
+def test_onset_charges_each_new_collision_once():
+    """Two head-on collisions, separated by a bounce: two penalties under onset, one per collision."""
+    env = NavigationEnv(num_agents=2, substeps=1, half_extent=0.6, max_steps=60)
+    env.reset(options={"robot_positions": [[-0.3, 0.0], [0.3, 0.0]]})
+    charged = []
+    for step in range(60):
+        drive = {0: (1.0, 0.0), 1: (-1.0, 0.0)} if step < 4 or 30 <= step < 34 else {}
+        _, _, _, _, infos = env.step(_push(env, drive))
+        charged.append(infos["robot1"][COLLISIONS_KEY])
+    assert sum(charged[:30]) == 1 and sum(charged[30:]) == 1
+
+
+def test_unknown_collision_rule_is_refused():
+    with pytest.raises(ValueError, match="collision_rule"):
+        NavigationEnv(collision_rule="sometimes")
 
 
 def test_no_penalty_when_just_apart():

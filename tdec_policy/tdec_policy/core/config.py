@@ -97,6 +97,9 @@ class AlgoConfig:
     """madpg/madpg_tdec: the peers' next actions a'_-i in the critic targets (eq. 33): "policy" = each peer's
     target actor on its own next observation, pi_j'(s'_j) (the paper's "calculated by their own actors", as
     MADDPG); "replay" = the actions the peers took at t+1, as stored in the replay"""
+    actor_preact_penalty: float = 0.0
+    """madpg/madpg_tdec: add c * mean(pre-tanh actor output^2) to the actor loss (MADDPG's reference code uses
+    1e-3); it pulls saturated actors back to where tanh has a gradient (ours; 0: the paper's plain eq. 30)"""
     max_grad_norm: float = 0.0
     """clip each update's gradient norm to this (0: no clipping, as in the paper)"""
     tabular: bool = False
@@ -127,6 +130,10 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
                 batch_size=64,
                 buffer_size=100_000,
                 epsilon_init=0.1,
+                # Ours, measured (docs/experiments/sim_a_maq.md): decaying epsilon to 0.01 narrows the
+                # replay onto the held states and the sub-Qs run away (final model 0 % at 25k episodes);
+                # holding the paper's initial greedy rate for the whole run keeps the final model solved.
+                epsilon_final=0.1,
                 hidden_sizes=(16, 16),
                 team_reward=True,  # Remark 1: cooperative agents share one reward (see team_reward)
             ),

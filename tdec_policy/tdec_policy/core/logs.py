@@ -25,7 +25,8 @@ class Logger:
         self.after = after  # rows of later episodes than this are dropped on opening (None: keep all)
         self.task_cols = [f"task_{name}" for name in task_names]
         self.train_file = self._open("train.csv", ["episode", "env_steps", "updates", "wall_time", "return",
-                                                   *self.task_cols, "success", "steps", "loss"])
+                                                   *self.task_cols, "success", "steps", "loss",
+                                                   "value_ratio"])
         self.eval_file = self._open("eval.csv", ["episode", "env_steps", "wall_time", "mean_return",
                                                  "std_return", *self.task_cols, "success_rate"])
         self.tb = None
@@ -52,10 +53,12 @@ class Logger:
 
     def train(self, episode: int, learner: Learner, wall: float, result: EpisodeResult) -> None:
         loss = next(iter(learner.last_metrics.values()), float("nan"))
+        ratio = learner.last_metrics.get("value_ratio")
         success = "" if result.success is None else int(result.success)
         self.train_file[1].writerow([episode, learner.env_steps, learner.updates, f"{wall:.2f}",
                                      f"{result.holistic_return:.6g}", *(f"{x:.6g}" for x in result.task_returns),
-                                     success, result.steps, f"{loss:.6g}"])
+                                     success, result.steps, f"{loss:.6g}",
+                                     "" if ratio is None else f"{ratio:.4g}"])
         if self.tb is not None:
             self.tb.add_scalar("train/return", result.holistic_return, episode)
             for col, x in zip(self.task_cols, result.task_returns, strict=True):

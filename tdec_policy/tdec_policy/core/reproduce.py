@@ -87,6 +87,10 @@ PAPER_CLAIMS = {
     "C": [("madpg_tdec", "madpg"), ("madpg_tdec", "vdn_tdec"), ("madpg_tdec", "vdn"), ("madpg_tdec", "qmix_tdec"),
           ("madpg_tdec", "qmix"), ("vdn_tdec", "vdn"), ("qmix_tdec", "qmix")],
 }
+# Table II: every TDec variant above its baseline, and MAQ-TDec above Distillation (98.4 vs 90.1).
+PAPER_CLAIMS["A"] = [("maq_tdec", "maq"), ("vdn_tdec", "vdn"), ("qmix_tdec", "qmix"), ("maq_tdec", "distillation")]
+# Sec. VI-C, text after Fig. 10: MADPG "stops learning after 2,000 episodes" while MADPG-TDec goes on.
+PAPER_STALLS = {"C": [("madpg", 2000)]}
 PAPER_RANKING = {  # the same, as tiers (best first) for the table
     "B": [["vdn_tdec", "qmix_tdec"], ["madpg_tdec"], ["madpg", "vdn", "qmix"]],
     "C": [["madpg_tdec"], ["vdn_tdec", "qmix_tdec", "madpg", "vdn", "qmix"]],
@@ -598,28 +602,131 @@ def bootstrap_ci(values: list[float | None], resamples: int = 10_000, seed: int 
     return {"mean": float(x.mean()), "ci95": [float(lo), float(hi)], "n": len(x)}
 
 
+# A run's score for the paper's claims: the mean of its evaluations over the last LATE_FRACTION of its
+# episodes (several evaluations of 10 trials each, so less noisy than the last one alone).
+LATE_FRACTION = 0.1
+ALPHA = 0.05  # significance level of every verdict
+
+
+def finished_algorithms(sweep: Sweep) -> list[str]:
+    """The sweep's algorithms first, then any other algorithm folder holding a finished run."""
+    found = sorted(p.parent.parent.name for p in sweep.out.glob(f"*/seed_*/{SUMMARY}"))
+    return [a for a in dict.fromkeys([*sweep.algos, *found]) if a in found]
+
+
+def finished_runs(sweep: Sweep, algo: str) -> list[dict[str, Any]]:
+    """summary.json of every finished run of ``algo`` in the sweep folder, by seed."""
+    runs = [read_json(p) for p in (sweep.out / algo).glob(f"seed_*/{SUMMARY}")]
+    return sorted(runs, key=lambda r: r["seed"])
+
+
+def window_mean(run_dir: Path, key: str, after: float, upto: float) -> float:
+    """Mean of ``key`` over the run's evaluations at episodes in (after, upto]."""
+    values = [float(r[key]) for r in eval_rows(run_dir) if after < int(r["episode"]) <= upto]
+    if not values:
+        raise ValueError(f"{run_dir}: no evaluation in episodes ({after:g}, {upto:g}]")
+    return float(np.mean(values))
+
+
+def score_key(sim: str) -> str:
+    """What a claim compares: success on A (Table II), the team return on B and C (Figs. 7-8, 10-11)."""
+    return "success_rate" if sim == "A" else "mean_return"
+
+
+def late_score(sweep: Sweep, run: dict[str, Any]) -> float:
+    episodes = run["episodes"]
+    return window_mean(sweep.run_dir(run["algo"], run["seed"]), score_key(sweep.sim),
+                       (1 - LATE_FRACTION) * episodes, episodes)
+
+
+def compare(better: list[float], worse: list[float]) -> dict[str, Any]:
+    """Is ``better`` above ``worse``? Two-sided Mann-Whitney U and Welch's t over runs, and a verdict."""
+    from scipy import stats
+
+    x, y = np.asarray(better, np.float64), np.asarray(worse, np.float64)
+    out: dict[str, Any] = {"n": [len(x), len(y)], "mean": [float(x.mean()), float(y.mean())],
+                           "difference": float(x.mean() - y.mean()), "mann_whitney_p": None, "welch_p": None}
+    if len(x) < 2 or len(y) < 2:
+        out["verdict"] = "undecided (fewer than 2 runs)"
+        return out
+    if np.ptp(np.concatenate([x, y])) == 0.0:  # every run scores the same: no test can tell them apart
+        out["mann_whitney_p"] = out["welch_p"] = 1.0
+    else:
+        out["mann_whitney_p"] = float(stats.mannwhitneyu(x, y, alternative="two-sided").pvalue)
+        welch = stats.ttest_ind(x, y, equal_var=False).pvalue
+        out["welch_p"] = None if np.isnan(welch) else float(welch)
+    if out["mann_whitney_p"] >= ALPHA:
+        out["verdict"] = "undecided at this budget"
+    else:
+        out["verdict"] = "holds" if out["difference"] > 0 else "does not hold (the opposite is significant)"
+    return out
+
+
+def stall(sweep: Sweep, algo: str, after: int) -> dict[str, Any]:
+    """Does ``algo`` stop improving after ``after`` episodes? One-sided Wilcoxon signed-rank over runs.
+
+    Per run: the mean evaluation over the late window minus the mean over the 1,000 episodes up to
+    ``after``. Significant improvement: the claim does not hold; no improvement on average and none
+    significant: it holds; a non-significant average improvement: undecided.
+    """
+    from scipy import stats
+
+    runs = finished_runs(sweep, algo)
+    key = score_key(sweep.sim)
+    out: dict[str, Any] = {"algo": algo, "after": after, "n": len(runs), "wilcoxon_p": None}
+    if not runs or runs[0]["episodes"] * (1 - LATE_FRACTION) <= after:
+        out["verdict"] = f"undecided: runs end before {after:,} episodes plus a late window"
+        return out
+    deltas = [late_score(sweep, r) - window_mean(sweep.run_dir(algo, r["seed"]), key, after - 1000, after)
+              for r in runs]
+    out["change"] = bootstrap_ci(deltas)
+    if len(deltas) < 2:
+        out["verdict"] = "undecided (fewer than 2 runs)"
+        return out
+    out["wilcoxon_p"] = float(stats.wilcoxon(deltas, alternative="greater").pvalue) if any(deltas) else 1.0
+    if out["wilcoxon_p"] < ALPHA:
+        out["verdict"] = "does not hold (it keeps improving)"
+    else:
+        out["verdict"] = "holds" if np.mean(deltas) <= 0 else "undecided at this budget"
+    return out
+
+
 def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
-    """results.json: per algorithm its runs, final and best scores over runs, and its best model's test."""
-    algos = {}
-    for algo in sweep.algos:
-        runs = [read_json(sweep.run_dir(algo, seed) / SUMMARY) for seed in range(1, sweep.runs + 1)]
+    """results.json: every algorithm with finished runs in the folder, its scores over runs, its best
+    model's test (when all its runs are finished), and a verdict on each of the paper's claims."""
+    algos, task_names = {}, None
+    for algo in finished_algorithms(sweep):
+        runs = finished_runs(sweep, algo)
         test = read_json(sweep.out / algo / "test.json")
-        t = test["result"]
+        model = None
+        if test is not None:
+            t = test["result"]
+            task_names = t["task_names"]
+            model = {"seed": test["seed"], "episode": test["best"]["episode"],
+                     "file": f"{algo}/seed_{test['seed']}/best.pt", "trials": test["trials"],
+                     **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}}
+        late = [late_score(sweep, r) for r in runs]
         algos[algo] = {
-            "runs": [{"seed": r["seed"], "final": r["final"], "best": r["best"]} for r in runs],
+            "runs": [{"seed": r["seed"], "final": r["final"], "best": r["best"], "late": v}
+                     for r, v in zip(runs, late, strict=True)],
+            "episodes": sorted({r["episodes"] for r in runs}),
             "final_success": bootstrap_ci([r["final"]["success_rate"] for r in runs]),
             "final_return": bootstrap_ci([r["final"]["mean_return"] for r in runs]),
             "best_success": bootstrap_ci([r["best"]["success_rate"] for r in runs]),
             "best_return": bootstrap_ci([r["best"]["mean_return"] for r in runs]),
-            "best_model": {"seed": test["seed"], "episode": test["best"]["episode"],
-                           "file": f"{algo}/seed_{test['seed']}/best.pt", "trials": test["trials"],
-                           **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}},
+            "late_score": bootstrap_ci(late),
+            "best_model": model,
             "paper_success": PAPER_SUCCESS_A.get(algo) if sweep.sim == "A" else None,
         }
+    claims = [{"better": b, "worse": w, **compare([r["late"] for r in algos[b]["runs"]],
+                                                    [r["late"] for r in algos[w]["runs"]])}
+              for b, w in PAPER_CLAIMS.get(sweep.sim, []) if b in algos and w in algos]
+    stalls = [stall(sweep, a, after) for a, after in PAPER_STALLS.get(sweep.sim, []) if a in algos]
     return {"sim": sweep.sim, "scenario": sweep.scenario, "budget": sweep.budget, "episodes": sweep.episodes,
-            "paper_episodes": sweep.paper_episodes, "runs": sweep.runs, "paper_runs": PAPER_RUNS,
-            "test_trials": sweep.test_trials, "overrides": sweep.overrides, "task_names": t["task_names"],
-            "algorithms": algos, "cost": cost}
+            "paper_episodes": sweep.paper_episodes, "paper_runs": PAPER_RUNS,
+            "test_trials": sweep.test_trials, "overrides": sweep.overrides, "task_names": task_names,
+            "score": score_key(sweep.sim), "late_fraction": LATE_FRACTION, "algorithms": algos,
+            "claims": claims, "stalls": stalls, "cost": cost}
 
 
 def _pct(ci: dict[str, Any] | None) -> str:
@@ -636,39 +743,65 @@ def _num(ci: dict[str, Any] | None) -> str:
     return f"{ci['mean']:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
+def _p(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3g}"
+
+
 def results_markdown(res: dict[str, Any]) -> str:
     """results.md: each figure beside the paper's (Table II on A; the paper's ranking on B and C)."""
     sim, algos = res["sim"], res["algorithms"]
+    success_score = res["score"] == "success_rate"
     lines = [
         f"# Simulation {sim} ({res['scenario']}): `tdec reproduce` at budget {res['budget']:g}",
         "",
         f"Budget fraction **{res['budget']:g}** of the paper's {res['paper_episodes']:,} episodes: "
-        f"{res['episodes']:,} episodes per run, {res['runs']} runs per algorithm (the paper: {res['paper_runs']} "
-        f"runs of {res['paper_episodes']:,}). Evaluations on the paper's schedule (10 deterministic trials on fixed "
+        f"{res['episodes']:,} episodes per run (the paper: {res['paper_runs']} runs of {res['paper_episodes']:,} per "
+        f"algorithm; runs here: the column n). Evaluations on the paper's schedule (10 deterministic trials on fixed "
         f"seeds); the best run's best model tested over {res['test_trials']:,} trials. Intervals: 95 % bootstrap "
         f"over runs." + (f" Overrides: {res['overrides']}." if res["overrides"] else ""),
         "",
-        "| algorithm | best model: success % | " + ("paper (Table II) success % | " if sim == "A" else "")
+        "| algorithm | n | best model: success % | " + ("paper (Table II) success % | " if sim == "A" else "")
         + "best model: mean return | final success % | final return | best eval success % | best eval return |",
-        "|---|---|" + ("---|" if sim == "A" else "") + "---|---|---|---|---|",
+        "|---|---|---|" + ("---|" if sim == "A" else "") + "---|---|---|---|---|",
     ]
     for algo, a in algos.items():
         model = a["best_model"]
-        success = "n/a" if model["success_rate"] is None else f"{100 * model['success_rate']:.1f}"
+        if model is None:
+            success = ret = "(test when all runs are done)"
+        else:
+            success = "n/a" if model["success_rate"] is None else f"{100 * model['success_rate']:.1f}"
+            ret = f"{model['mean_return']:.2f}"
         paper = ("n/a" if a["paper_success"] is None else f"{a['paper_success']:.1f}") + " | " if sim == "A" else ""
-        lines.append(f"| {algo} | {success} | {paper}{model['mean_return']:.2f} | {_pct(a['final_success'])} | "
+        lines.append(f"| {algo} | {len(a['runs'])} | {success} | {paper}{ret} | {_pct(a['final_success'])} | "
                      f"{_num(a['final_return'])} | {_pct(a['best_success'])} | {_num(a['best_return'])} |")
-    ranked = sorted(algos, key=lambda name: -algos[name]["best_model"]["mean_return"])
-    lines += ["", f"Ranking here by the best models' mean return over {res['test_trials']:,} trials: "
-              + " > ".join(f"{name} ({algos[name]['best_model']['mean_return']:.2f})" for name in ranked) + "."]
-    if sim in PAPER_CLAIMS:
+    tested = [name for name in algos if algos[name]["best_model"] is not None]
+    ranked = sorted(tested, key=lambda name: -algos[name]["best_model"]["mean_return"])
+    if ranked:
+        lines += ["", f"Ranking here by the best models' mean return over {res['test_trials']:,} trials: "
+                  + " > ".join(f"{name} ({algos[name]['best_model']['mean_return']:.2f})" for name in ranked) + "."]
+    if sim in PAPER_RANKING:
         tiers = " > ".join(", ".join(tier) for tier in PAPER_RANKING[sim])
-        lines += [f"The paper's ranking (its text; the figures give no numbers): {tiers}.", "",
-                  "| the paper's claim | here (best models' mean return) | holds here |", "|---|---|---|"]
-        for better, worse in PAPER_CLAIMS[sim]:
-            if better in algos and worse in algos:
-                x, y = algos[better]["best_model"]["mean_return"], algos[worse]["best_model"]["mean_return"]
-                lines.append(f"| {better} > {worse} | {x:.2f} vs {y:.2f} | {'yes' if x > y else 'no'} |")
+        lines += ["", f"The paper's ranking (its text; the figures give no numbers): {tiers}."]
+    if res["claims"] or res["stalls"]:
+        unit = "success %" if success_score else "return"
+        scale = 100.0 if success_score else 1.0
+        lines += ["", f"Each claim is tested over runs on each run's late score: the mean {unit} of its evaluations "
+                  f"in the last {100 * res['late_fraction']:g} % of its episodes. Verdict at significance "
+                  f"{ALPHA}: two-sided Mann-Whitney U (Welch's t beside it).", "",
+                  f"| the paper's claim | here: late {unit}, mean (n) | difference | Mann-Whitney p | Welch p | "
+                  "verdict |", "|---|---|---|---|---|---|"]
+        for c in res["claims"]:
+            (x, y), (nx, ny) = c["mean"], c["n"]
+            lines.append(f"| {c['better']} > {c['worse']} | {scale * x:.2f} ({nx}) vs {scale * y:.2f} ({ny}) | "
+                         f"{scale * c['difference']:+.2f} | {_p(c['mann_whitney_p'])} | {_p(c['welch_p'])} | "
+                         f"{c['verdict']} |")
+        for st in res["stalls"]:
+            change = st.get("change")
+            text = "n/a" if change is None else f"{scale * change['mean']:+.2f} [{scale * change['ci95'][0]:+.2f}, " \
+                                                 f"{scale * change['ci95'][1]:+.2f}]"
+            lines.append(f"| {st['algo']} stalls after {st['after']:,} episodes | change from episodes "
+                         f"{st['after'] - 1000:,}-{st['after']:,} to the late window: {text} ({st['n']} runs) | | "
+                         f"Wilcoxon (one-sided) p {_p(st['wilcoxon_p'])} | | {st['verdict']} |")
     cost = res.get("cost")
     if cost:
         lines += ["", f"Cost of this invocation: {format_cost(cost)}."]
@@ -683,9 +816,9 @@ def write_outputs(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
     res = results(sweep, cost)
     write_json(sweep.out / "results.json", res)
     (sweep.out / "results.md").write_text(results_markdown(res))
-    plot([sweep.out / algo for algo in sweep.algos], sweep.out / "curves.png",
-         title=f"Simulation {sweep.sim} ({sweep.scenario}), budget {sweep.budget:g} ({sweep.episodes:,} episodes), "
-               f"{sweep.runs} runs each")
+    plot([sweep.run_dir(algo, run["seed"]) for algo, a in res["algorithms"].items() for run in a["runs"]],
+         sweep.out / "curves.png",
+         title=f"Simulation {sweep.sim} ({sweep.scenario}), budget {sweep.budget:g} ({sweep.episodes:,} episodes)")
     return res
 
 
@@ -720,6 +853,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="hyper-parameter override for every run (repeatable)")
     p.add_argument("--dry-run", action="store_true", help="print the runs, environment steps and estimated CPU-hours")
     p.add_argument("--recalibrate", action="store_true", help="measure the per-step cost again (not the cache)")
+    p.add_argument("--report-only", action="store_true",
+                   help="train nothing: write results.json, results.md and curves.png from the folder's finished runs")
     p.set_defaults(func=cmd_reproduce)
 
 
@@ -761,6 +896,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.dry_run:
         return 0
     check_identity(sweep)
+    if args.report_only:
+        write_outputs(sweep, None)
+        print((sweep.out / "results.md").read_text())
+        return 0
     start = time.perf_counter()
     pool: SerialPool | RayPool = SerialPool() if serial else RayPool(args.address, args.workers, args.max_retries)
     try:

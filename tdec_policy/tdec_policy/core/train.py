@@ -19,6 +19,7 @@ so it continues exactly where the interrupted one stopped.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -46,6 +47,8 @@ from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict
 from tdec_policy.core.logs import Logger
 from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, episode_seed, evaluate
 from tdec_policy.core.spec import EnvSpec, spec_from_env
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -154,6 +157,7 @@ def train(
     start, steps_at_start = time.perf_counter(), learner.env_steps
     wall_at_start = run.wall_time
     last = train_cfg.episodes if stop_after is None else min(train_cfg.episodes, run.episode + stop_after)
+    warned_values = False
     try:
         while run.episode < last:
             e = run.episode
@@ -164,6 +168,11 @@ def train(
             run.wall_time = wall_at_start + time.perf_counter() - start
             recent.append(result)
             logger.train(run.episode, learner, run.wall_time, result)
+            if not warned_values and learner.last_metrics.get("value_ratio", 0.0) > 1.0:
+                warned_values = True
+                log.warning("episode %d: TD targets %.2fx beyond the largest return the rewards allow "
+                            "(max|r| / (1 - gamma)); the values are diverging", run.episode,
+                            learner.last_metrics["value_ratio"])
             if train_cfg.eval_interval > 0 and run.episode % train_cfg.eval_interval == 0:
                 stats = evaluate(run.eval_runner, train_cfg.eval_episodes)
                 logger.eval(run.episode, learner, run.wall_time, stats)

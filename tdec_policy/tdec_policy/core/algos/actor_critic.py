@@ -70,13 +70,15 @@ class ActorCritic(Learner):
 
     discrete = False
     reads = Learner.reads | {"gamma", "lr_actor", "lr_critic", "tau", "hidden_sizes", "sigma_init", "sigma_final",
-                             "max_grad_norm", "update_impl", "peer_next_actions"}
+                             "max_grad_norm", "update_impl", "peer_next_actions", "actor_preact_penalty"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
             raise ValueError("madpg/madpg_tdec need a continuous (Box) action space")
         if cfg.update_impl not in UPDATE_IMPLS:
             raise ValueError(f"update_impl must be one of {UPDATE_IMPLS}, not {cfg.update_impl!r}")
+        if cfg.actor_preact_penalty < 0.0:
+            raise ValueError(f"actor_preact_penalty must be >= 0, not {cfg.actor_preact_penalty}")
         if cfg.peer_next_actions not in PEER_NEXT_ACTIONS:
             raise ValueError(f"peer_next_actions must be one of {PEER_NEXT_ACTIONS}, not {cfg.peer_next_actions!r}")
         self._peers_from_policy = cfg.peer_next_actions == "policy"
@@ -189,7 +191,8 @@ class ActorCritic(Learner):
 
         # Actors (eq. 30): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_peers) with the updated critics.
         actor_acts: list[torch.Tensor] = []
-        pi = torch.tanh(forward_cached(self._layers["actor"], obs_e, actor_acts))
+        pre = forward_cached(self._layers["actor"], obs_e, actor_acts)  # [N, B, A] before tanh
+        pi = torch.tanh(pre)
         x[:, :, :, self._own_cols].copy_(pi.unsqueeze(1))
         acts = []
         q_pi = forward_cached(self._layers["critic"], xc, acts).view(n, m, b)
@@ -197,6 +200,9 @@ class ActorCritic(Learner):
         d_own = backward(self._layers["critic"], xc, acts, self._dq_actor, input_cols=self._own_cols)
         d_pi = d_own.view(n, m, b, -1).sum(1)  # type: ignore[union-attr]
         d_pre = d_pi.mul_(1.0 - pi.square())  # tanh'
+        if cfg.actor_preact_penalty > 0.0:  # + c * mean over batch and action dims of pre^2
+            d_pre.add_(pre, alpha=2.0 * cfg.actor_preact_penalty / (b * pre.shape[-1]))
+            actor_loss.add_(pre.square().mean((1, 2)), alpha=cfg.actor_preact_penalty)
         backward(self._layers["actor"], obs_e, actor_acts, d_pre, self._actor_grads)
         clip_grad_norm_(self._grad[self._actor_slice], cfg.max_grad_norm)
         self.actor_opt.step(self._grad[self._actor_slice])
@@ -241,12 +247,14 @@ class ActorCritic(Learner):
         self.critic_opt.step()
 
         # Actors (eqs. 30-31): ascend sum_k Q_k^i(s_i, pi_i(s_i), a_-i), the critics just updated,
-        # a_-i from the batch; only the actors' parameters take this gradient.
+        # a_-i from the batch; only the actors' parameters take this gradient. Optionally minus
+        # c * mean(pre-activation^2), which keeps tanh out of saturation (actor_preact_penalty).
         actor_losses = []
         for i in range(n):
-            x = critic_input(i, obs[:, i], member_forward(self.actor, i, obs[:, i]), act)
+            pre = member_forward(self.actor, i, obs[:, i], squash=False)
+            x = critic_input(i, obs[:, i], torch.tanh(pre), act)
             q_sum = sum(member_forward(self.critic, i * m + k, x)[:, 0] for k in range(m))
-            actor_losses.append(-q_sum.mean())  # type: ignore[union-attr]
+            actor_losses.append(-q_sum.mean() + cfg.actor_preact_penalty * pre.square().mean())  # type: ignore[union-attr]
         actor_loss = torch.stack(actor_losses)
         self.actor_opt.zero_grad()
         actor_loss.sum().backward(inputs=list(self.actor.parameters()))
@@ -292,15 +300,16 @@ class ActorCritic(Learner):
         load_flat_adam_state(self.critic_opt, state["critic_opt"])
 
 
-def member_forward(net: EnsembleMLP, member: int, x: torch.Tensor) -> torch.Tensor:
-    """Member ``member`` of an ensemble as the plain MLP it stands for, on inputs [B, in] (autograd)."""
+def member_forward(net: EnsembleMLP, member: int, x: torch.Tensor, squash: bool = True) -> torch.Tensor:
+    """Member ``member`` of an ensemble as the plain MLP it stands for, on inputs [B, in] (autograd);
+    ``squash=False`` returns a tanh-output network's pre-activation."""
     h = x
     last = len(net.layers) - 1
     for j, layer in enumerate(net.layers):
         h = h @ layer.weight[member] + layer.bias[member, 0]
         if j < last:
             h = torch.relu(h)
-    return torch.tanh(h) if net.tanh_output else h
+    return torch.tanh(h) if net.tanh_output and squash else h
 
 
 def critic_input(i: int, obs_i: torch.Tensor, own: torch.Tensor, acts: torch.Tensor) -> torch.Tensor:

@@ -78,6 +78,7 @@ class Distillation(ValueLearner):
                 q_next = self.sub_q(self.target["q"], batch.next_obs.transpose(0, 1)).amax(-1)
                 not_done = (1.0 - batch.terminated).t().unsqueeze(1)
                 y = batch.reward.permute(1, 2, 0) + self.cfg.gamma * not_done * q_next
+                self._watch_targets(batch.reward, y)
             per_member = (q_taken - y).square().mean(-1)
             return per_member.sum(), per_member.mean(0)
         with torch.no_grad():

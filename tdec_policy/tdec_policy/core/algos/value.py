@@ -35,6 +35,7 @@ execution can deadlock (two agents both "expecting" the other to give way).
 from __future__ import annotations
 
 import copy
+import math
 from abc import abstractmethod
 
 import numpy as np
@@ -70,6 +71,8 @@ class ValueLearner(Learner):
         self._groups: list[tuple[str, list[nn.Parameter], slice]] = []
         self.opts: dict[str, FlatAdam] = {}
         self._last_task_losses = torch.zeros(self.num_tasks)
+        self._reward_scale = 0.0  # the largest |reward| a TD target has used so far
+        self._value_ratio = 0.0
         offset = 0
         for name, module in self.online.items():
             params = list(module.parameters())
@@ -85,7 +88,18 @@ class ValueLearner(Learner):
 
     @abstractmethod
     def _loss(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """(scalar loss to minimise, per-task loss [M] for logging)."""
+        """(scalar loss to minimise, per-task loss [M] for logging); calls :meth:`_watch_targets`."""
+
+    def _watch_targets(self, reward: torch.Tensor, target: torch.Tensor) -> None:
+        """How far the TD targets lie beyond the largest return the rewards seen so far allow.
+
+        No policy earns more than max|r| / (1 - gamma) in absolute value, so a target beyond that
+        bound (``value_ratio`` > 1) is the bootstrapped values running away: the TD loss diverges
+        later (measured on simulation A, docs/experiments/sim_a_maq.md) but this shows it first.
+        """
+        self._reward_scale = max(self._reward_scale, float(reward.abs().max()))
+        bound = self._reward_scale / (1.0 - self.cfg.gamma) if self.cfg.gamma < 1.0 else math.inf
+        self._value_ratio = float(target.abs().max()) / bound if 0.0 < bound < math.inf else 0.0
 
     # ---- acting -------------------------------------------------------------------------
 
@@ -140,7 +154,7 @@ class ValueLearner(Learner):
             with torch.no_grad():
                 self._theta_target.copy_(self._theta)
         self._last_task_losses = per_task.detach()
-        return {"loss": float(loss.detach())}
+        return {"loss": float(loss.detach()), "value_ratio": self._value_ratio}
 
     def loss_breakdown(self) -> dict[str, list[float]]:
         """Last update's loss per task."""
@@ -153,6 +167,7 @@ class ValueLearner(Learner):
             "theta": self._theta.clone(),
             "theta_target": self._theta_target.clone(),
             "opts": {name: opt.state_dict() for name, opt in self.opts.items()},
+            "reward_scale": self._reward_scale,
         }
 
     def _load_modules_state(self, state: dict) -> None:
@@ -163,6 +178,7 @@ class ValueLearner(Learner):
         with torch.no_grad():
             self._theta.copy_(state["theta"])
             self._theta_target.copy_(state["theta_target"])
+        self._reward_scale = float(state.get("reward_scale", 0.0))
         for name, opt in self.opts.items():
             opt.load_state_dict(state["opts"][name])
 
@@ -209,6 +225,7 @@ class JointActionQ(ValueLearner):
             if self.cfg.team_reward:
                 reward = reward.sum(0, keepdim=True).expand_as(reward)
             y = reward + self.cfg.gamma * not_done * q_next
+            self._watch_targets(reward, y)
         per_member = (q_taken - y).square().mean(-1)  # [N, M], eq. 19
         return per_member.sum(), per_member.mean(0)
 
@@ -251,6 +268,7 @@ class AgentwiseQ(ValueLearner):
             q_tot_next = self._mix(self.target, q_next, batch.next_obs)
             team_reward = batch.reward.sum(1).t()  # [M, B]: R_k = sum_i r_k^i
             y = team_reward + self.cfg.gamma * _team_not_done(batch) * q_tot_next
+            self._watch_targets(team_reward, y)
         per_task = (q_tot - y).square().mean(-1)  # [M]
         return per_task.sum(), per_task
 

@@ -7,9 +7,14 @@ MPE the room has walls (static pymunk segments at x, y = +-half_extent) and robo
 resolved by pymunk's rigid-body solver instead of MPE's soft penalty force.
 
 Rewards, eqs. (37)-(38): robot i's sub-reward for target k is
-``r_k^i = -min_j dis(T_k, A_j) + rho^i`` with ``rho^i = collision_penalty`` (-1) when robot i
-touched another robot at any physics substep of this step, else 0. The holistic reward is the
-sum over k, so it contains M * rho^i.
+``r_k^i = -min_j dis(T_k, A_j) + rho^i`` with ``rho^i = collision_penalty`` (-1) on a step in which
+robot i collides with another robot, else 0. The holistic reward is the sum over k, so it contains
+M * rho^i. The paper says only that a colliding agent "will be flicked away with -1 penalty"; we
+read that as an elastic bounce (``robot_elasticity`` 1) and one penalty per collision, charged on
+the step the contact begins (``collision_rule="onset"``, pymunk's ``begin`` event). The older rule,
+a penalty on every step two robots touch at any substep (``collision_rule="every_step"``), also
+charges robots resting against each other on every step; measured in docs/experiments/
+sim_b_plateau.md, it is what held MADPG(-TDec) at about -200 on B.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from tdec_sim.core.scenarios.base import (
 )
 
 ROBOT_COLLISION_TYPE = 1
+COLLISION_RULES = ("onset", "every_step")  # see the module docstring
 # Speeds below this are flushed to zero: with damping and no force a velocity decays
 # geometrically into denormal floats (and sticks at 5e-324), making each pymunk step ~1.7x slower.
 IDLE_SPEED = 1e-9
@@ -249,10 +255,11 @@ class NavigationEnv(TaskDecomposedEnv):
         damping: float = 0.25,
         max_speed: float | None = None,
         force_gain: float = 5.0,
-        robot_elasticity: float = 0.5,
+        robot_elasticity: float = 1.0,
         target_radius: float = 0.05,
         success_distance: float | None = None,
         collision_penalty: float = -1.0,
+        collision_rule: str = "onset",
         dt: float = 0.1,
         substeps: int = 4,
         render_mode: str | None = None,
@@ -268,6 +275,8 @@ class NavigationEnv(TaskDecomposedEnv):
             raise ValueError(f"max_speed must be positive or None, got {max_speed}")
         if robot_radius >= half_extent:
             raise ValueError("the robots do not fit in the room")
+        if collision_rule not in COLLISION_RULES:
+            raise ValueError(f"collision_rule must be one of {COLLISION_RULES}, got {collision_rule!r}")
         if render_mode is not None:
             raise ValueError("tdec worlds render through ROS markers or snapshot(); render_mode must be None")
         self.render_mode = render_mode
@@ -287,6 +296,7 @@ class NavigationEnv(TaskDecomposedEnv):
         self.target_radius = target_radius
         self.success_distance = robot_radius if success_distance is None else success_distance
         self.collision_penalty = collision_penalty
+        self.collision_rule = collision_rule
         self.dt = dt
         self.substeps = substeps
         self._substep_dt = dt / substeps
@@ -352,7 +362,8 @@ class NavigationEnv(TaskDecomposedEnv):
             ROBOT_COLLISION_TYPE,
         )
         self._shape_index = {shape: i for i, shape in enumerate(shapes)}
-        self._space.on_collision(ROBOT_COLLISION_TYPE, ROBOT_COLLISION_TYPE, pre_solve=self._on_robot_contact)
+        event = "begin" if self.collision_rule == "onset" else "pre_solve"
+        self._space.on_collision(ROBOT_COLLISION_TYPE, ROBOT_COLLISION_TYPE, **{event: self._on_robot_contact})
         self._robots.bind(self._space, [s.body for s in shapes])
         self._reset_targets(options)
         self._steps = 0
@@ -376,7 +387,7 @@ class NavigationEnv(TaskDecomposedEnv):
         self._target_vel = np.zeros((self.num_targets, 2))
 
     def _on_robot_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
-        """pre_solve runs on every substep in which two robot discs overlap, and only then."""
+        """Marks the pair: ``begin`` fires on the substep a contact starts, ``pre_solve`` on every overlapping one."""
         a, b = arbiter.shapes
         i, j = self._shape_index[a], self._shape_index[b]
         self._touched[i, j] = True
