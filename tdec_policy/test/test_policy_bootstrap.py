@@ -1,4 +1,4 @@
-"""The truncation bootstrap has one home: both the env loop and the ROS trainer store ``bootstrap_actions``."""
+"""The truncation rule has one home (``Learner.cut_transition``): the env loop and the ROS trainer both store it."""
 
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ from tdec_policy.core.rollout import EnvRunner, env_factory
 from tdec_policy.core.spec import spec_from_env
 
 
-def _learner():
+def _learner(bootstrap_truncation: bool = True):
     env = env_factory("navigation", num_agents=2, max_steps=6)()
     spec = spec_from_env(env, seed=0)
     _, cfg = paper_defaults("navigation")
     cfg.learning_starts, cfg.hidden_sizes = 10**6, (8, 8)  # store only: the actors stay as built
+    cfg.bootstrap_truncation = bootstrap_truncation
     return env, spec, make_algo("madpg_tdec", spec, cfg, seed=0)
 
 
@@ -60,3 +61,25 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
     assert len(learner.buffer) == 1
     assert [msg.data for msg in published] == [1], "the episode's end reports the trainer's progress"
     np.testing.assert_allclose(learner.buffer.next_act[0], learner.bootstrap_actions(next_obs), rtol=1e-6)
+
+
+def test_without_truncation_bootstrap_the_cut_is_stored_as_a_termination_by_both_paths() -> None:
+    from tdec_policy.ros.trainer_node import TrainerNode
+
+    for bootstrap in (True, False):
+        env, spec, learner = _learner(bootstrap_truncation=bootstrap)
+        EnvRunner(env, spec, learner, 6).run_episode(5, explore=True, train=True)
+        flags = learner.buffer.terminated[: len(learner.buffer)]
+        assert flags[:-1].sum() == 0 and bool(flags[-1].all()) == (not bootstrap)  # only the cut changes
+
+        n, d, m = spec.num_agents, spec.obs_dim, spec.num_tasks
+        node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), learned=0, progress_sent=0,
+                               progress_pub=object(), guard=SimpleNamespace(publish=lambda pub, msg: None),
+                               episodes_seen=0, episodes_planned=10, episode_returns={}, last_returns=np.zeros(m),
+                               _periodic=lambda: None)
+        zeros = np.zeros((n, d), np.float32)
+        cut = Transition(episode=1, step=5, obs=zeros, act=np.zeros((n, spec.act_dim), np.float32),
+                         reward=np.zeros((n, m)), next_obs=zeros, next_act=None,
+                         terminated=False, done=True)
+        TrainerNode._learn(node, [cut])  # type: ignore[arg-type]
+        assert bool(learner.buffer.terminated[len(learner.buffer) - 1].all()) == (not bootstrap)

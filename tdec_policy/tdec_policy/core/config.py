@@ -86,6 +86,9 @@ class AlgoConfig:
     """fraction of the run's episodes over which sigma/epsilon decay linearly (ours)"""
     learning_starts: int = 1000
     """transitions collected before the first update (ours; at least one batch is needed)"""
+    bootstrap_truncation: bool = True
+    """bootstrap the critic targets at a time-limit cut (True: the limit is not part of the task); False
+    treats the cut like a termination, bounding every value by the episode's remaining reward (ours)"""
     utd: float = 1.0
     """update-to-data ratio: gradient updates per environment step (Algorithms 1-2 use 1)"""
     target_update_interval: int = 200

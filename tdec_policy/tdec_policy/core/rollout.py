@@ -117,7 +117,9 @@ class EnvRunner:
             steps = t + 1
             if train:
                 # A cut episode (time limit, or some agents still running) has no a_{t+1}.
-                boot = learner.bootstrap_actions(next_obs) if done and not terminated.all() else None
+                boot = None
+                if done and not terminated.all():
+                    boot, terminated = learner.cut_transition(next_obs, terminated)
                 learner.stager.stage(obs, act, reward, next_obs, terminated, bootstrap_act=boot)
                 learner.train_step()
             obs = next_obs

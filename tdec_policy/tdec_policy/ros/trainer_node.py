@@ -230,11 +230,10 @@ class TrainerNode(ManagedNode):
 
     def _learn(self, transitions: list[Transition]) -> None:
         for t in transitions:
-            next_act = t.next_act
+            next_act, terminated = t.next_act, np.full(len(self.robot_ids), t.terminated, np.float32)
             if next_act is None:  # truncated: no a_{t+1} will be taken
-                next_act = self.learner.bootstrap_actions(t.next_obs)
-            self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act,
-                                        np.full(len(self.robot_ids), t.terminated))
+                next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
+            self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
             self.learner.train_step()
             self.learned += 1
             if t.done or self.learned - self.progress_sent >= PROGRESS_EVERY:

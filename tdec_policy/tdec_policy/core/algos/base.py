@@ -49,7 +49,7 @@ class Learner(ABC):
     uses_state_index: bool = False  # observations are replaced by state_index(agent) (tabular)
     # AlgoConfig fields this learner reads (the registry refuses overrides of any other).
     reads: ClassVar[frozenset[str]] = frozenset(
-        {"batch_size", "buffer_size", "explore_decay_fraction", "learning_starts", "utd"})
+        {"batch_size", "buffer_size", "explore_decay_fraction", "learning_starts", "utd", "bootstrap_truncation"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         self.spec = spec
@@ -90,6 +90,19 @@ class Learner(ABC):
         both ask this method, so the rule has one home.
         """
         return self.act(next_obs, explore=False)
+
+    def cut_transition(self, next_obs: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(next_act, terminated) stored for a transition after which the episode was cut, not terminated.
+
+        With ``bootstrap_truncation`` (the default) the time limit is not part of the task: the
+        targets bootstrap from s'_T with :meth:`bootstrap_actions`. Without it the cut ends the
+        return like a termination (values become sums over the remaining steps, bounded by the
+        episode length). The env loop and the ROS trainer both ask here.
+        """
+        next_act = self.bootstrap_actions(next_obs)
+        if self.cfg.bootstrap_truncation:
+            return next_act, terminated
+        return next_act, np.ones_like(terminated)
 
     def begin_episode(self, episode: int) -> None:  # noqa: B027 -- optional hook, most learners need nothing
         """Called before each training episode; distillation picks its acting teacher here."""

@@ -307,7 +307,7 @@ class TabularMAQ(Learner):
 
     uses_state_index = True
     reads = frozenset({"gamma", "epsilon_init", "epsilon_final", "explore_decay_fraction", "team_reward", "tabular",
-                       "tabular_lr", "tabular_init"})
+                       "tabular_lr", "tabular_init", "bootstrap_truncation"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.tabular:
