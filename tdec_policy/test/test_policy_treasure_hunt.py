@@ -51,3 +51,22 @@ def test_td_targets_beyond_the_return_bound_flag_a_diverging_run_within_600_epis
     assert len(ratios) > 500  # updates began after learning_starts and every episode logged its ratio
     assert (max(ratios) > 1.0) == diverges, max(ratios)
     assert ("the values are diverging" in caplog.text) == diverges
+
+
+@pytest.mark.parametrize("clip", [False, True])
+def test_clip_targets_projects_td_targets_onto_the_return_range_the_rewards_allow(clip: bool) -> None:
+    import torch
+
+    from tdec_policy.core.algos import make_algo
+    from tdec_policy.core.rollout import env_factory
+    from tdec_policy.core.spec import spec_from_env
+
+    _, a = paper_defaults("treasure_hunt")
+    a.clip_targets = clip
+    spec = spec_from_env(env_factory("treasure_hunt")(), seed=0)
+    learner = make_algo("maq_tdec", spec, a, seed=0)
+    reward = torch.tensor([-2.0, 4.0, 1.0])
+    target = torch.tensor([-500.0, 100.0, 900.0])
+    learner._watch_targets(reward, target)
+    assert learner._value_ratio == pytest.approx(900.0 / 400.0)  # gamma 0.99: returns in [-200, 400]
+    assert target.tolist() == ([-200.0, 100.0, 400.0] if clip else [-500.0, 100.0, 900.0])

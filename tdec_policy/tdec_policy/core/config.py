@@ -103,6 +103,9 @@ class AlgoConfig:
     actor_preact_penalty: float = 0.0
     """madpg/madpg_tdec: add c * mean(pre-tanh actor output^2) to the actor loss (MADDPG's reference code uses
     1e-3); it pulls saturated actors back to where tanh has a gradient (ours; 0: the paper's plain eq. 30)"""
+    clip_targets: bool = False
+    """value-based learners: clip every TD target to the range of discounted returns the rewards seen so far
+    allow, [min(r_min, 0), max(r_max, 0)] / (1 - gamma) (ours; a no-op at the exact fixed point)"""
     max_grad_norm: float = 0.0
     """clip each update's gradient norm to this (0: no clipping, as in the paper)"""
     tabular: bool = False

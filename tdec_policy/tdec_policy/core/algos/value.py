@@ -35,7 +35,6 @@ execution can deadlock (two agents both "expecting" the other to give way).
 from __future__ import annotations
 
 import copy
-import math
 from abc import abstractmethod
 
 import numpy as np
@@ -55,7 +54,7 @@ class ValueLearner(Learner):
 
     discrete = True
     reads = Learner.reads | {"gamma", "lr", "hidden_sizes", "epsilon_init", "epsilon_final",
-                             "target_update_interval", "max_grad_norm"}
+                             "target_update_interval", "max_grad_norm", "clip_targets"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         super().__init__(spec, cfg, seed, holistic)
@@ -71,7 +70,7 @@ class ValueLearner(Learner):
         self._groups: list[tuple[str, list[nn.Parameter], slice]] = []
         self.opts: dict[str, FlatAdam] = {}
         self._last_task_losses = torch.zeros(self.num_tasks)
-        self._reward_scale = 0.0  # the largest |reward| a TD target has used so far
+        self._reward_range = [0.0, 0.0]  # the smallest and largest reward a TD target has used so far
         self._value_ratio = 0.0
         offset = 0
         for name, module in self.online.items():
@@ -91,15 +90,24 @@ class ValueLearner(Learner):
         """(scalar loss to minimise, per-task loss [M] for logging); calls :meth:`_watch_targets`."""
 
     def _watch_targets(self, reward: torch.Tensor, target: torch.Tensor) -> None:
-        """How far the TD targets lie beyond the largest return the rewards seen so far allow.
+        """Measure (and with ``clip_targets`` enforce) the range of returns the rewards seen so far allow.
 
-        No policy earns more than max|r| / (1 - gamma) in absolute value, so a target beyond that
-        bound (``value_ratio`` > 1) is the bootstrapped values running away: the TD loss diverges
-        later (measured on simulation A, docs/experiments/sim_a_maq.md) but this shows it first.
+        Every discounted return lies in [min(r_min, 0), max(r_max, 0)] / (1 - gamma). A target
+        beyond that range (``value_ratio`` > 1: its largest |target| over the widest bound) is the
+        bootstrapped values running away: the TD loss diverges later (measured on simulation A,
+        docs/experiments/sim_a_maq.md) but this shows it first. ``clip_targets`` projects ``target``
+        in place onto the range; the exact fixed point already lies inside, so it is unchanged.
         """
-        self._reward_scale = max(self._reward_scale, float(reward.abs().max()))
-        bound = self._reward_scale / (1.0 - self.cfg.gamma) if self.cfg.gamma < 1.0 else math.inf
-        self._value_ratio = float(target.abs().max()) / bound if 0.0 < bound < math.inf else 0.0
+        lo, hi = self._reward_range
+        self._reward_range = [min(lo, float(reward.min())), max(hi, float(reward.max()))]
+        if self.cfg.gamma >= 1.0:
+            self._value_ratio = 0.0
+            return
+        low, high = (r / (1.0 - self.cfg.gamma) for r in self._reward_range)
+        bound = max(-low, high)
+        self._value_ratio = float(target.abs().max()) / bound if bound > 0.0 else 0.0
+        if self.cfg.clip_targets:
+            target.clamp_(low, high)
 
     # ---- acting -------------------------------------------------------------------------
 
@@ -167,7 +175,7 @@ class ValueLearner(Learner):
             "theta": self._theta.clone(),
             "theta_target": self._theta_target.clone(),
             "opts": {name: opt.state_dict() for name, opt in self.opts.items()},
-            "reward_scale": self._reward_scale,
+            "reward_range": list(self._reward_range),
         }
 
     def _load_modules_state(self, state: dict) -> None:
@@ -178,7 +186,7 @@ class ValueLearner(Learner):
         with torch.no_grad():
             self._theta.copy_(state["theta"])
             self._theta_target.copy_(state["theta_target"])
-        self._reward_scale = float(state.get("reward_scale", 0.0))
+        self._reward_range = [float(x) for x in state.get("reward_range", (0.0, 0.0))]
         for name, opt in self.opts.items():
             opt.load_state_dict(state["opts"][name])
 
