@@ -140,6 +140,10 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
                 # replay onto the held states and the sub-Qs run away (final model 0 % at 25k episodes);
                 # holding the paper's initial greedy rate for the whole run keeps the final model solved.
                 epsilon_final=0.1,
+                # Ours, measured (docs/experiments/sim_a_maq.md): with epsilon held at 0.1 the values
+                # still run away (seed 2 at episode ~13,500); projecting the targets onto the return
+                # range the rewards allow stops the held states' self-loops from inflating them.
+                clip_targets=True,
                 hidden_sizes=(16, 16),
                 team_reward=True,  # Remark 1: cooperative agents share one reward (see team_reward)
             ),
