@@ -5,9 +5,11 @@ agents, the trainer (and, for the learning test, the recorder). Their defaults a
 agents explore with the trainer's noise, and the world's flow control waits for the trainer that is
 on the graph.
 
-The learning check runs 150 episodes, not 100: with the paper's hyper-parameters (learning starts
-after 1,000 transitions, tau 1e-3) the last quarter's per-task returns beat the first quarter's in
-1 of 4 seeds after 100 episodes even headless (`tdec train`), in 4 of 4 after 150 (by 4.7 or more).
+The learning check runs 200 episodes (the trainer's planned run, over which its exploration noise
+decays), not 100: with the paper's hyper-parameters (learning starts after 1,000 transitions,
+tau 1e-3) in the world's current contact rule, headless `tdec train --episodes 200` (seeds 1-6)
+has the last quarter's per-task returns above the first quarter's on every task in 3 of 6 seeds
+after 100 episodes, 5 of 6 after 150 and 6 of 6 after 200 (every task by 3.1 or more).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def wait_for_learning(probe: Probe, episodes: int, timeout: float) -> TrainingSt
     return probe.stats[-1]
 
 
-LEARNING_EPISODES = 150
+LEARNING_EPISODES = 200
 
 
 def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain, tmp_path: Path):
