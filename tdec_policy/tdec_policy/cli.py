@@ -140,13 +140,18 @@ def _add_plot(sub: argparse._SubParsersAction) -> None:
     p.add_argument("dirs", nargs="+", help="run directories or directories of seed_* runs")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--title", default="", help="figure title")
+    p.add_argument("--labels", default="", help="comma-separated curve names, one per directory (default: "
+                   "the runs' algorithm)")
     p.set_defaults(func=cmd_plot)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from tdec_policy.core.plotting import plot
 
-    print(plot(args.dirs, args.out, args.title))
+    labels = [x.strip() for x in args.labels.split(",")] if args.labels else None
+    if labels is not None and len(labels) != len(args.dirs):
+        raise SystemExit(f"tdec plot: --labels names {len(labels)} curves for {len(args.dirs)} directories")
+    print(plot(args.dirs, args.out, args.title, labels))
     return 0
 
 

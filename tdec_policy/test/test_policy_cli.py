@@ -35,6 +35,14 @@ def test_train_eval_plot_round_trip(tmp_path: Path, capsys: pytest.CaptureFixtur
     png = tmp_path / "curves.png"
     assert main(["plot", str(out), "--out", str(png)]) == 0
     assert png.stat().st_size > 10_000
+    from tdec_policy.core.plotting import curves
+
+    # the same algorithm from two folders, told apart by --labels
+    assert set(curves([out / "seed_1", out / "seed_2"], ["one", "two"])) == {"one", "two"}
+    assert set(curves([out / "seed_1", out / "seed_2"])) == {"madpg_tdec"}
+    assert main(["plot", str(out / "seed_1"), str(out / "seed_2"), "--labels", "one,two", "--out", str(png)]) == 0
+    with pytest.raises(SystemExit, match="--labels names 1 curves for 2"):
+        main(["plot", str(out / "seed_1"), str(out / "seed_2"), "--labels", "one", "--out", str(png)])
 
 
 def test_user_env_without_reward_vector_trains_with_one_task(tmp_path: Path) -> None:

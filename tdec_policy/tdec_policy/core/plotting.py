@@ -91,12 +91,16 @@ def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str)
     return Path(png_path)
 
 
-def curves(paths: list[str | Path]) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]]]:
-    """{algo: {series: (episodes, mean, half-width of the 95 % band, seeds)}}."""
+def curves(paths: list[str | Path], labels: list[str] | None = None,
+           ) -> dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]]]:
+    """{label: {series: (episodes, mean, half-width of the 95 % band, seeds)}}; the label of each
+    path's runs is ``labels[i]`` if given, else their algorithm."""
+    if labels is not None and len(labels) != len(paths):
+        raise ValueError(f"{len(labels)} labels for {len(paths)} directories")
     grouped: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
-    for p in paths:
+    for i, p in enumerate(paths):
         for run in _runs(Path(p)):
-            grouped[_label(run)].append(read_eval(run))
+            grouped[labels[i] if labels else _label(run)].append(read_eval(run))
     out: dict[str, dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]]] = {}
     for label, runs in grouped.items():
         common = set(runs[0][0].tolist())
@@ -112,14 +116,14 @@ def curves(paths: list[str | Path]) -> dict[str, dict[str, tuple[np.ndarray, np.
     return out
 
 
-def plot(paths: list[str | Path], out: str | Path, title: str = "") -> Path:
-    """Draw holistic + per-task panels for all algorithms into one PNG."""
+def plot(paths: list[str | Path], out: str | Path, title: str = "", labels: list[str] | None = None) -> Path:
+    """Draw holistic + per-task panels for all algorithms (or ``labels``, one per path) into one PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = curves(paths)
+    data = curves(paths, labels)
     tasks = sorted({k for series in data.values() for k in series if k.startswith("task_")})
     keys = ["return", *tasks] + (["success_rate"] if any("success_rate" in s for s in data.values()) else [])
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.6), squeeze=False)

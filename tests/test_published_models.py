@@ -1,0 +1,65 @@
+"""The published best models (results/<sim>/) load as they are, out of a fresh clone.
+
+`tdec eval` on each best model gives exactly the test numbers the results report (the same 1,000
+deterministic trials), and the agent node deploys each published actor (madpg, madpg_tdec).
+"""
+
+from __future__ import annotations
+
+import array
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness import Probe
+from tdec_msgs.msg import Action, Observation
+from tdec_policy.core.evaluate import evaluate_checkpoint
+from tdec_policy.core.nets import load_actor
+from tdec_sim.ros.plumbing import TRAINING_QOS
+
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+PUBLISHED = sorted(RESULTS.glob("*/results.json"))
+MODELS = [(path.parent, algo, entry["best_model"]) for path in PUBLISHED
+          for algo, entry in json.loads(path.read_text())["algorithms"].items() if entry["best_model"]]
+
+
+def test_the_results_publish_best_models_for_simulations_a_and_b() -> None:
+    sims = {json.loads(p.read_text())["sim"] for p in PUBLISHED}
+    assert {"A", "B"} <= sims, f"results/ holds {sorted(sims)}"
+    assert {algo for folder, algo, _ in MODELS if folder.name == "A"} >= {"maq_tdec"}
+    assert {algo for folder, algo, _ in MODELS if folder.name == "B"} >= {"madpg_tdec"}
+
+
+@pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[f"{f.name}-{a}" for f, a, _ in MODELS])
+def test_tdec_eval_of_a_published_best_model_gives_its_published_test(folder: Path, algo: str, model: dict) -> None:
+    result = evaluate_checkpoint(folder / model["file"], model["trials"])
+    assert result["algo"] == algo
+    assert result["success_rate"] == model["success_rate"]
+    assert result["mean_return"] == pytest.approx(model["mean_return"], rel=1e-9)
+
+
+ACTORS = [(folder, algo, model) for folder, algo, model in MODELS if algo.startswith("madpg")]
+
+
+@pytest.mark.parametrize(("folder", "algo", "model"), ACTORS, ids=[f"{f.name}-{a}" for f, a, _ in ACTORS])
+def test_the_agent_node_deploys_a_published_actor(processes, ros_domain, folder: Path, algo: str,
+                                                  model: dict) -> None:
+    checkpoint = folder / model["file"]
+    actor = load_actor(checkpoint, 1)
+    probe = Probe()
+    try:
+        obs_pub = probe.node.create_publisher(Observation, "/robot1/observation", TRAINING_QOS)
+        actions = probe.collect(Action, "/robot1/action", TRAINING_QOS)
+        processes.ros2_run("tdec_policy", "agent", "--id", "1", "--ros-args", "-p", f"checkpoint:={checkpoint}")
+        probe.spin_until(lambda: obs_pub.get_subscription_count() > 0 and probe.publishers_matched("/robot1/action"),
+                         30, "the agent to subscribe and publish")
+        x = np.linspace(-0.5, 0.5, actor.obs_dim).astype(np.float32)
+        msg = Observation(robot_id=1, episode=1, step=0)
+        msg.data = array.array("f", x.tobytes())
+        obs_pub.publish(msg)
+        probe.spin_until(lambda: len(actions) > 0, 30, "the agent's action")
+        np.testing.assert_allclose(actions[-1].data, actor.act(x), rtol=1e-5, atol=1e-6)
+    finally:
+        probe.close()
