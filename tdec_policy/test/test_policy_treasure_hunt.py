@@ -10,7 +10,7 @@ import pytest
 
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.evaluate import evaluate_checkpoint
-from tdec_policy.core.train import train
+from tdec_policy.core.train import VALUE_RATIO_ALARM, train
 
 
 def test_tabular_maq_tdec_reaches_95_percent_success(tmp_path: Path) -> None:
@@ -40,7 +40,8 @@ def _value_ratios(run: Path) -> list[float]:
 def test_td_targets_beyond_the_return_bound_flag_a_diverging_run_within_600_episodes(
         tmp_path: Path, caplog: pytest.LogCaptureFixture, lr: float, diverges: bool) -> None:
     """Table I's lr keeps every TD target inside max|r| / (1 - gamma); 30x that lr breaks the bound
-    (measured: at episode 446, the loss at 6,000 by episode 1,000) and training says so."""
+    (measured before clip_targets was A's default: at episode 446, the loss at 6,000 by episode 1,000)
+    and training says so."""
     t, a = paper_defaults("treasure_hunt")
     t.algo, t.episodes, t.seed = "maq_tdec", 600, 1
     t.eval_interval, t.progress, t.tensorboard, t.save_replay = 0, False, False, False
@@ -49,7 +50,7 @@ def test_td_targets_beyond_the_return_bound_flag_a_diverging_run_within_600_epis
         train(t, a, tmp_path)
     ratios = _value_ratios(tmp_path)
     assert len(ratios) > 500  # updates began after learning_starts and every episode logged its ratio
-    assert (max(ratios) > 1.0) == diverges, max(ratios)
+    assert (max(ratios) > VALUE_RATIO_ALARM) == diverges, max(ratios)
     assert ("the values are diverging" in caplog.text) == diverges
 
 

@@ -49,6 +49,9 @@ from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, epis
 from tdec_policy.core.spec import EnvSpec, spec_from_env
 
 log = logging.getLogger(__name__)
+# value_ratio beyond which training warns: with clip_targets the raw targets sit at about 1.00 once
+# the values reach the bound, so the alarm leaves a margin; a run that diverges passes 2 quickly.
+VALUE_RATIO_ALARM = 1.05
 
 
 @dataclass
@@ -168,11 +171,12 @@ def train(
             run.wall_time = wall_at_start + time.perf_counter() - start
             recent.append(result)
             logger.train(run.episode, learner, run.wall_time, result)
-            if not warned_values and learner.last_metrics.get("value_ratio", 0.0) > 1.0:
+            if not warned_values and learner.last_metrics.get("value_ratio", 0.0) > VALUE_RATIO_ALARM:
                 warned_values = True
-                log.warning("episode %d: TD targets %.2fx beyond the largest return the rewards allow "
-                            "(max|r| / (1 - gamma)); the values are diverging", run.episode,
-                            learner.last_metrics["value_ratio"])
+                log.warning("episode %d: TD targets %.2fx the largest return the rewards allow "
+                            "(max|r| / (1 - gamma)); the values are diverging%s", run.episode,
+                            learner.last_metrics["value_ratio"],
+                            " (clip_targets holds the targets inside)" if learner.cfg.clip_targets else "")
             if train_cfg.eval_interval > 0 and run.episode % train_cfg.eval_interval == 0:
                 stats = evaluate(run.eval_runner, train_cfg.eval_episodes)
                 logger.eval(run.episode, learner, run.wall_time, stats)
