@@ -53,12 +53,27 @@ class Probe:
                 raise AssertionError(f"timed out after {timeout:.1f}s waiting for {what}")
             self.executor.spin_once(timeout_sec=0.01)
 
-    def call(self, client, request, ready_timeout: float = 60.0, answer_timeout: float = 30.0):
-        """Call a service of another process once it is ready, and wait for its answer."""
+    def call(self, client, request, ready_timeout: float = 60.0, answer_timeout: float = 30.0,
+             resend_after: float | None = None):
+        """Call a service of another process once it is ready, and wait for its answer.
+
+        ``resend_after`` (idempotent requests only): send the request again if no answer came in
+        that many seconds. Fast DDS can drop the very first response when the server answers
+        before it has matched the client's response reader ("failed to send response (timeout)"
+        in the server's log); a read-only query may simply be asked again.
+        """
         self.spin_until(client.service_is_ready, ready_timeout, f"service {client.srv_name}")
-        future = client.call_async(request)
-        self.spin_until(future.done, answer_timeout, f"the answer of {client.srv_name}")
-        return future.result()
+        deadline = time.monotonic() + answer_timeout
+        while True:
+            future = client.call_async(request)
+            wait = answer_timeout if resend_after is None else min(resend_after, deadline - time.monotonic())
+            try:
+                self.spin_until(future.done, max(wait, 0.0), f"the answer of {client.srv_name}")
+                return future.result()
+            except AssertionError:
+                if resend_after is None or time.monotonic() >= deadline:
+                    raise
+                client.remove_pending_request(future)
 
     def spin_for(self, seconds: float) -> None:
         """Keep processing callbacks for a while: only for asserting that something does NOT happen."""

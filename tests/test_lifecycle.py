@@ -24,7 +24,7 @@ class Lifecycle:
         self.get = probe.node.create_client(GetState, f"/{node}/get_state")
 
     def state(self) -> str:
-        return self.probe.call(self.get, GetState.Request()).current_state.label
+        return self.probe.call(self.get, GetState.Request(), resend_after=5.0).current_state.label
 
     def set(self, transition: int) -> bool:
         return self.probe.call(self.change, ChangeState.Request(transition=Transition(id=transition))).success
