@@ -29,7 +29,7 @@ from tdec_policy.core import reproduce
 
 RAY = str(Path(sys.executable).with_name("ray"))
 SWEEP = ["--sim", "A", "--algos", "maq_tdec,maq", "--runs", "2", "--budget", "0.004", "--slices", "2",
-         "--test-trials", "20"]
+         "--test-trials", "20", "--select-trials", "20"]
 
 
 def free_port() -> int:

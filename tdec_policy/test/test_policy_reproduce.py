@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -10,10 +11,11 @@ import pytest
 from tdec_policy.cli import main
 from tdec_policy.core import reproduce
 from tdec_policy.core.algos import ALGORITHMS
-from tdec_policy.core.evaluate import evaluate_checkpoint
+from tdec_policy.core.checkpoint import is_better
+from tdec_policy.core.evaluate import SELECT_SEED_BASE, evaluate_checkpoint
 
 TINY = ["--sim", "A", "--algos", "maq_tdec", "--runs", "2", "--budget", "0.004", "--test-trials", "10",
-        "--workers", "0"]
+        "--select-trials", "10", "--workers", "0"]
 
 
 @pytest.fixture(autouse=True)
@@ -65,8 +67,9 @@ def test_dry_run_prints_runs_steps_and_cpu_hours_and_trains_nothing(tmp_path: Pa
     text = capsys.readouterr().out
     assert "budget 0.004 of the paper's 25,000 episodes = 100 episodes per run" in text
     assert "= 2; finished 0" in text and "slices of 50 episodes" in text
-    # 2 runs x 100 episodes x 20 steps, 2 evaluations x 10 trials x 20 steps each, 10 test trials x 20 steps
-    assert "total: 5,000 environment steps, estimated" in text and "CPU-hours" in text
+    # 2 runs x 100 episodes x 20 steps, 2 evaluations x 10 trials x 20 steps each, 10 selection trials x 20
+    # steps each, 10 test trials x 20 steps
+    assert "total: 5,400 environment steps, estimated" in text and "CPU-hours" in text
     assert not (tmp_path / "sweep" / "maq_tdec").exists()
 
 
@@ -85,7 +88,10 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     seed = algo["best_model"]["seed"]
     summary = json.loads((ref / "maq_tdec" / f"seed_{seed}" / "summary.json").read_text())
     assert summary["best"] == json.loads((best_file.parent / "best.json").read_text())
-    assert summary["best"]["mean_return"] == max(r["best"]["mean_return"] for r in algo["runs"])
+    # The picked model is the run whose best model scores best on the selection seeds (not the test's)
+    picked = next(r for r in algo["runs"] if r["seed"] == seed)["selection"]
+    assert all(r["selection"]["trials"] == 10 and not is_better(r["selection"], picked) for r in algo["runs"])
+    assert evaluate_checkpoint(best_file, 10, SELECT_SEED_BASE)["mean_return"] == picked["mean_return"]
     assert summary["final"]["episode"] == 100 and summary["slices"] == 2 and summary["budget"] == 0.004
     assert evaluate_checkpoint(best_file, 10)["mean_return"] == algo["best_model"]["mean_return"]
     markdown = (ref / "results.md").read_text()
@@ -137,6 +143,16 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     claim = next(c for c in both["claims"] if (c["better"], c["worse"]) == ("maq_tdec", "maq"))
     assert claim["n"] == [2, 2] and claim["verdict"].startswith("undecided")
     assert "| maq_tdec > maq |" in (ref / "results.md").read_text()
+
+    # --select-trials 0: the paper's literal pick, the best 10-trial evaluation (lowest seed on ties); the
+    # same folder re-tests only the model that rule picks
+    literal = tmp_path / "literal"
+    shutil.copytree(ref, literal)
+    assert main(["reproduce", *TINY[:-4], "--select-trials", "0", "--workers", "0", "--out", str(literal)]) == 0
+    test = json.loads((literal / "maq_tdec" / "test.json").read_text())
+    runs = algo["runs"]
+    by_eval = next(r for r in runs if not any(is_better(o["best"], r["best"]) for o in runs))["seed"]
+    assert test["select_trials"] == 0 and test["seed"] == by_eval
 
     with pytest.raises(SystemExit, match="holds another sweep"):
         main(["reproduce", *TINY[:-2], "--budget", "0.008", "--workers", "0", "--out", str(again)])

@@ -12,6 +12,8 @@ from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.train import load_run
 
 TEST_SEED_BASE = 20_000_000  # `tdec eval` seeds: disjoint from the evaluation seeds used in training
+# `tdec reproduce` picks the best model on these (disjoint from both), so its test stays unbiased.
+SELECT_SEED_BASE = 30_000_000
 
 
 def run_dirs(path: str | Path) -> list[Path]:
@@ -26,8 +28,9 @@ def run_dirs(path: str | Path) -> list[Path]:
     return runs
 
 
-def evaluate_checkpoint(path: str | Path, episodes: int) -> dict[str, Any]:
-    """Deterministic evaluation of the run(s) at ``path``; several seeds are pooled.
+def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_SEED_BASE) -> dict[str, Any]:
+    """Deterministic evaluation of the run(s) at ``path`` on episode seeds ``seed_base + j``; several
+    runs are pooled.
 
     Returns ``success_rate`` (None when the env reports no success), ``mean_return`` and
     ``task_returns`` (per task, summed over agents and steps, averaged over episodes), the
@@ -38,7 +41,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int) -> dict[str, Any]:
     for run_dir in run_dirs(path):
         run, ckpt = load_run(run_dir)
         meta = ckpt["meta"]
-        stats = evaluate(run.eval_runner, episodes, seed_base=TEST_SEED_BASE)
+        stats = evaluate(run.eval_runner, episodes, seed_base=seed_base)
         per_run.append({"run": str(run_dir), "seed": run.train_cfg.seed, "episode": run.episode, **stats})
     rates = [r["success_rate"] for r in per_run]
     return {

@@ -3,16 +3,25 @@
 The protocol (Sec. VI of the paper): for each algorithm, E independent runs (seeds 1..E) of a fraction
 F of the paper's episodes (Tables I, III, IV); every run evaluated on the paper's schedule (every 50
 episodes on A, 100 on B and C, 10 deterministic trials on fixed seeds: what :func:`train` does with
-the paper's defaults); each run keeps its best checkpoint beside its last; the run whose best
-evaluation is the best has its best model tested over 1,000 trials (Table II, Figs. 5, 8, 11).
+the paper's defaults); each run keeps its best checkpoint beside its last; the best of these best
+models is tested over 1,000 trials (Table II, Figs. 5, 8, 11).
+
+Which best model is "the best of the 15" the paper leaves to its 10-trial evaluations, and on A those
+tie: several runs score 10/10, and 10 trials cannot tell a 95 % model from a 99 % one (a 94.7 %
+model passes 10/10 with probability 0.58). So each finished run's best model is scored again over
+``--select-trials`` episodes on seeds of their own (``SELECT_SEED_BASE``, disjoint from the training
+evaluations and from the test), the best of those scores picks the model, and the test then runs on
+the test seeds, so it stays an unbiased estimate of the picked model. ``--select-trials 0`` is the
+literal rule: the best 10-trial evaluation, the lowest seed on ties.
 
 Output directory (every file names the budget fraction)::
 
     sweep.json                 what the sweep is (simulation, budget, overrides); checked on resume
     <algo>/seed_<k>/           one run: train.csv, eval.csv, checkpoint.pt, best.pt, best.json,
                                replay.pt (uncommitted), slices.json (each slice's cost and result),
-                               summary.json (written last: the run is finished)
-    <algo>/test.json           the best run's best model over --test-trials episodes
+                               summary.json (written last: the run is finished),
+                               selection.json (its best model over --select-trials episodes)
+    <algo>/test.json           the picked best model over --test-trials episodes
     results.json               every number, per algorithm and run, and the cost
     results.md                 the table beside the paper's (Table II on A, the rankings on B and C)
     curves.png                 learning curves, mean and 95 % band over runs, holistic and per task
@@ -97,6 +106,7 @@ PAPER_RANKING = {  # the same, as tiers (best first) for the table
 }
 PAPER_RUNS = 15
 TEST_TRIALS = 1000
+SELECT_TRIALS = 1000  # 1,000 trials tell 97 % from 99 % (standard error about 0.5 points); 4-20 s a model here
 
 # --------------------------------------------------------------------------------------------------
 # What a sweep is
@@ -115,6 +125,7 @@ class Sweep:
     overrides: dict[str, str] = field(default_factory=dict)
     test_trials: int = TEST_TRIALS
     slices: int = 10
+    select_trials: int = SELECT_TRIALS
 
     @property
     def scenario(self) -> str:
@@ -157,7 +168,7 @@ class Sweep:
 # --------------------------------------------------------------------------------------------------
 
 SHIPPED = ("checkpoint.pt", "replay.pt", "best.pt", "best.json", "train.csv", "eval.csv")  # to and from a slice
-SLICES, SUMMARY, INCOMING = "slices.json", "summary.json", ".incoming"
+SLICES, SUMMARY, SELECTION, INCOMING = "slices.json", "summary.json", "selection.json", ".incoming"
 
 
 def read_files(run_dir: Path) -> dict[str, bytes]:
@@ -232,8 +243,9 @@ def run_slice(train_cfg: dict, algo_cfg: dict, files: dict[str, bytes], stop_aft
             "wall_seconds": time.perf_counter() - wall, **_where()}
 
 
-def test_model(checkpoint: bytes, trials: int) -> dict[str, Any]:
-    """Deterministic test of a checkpoint over ``trials`` episodes (``tdec eval``'s seeds)."""
+def score_model(checkpoint: bytes, trials: int, seed_base: int) -> dict[str, Any]:
+    """Deterministic evaluation of a checkpoint over ``trials`` episodes on seeds ``seed_base + j``
+    (the test: ``tdec eval``'s seeds; the selection: ``SELECT_SEED_BASE``)."""
     cpu, wall = time.process_time(), time.perf_counter()
     import torch
 
@@ -243,7 +255,7 @@ def test_model(checkpoint: bytes, trials: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="tdec-test-") as tmp:
         path = Path(tmp) / "best.pt"
         path.write_bytes(checkpoint)
-        result = evaluate_checkpoint(path, trials)
+        result = evaluate_checkpoint(path, trials, seed_base)
     result = {k: v for k, v in result.items() if k != "runs"}
     return {"result": result, "cpu_seconds": time.process_time() - cpu, "wall_seconds": time.perf_counter() - wall,
             **_where()}
@@ -298,7 +310,7 @@ class RayPool:
             ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, logging_level=logging.WARNING,
                      log_to_driver=False, _system_config={"enable_metrics_collection": False})
         self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self.remote = {fn: ray.remote(num_cpus=1, max_retries=max_retries)(fn) for fn in (run_slice, test_model)}
+        self.remote = {fn: ray.remote(num_cpus=1, max_retries=max_retries)(fn) for fn in (run_slice, score_model)}
         self.pending: dict[Any, Any] = {}
 
     def submit(self, token: Any, fn: Callable[..., Any], *args: Any) -> None:
@@ -432,9 +444,11 @@ def estimate(sweep: Sweep, states: list[RunState], refresh: bool = False) -> dic
             row["eval_steps"] += eval_steps
             row["cpu_seconds"] += (quiet * cal["act_s"] + (steps - quiet) * cal["learn_s"] + eval_steps * cal["act_s"]
                                    + slices * cal["slice_s"])
+        to_select = sum(1 for s in states if s.algo == algo and (not s.finished or _selection_needed(sweep, s)))
+        row["test_steps"] = to_select * sweep.select_trials * steps_per_episode
         if not (sweep.out / algo / "test.json").is_file():
-            row["test_steps"] = sweep.test_trials * steps_per_episode
-            row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + cal["slice_s"]
+            row["test_steps"] += sweep.test_trials * steps_per_episode
+        row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + (to_select + 1) * cal["slice_s"]
         per_algo[algo] = row
     total_steps = sum(r["train_steps"] + r["eval_steps"] + r["test_steps"] for r in per_algo.values())
     cpu = sum(r["cpu_seconds"] for r in per_algo.values())
@@ -448,7 +462,7 @@ def format_estimate(sweep: Sweep, states: list[RunState], est: dict[str, Any], w
              f"runs: {len(sweep.algos)} algorithms x {sweep.runs} runs (seeds 1-{sweep.runs}) = {len(states)}; "
              f"finished {done}, partly done {partial}, to do {len(states) - done}; slices of "
              f"{sweep.slice_episodes()} episodes",
-             f"{'algorithm':<13} {'runs to do':>10} {'train steps':>12} {'eval steps':>11} {'test steps':>11} "
+             f"{'algorithm':<13} {'runs to do':>10} {'train steps':>12} {'eval steps':>11} {'pick+test':>11} "
              f"{'ms/step (act, learn)':>21} {'CPU-h':>7}"]
     for algo, r in est["algorithms"].items():
         cal = r["calibration"]
@@ -487,15 +501,37 @@ def check_identity(sweep: Sweep) -> None:
     write_json(sweep.out / "sweep.json", sweep.identity())
 
 
+def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
+    """The run's selection.json if it scores the run's present best model over ``select_trials``."""
+    run_dir = sweep.run_dir(algo, seed)
+    selection = read_json(run_dir / SELECTION)
+    if selection is None or not (run_dir / SUMMARY).is_file():
+        return None
+    current = (read_json(run_dir / SUMMARY)["best"], sweep.select_trials)
+    return selection if (selection["best"], selection["trials"]) == current else None
+
+
+def _selection_needed(sweep: Sweep, state: RunState) -> bool:
+    return sweep.select_trials > 0 and state.finished and current_selection(sweep, state.algo, state.seed) is None
+
+
 def best_run(sweep: Sweep, algo: str) -> tuple[int, dict[str, Any]]:
-    """(seed, best evaluation) of the algorithm's run whose best evaluation is the best (lowest seed on ties)."""
+    """(seed, best evaluation) of the run whose best model is picked: the best selection score (or, with
+    ``select_trials`` 0, the best 10-trial evaluation); the lowest seed on ties. Every run is finished
+    and, with selection, scored."""
     from tdec_policy.core.checkpoint import is_better
 
-    best_seed, best = 0, None
+    best_seed, best, best_score = 0, None, None
     for seed in range(1, sweep.runs + 1):
         record = read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"]
-        if is_better(record, best):
-            best_seed, best = seed, record
+        if sweep.select_trials > 0:
+            selection = current_selection(sweep, algo, seed)
+            assert selection is not None, f"{algo} seed {seed} has no selection score"
+            score = selection["result"]
+        else:
+            score = record
+        if is_better(score, best_score):
+            best_seed, best, best_score = seed, record, score
     assert best is not None
     return best_seed, best
 
@@ -506,6 +542,8 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
 
     ``start`` (a ``time.perf_counter()``) is when the sweep began, Ray's start-up included.
     """
+    from tdec_policy.core.evaluate import SELECT_SEED_BASE, TEST_SEED_BASE
+
     start = time.perf_counter() if start is None else start
     states = {(s.algo, s.seed): s for s in run_states(sweep)}
     for state in states.values():  # trained to the end, but the driver stopped before writing the summary
@@ -513,6 +551,7 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
             write_json(sweep.run_dir(state.algo, state.seed) / SUMMARY, run_summary(sweep, state))
             state.finished = True
     ready: deque[tuple[str, Any]] = deque(("run", key) for key, s in states.items() if not s.finished)
+    ready.extend(("select", key) for key, s in states.items() if _selection_needed(sweep, s))
     ready.extend(("test", algo) for algo in sweep.algos if _test_needed(sweep, algo, states))
     cpu_seconds = wall_seconds = 0.0
     tasks, failures = 0, []
@@ -524,10 +563,13 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
                 files = read_files(sweep.run_dir(*key))
                 pool.submit((kind, key), run_slice, to_dict(train_cfg), to_dict(algo_cfg), files,
                             sweep.slice_episodes())
+            elif kind == "select":
+                data = (sweep.run_dir(*key) / "best.pt").read_bytes()
+                pool.submit((kind, key), score_model, data, sweep.select_trials, SELECT_SEED_BASE)
             else:
                 seed, best = best_run(sweep, key)
                 data = (sweep.run_dir(key, seed) / "best.pt").read_bytes()
-                pool.submit((kind, key), test_model, data, sweep.test_trials)
+                pool.submit((kind, key), score_model, data, sweep.test_trials, TEST_SEED_BASE)
         try:
             (kind, key), out = pool.next_done()
         except Exception as exc:  # a task that raised, or whose retries ran out: the sweep goes on without it
@@ -547,12 +589,21 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
                 continue
             write_json(run_dir / SUMMARY, run_summary(sweep, state))
             state.finished = True
+            if _selection_needed(sweep, state):
+                ready.append(("select", key))
+            elif _test_needed(sweep, key[0], states):
+                ready.append(("test", key[0]))
+        elif kind == "select":
+            write_json(sweep.run_dir(*key) / SELECTION,
+                       {"algo": key[0], "seed": key[1], "best": read_json(sweep.run_dir(*key) / SUMMARY)["best"],
+                        "trials": sweep.select_trials, "seed_base": SELECT_SEED_BASE, **out})
             if _test_needed(sweep, key[0], states):
                 ready.append(("test", key[0]))
         else:
             seed, best = best_run(sweep, key)
             write_json(sweep.out / key / "test.json", {"algo": key, "seed": seed, "best": best,
-                                                       "trials": sweep.test_trials, "budget": sweep.budget,
+                                                       "trials": sweep.test_trials,
+                                                       "select_trials": sweep.select_trials, "budget": sweep.budget,
                                                        "episodes": sweep.episodes, **out})
     wall = time.perf_counter() - start
     if failures:
@@ -564,12 +615,14 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
 
 
 def _test_needed(sweep: Sweep, algo: str, states: dict[tuple[str, int], RunState]) -> bool:
-    """All the algorithm's runs are finished and its best model's test is missing or stale."""
-    if not all(states[(algo, seed)].finished for seed in range(1, sweep.runs + 1)):
+    """All the algorithm's runs are finished and scored, and its picked model's test is missing or stale."""
+    runs = [states[(algo, seed)] for seed in range(1, sweep.runs + 1)]
+    if not all(s.finished for s in runs) or any(_selection_needed(sweep, s) for s in runs):
         return False
     done = read_json(sweep.out / algo / "test.json")
     seed, best = best_run(sweep, algo)
-    return done is None or (done["seed"], done["best"], done["trials"]) != (seed, best, sweep.test_trials)
+    return done is None or ((done["seed"], done["best"], done["trials"], done.get("select_trials", 0))
+                            != (seed, best, sweep.test_trials, sweep.select_trials))
 
 
 def run_summary(sweep: Sweep, state: RunState) -> dict[str, Any]:
@@ -691,6 +744,15 @@ def stall(sweep: Sweep, algo: str, after: int) -> dict[str, Any]:
     return out
 
 
+def _selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
+    """The run's best model over the selection trials (success rate, mean return), if scored."""
+    selection = current_selection(sweep, algo, seed)
+    if selection is None:
+        return None
+    return {"trials": selection["trials"],
+            **{k: selection["result"][k] for k in ("success_rate", "mean_return")}}
+
+
 def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
     """results.json: every algorithm with finished runs in the folder, its scores over runs, its best
     model's test (when all its runs are finished), and a verdict on each of the paper's claims."""
@@ -704,10 +766,12 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             task_names = t["task_names"]
             model = {"seed": test["seed"], "episode": test["best"]["episode"],
                      "file": f"{algo}/seed_{test['seed']}/best.pt", "trials": test["trials"],
+                     "picked_on_trials": test.get("select_trials", 0),
                      **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}}
         late = [late_score(sweep, r) for r in runs]
         algos[algo] = {
-            "runs": [{"seed": r["seed"], "final": r["final"], "best": r["best"], "late": v}
+            "runs": [{"seed": r["seed"], "final": r["final"], "best": r["best"], "late": v,
+                      "selection": _selection_score(sweep, algo, r["seed"])}
                      for r, v in zip(runs, late, strict=True)],
             "episodes": sorted({r["episodes"] for r in runs}),
             "final_success": bootstrap_ci([r["final"]["success_rate"] for r in runs]),
@@ -757,7 +821,8 @@ def results_markdown(res: dict[str, Any]) -> str:
         f"Budget fraction **{res['budget']:g}** of the paper's {res['paper_episodes']:,} episodes: "
         f"{res['episodes']:,} episodes per run (the paper: {res['paper_runs']} runs of {res['paper_episodes']:,} per "
         f"algorithm; runs here: the column n). Evaluations on the paper's schedule (10 deterministic trials on fixed "
-        f"seeds); the best run's best model tested over {res['test_trials']:,} trials. Intervals: 95 % bootstrap "
+        f"seeds); each run keeps its best model, the one with the best score over the selection trials is picked "
+        f"and tested over {res['test_trials']:,} trials on seeds of their own. Intervals: 95 % bootstrap "
         f"over runs." + (f" Overrides: {res['overrides']}." if res["overrides"] else ""),
         "",
         "| algorithm | n | best model: success % | " + ("paper (Table II) success % | " if sim == "A" else "")
@@ -774,6 +839,15 @@ def results_markdown(res: dict[str, Any]) -> str:
         paper = ("n/a" if a["paper_success"] is None else f"{a['paper_success']:.1f}") + " | " if sim == "A" else ""
         lines.append(f"| {algo} | {len(a['runs'])} | {success} | {paper}{ret} | {_pct(a['final_success'])} | "
                      f"{_num(a['final_return'])} | {_pct(a['best_success'])} | {_num(a['best_return'])} |")
+    for algo, a in algos.items():
+        scored = [(r["seed"], r["selection"]) for r in a["runs"] if r["selection"] is not None]
+        if a["best_model"] is None or not scored:
+            continue
+        model, trials = a["best_model"], scored[0][1]["trials"]
+        scores = ", ".join(f"seed {seed} " + (f"{100 * sel['success_rate']:.1f} %" if success_score
+                                               else f"{sel['mean_return']:.2f}") for seed, sel in scored)
+        lines += ["", f"{algo}: picked seed {model['seed']}'s best model (episode {model['episode']:,}) from each "
+                  f"run's best model over {trials:,} selection trials: {scores}."]
     tested = [name for name in algos if algos[name]["best_model"] is not None]
     ranked = sorted(tested, key=lambda name: -algos[name]["best_model"]["mean_return"])
     if ranked:
@@ -843,6 +917,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--budget", type=float, default=1.0, help="fraction of the paper's episodes (default 1)")
     p.add_argument("--out", type=Path, required=True, help="sweep directory (continued if it exists)")
     p.add_argument("--test-trials", type=int, default=TEST_TRIALS, help="test episodes of the best model")
+    p.add_argument("--select-trials", type=int, default=SELECT_TRIALS,
+                   help=f"episodes scoring each run's best model to pick the one tested (default {SELECT_TRIALS}; "
+                        "0: the best 10-trial evaluation picks)")
     p.add_argument("--workers", type=int, default=None,
                    help="concurrent tasks (default: this machine's cores, or the cluster's CPUs); 0: no Ray, "
                         "everything in this process")
@@ -876,9 +953,11 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
     banned = {"episodes", "seed", "algo", "scenario"} & set(overrides)
     if banned:
         raise SystemExit(f"tdec reproduce: {sorted(banned)} are the sweep's own (--budget, --runs, --algos, --sim)")
-    if args.runs < 1 or args.budget <= 0 or args.test_trials < 1:
-        raise SystemExit("tdec reproduce: --runs, --budget and --test-trials must be positive")
-    sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices)
+    if args.runs < 1 or args.budget <= 0 or args.test_trials < 1 or args.select_trials < 0:
+        raise SystemExit("tdec reproduce: --runs, --budget and --test-trials must be positive, --select-trials "
+                         "at least 0")
+    sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices,
+                  args.select_trials)
     try:
         sweep.configs(algos[0], 1)
     except (KeyError, ValueError) as exc:
