@@ -779,6 +779,7 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             "best_success": bootstrap_ci([r["best"]["success_rate"] for r in runs]),
             "best_return": bootstrap_ci([r["best"]["mean_return"] for r in runs]),
             "late_score": bootstrap_ci(late),
+            "train_cpu_hours": sum(r["cpu_seconds"] for r in runs) / 3600,
             "best_model": model,
             "paper_success": PAPER_SUCCESS_A.get(algo) if sweep.sim == "A" else None,
         }
@@ -844,10 +845,12 @@ def results_markdown(res: dict[str, Any]) -> str:
         if a["best_model"] is None or not scored:
             continue
         model, trials = a["best_model"], scored[0][1]["trials"]
-        scores = ", ".join(f"seed {seed} " + (f"{100 * sel['success_rate']:.1f} %" if success_score
-                                               else f"{sel['mean_return']:.2f}") for seed, sel in scored)
+        scores = "; ".join(f"seed {seed} " + ("" if sel["success_rate"] is None else
+                                               f"{100 * sel['success_rate']:.1f} %, ") + f"{sel['mean_return']:.2f}"
+                           for seed, sel in scored)
         lines += ["", f"{algo}: picked seed {model['seed']}'s best model (episode {model['episode']:,}) from each "
-                  f"run's best model over {trials:,} selection trials: {scores}."]
+                  f"run's best model over {trials:,} selection trials (success first where the world reports it, "
+                  f"then mean return): {scores}."]
     tested = [name for name in algos if algos[name]["best_model"] is not None]
     ranked = sorted(tested, key=lambda name: -algos[name]["best_model"]["mean_return"])
     if ranked:
@@ -876,6 +879,8 @@ def results_markdown(res: dict[str, Any]) -> str:
             lines.append(f"| {st['algo']} stalls after {st['after']:,} episodes | change from episodes "
                          f"{st['after'] - 1000:,}-{st['after']:,} to the late window: {text} ({st['n']} runs) | | "
                          f"Wilcoxon (one-sided) p {_p(st['wilcoxon_p'])} | | {st['verdict']} |")
+    spent = ", ".join(f"{algo} {a['train_cpu_hours']:.2f}" for algo, a in algos.items())
+    lines += ["", f"Training cost over the finished runs (their summary.json), CPU-hours: {spent}."]
     cost = res.get("cost")
     if cost:
         lines += ["", f"Cost of this invocation: {format_cost(cost)}."]
