@@ -179,7 +179,8 @@ def reproduce_on(cluster: Cluster, out: Path, cache: Path) -> subprocess.Popen:
 
 def assert_same_results(a: Path, b: Path) -> None:
     ra, rb = (json.loads((d / "results.json").read_text()) for d in (a, b))
-    ra.pop("cost"), rb.pop("cost")
+    for r in (ra, rb):
+        r.pop("cost"), r.pop("train_cpu_hours")  # CPU time differs between runs of the same work
     assert ra == rb
     for algo in ("maq_tdec", "maq"):
         for seed in (1, 2):

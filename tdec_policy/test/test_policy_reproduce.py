@@ -25,7 +25,7 @@ def _calibration_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: py
 
 def results_without_cost(out: Path) -> dict:
     res = json.loads((out / "results.json").read_text())
-    res.pop("cost")
+    res.pop("cost"), res.pop("train_cpu_hours")  # CPU time differs between runs of the same work
     return res
 
 
@@ -98,31 +98,36 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     assert "budget 0.004" in markdown and "| maq_tdec |" in markdown and "98.4" in markdown
     assert (ref / "curves.png").stat().st_size > 0
 
-    # The driver killed after staging and marking the third commit (run 1's last slice), then started again
-    # and killed while staging the next one (run 2's last slice), then started a third time.
+    # Runs are trained one after another (a run's next slice goes first). The driver killed after staging
+    # and marking its second commit (run 1's last slice), then started again and killed while staging its
+    # second commit of that invocation (run 2's last slice), then started a third time.
     again = tmp_path / "again"
     real_finish, real_commit = reproduce.finish_commit, reproduce.commit
-    calls = {"n": 0}
+    calls = {"finish": 0, "commit": 0}
 
-    def dies_on_third_commit(run_dir: Path) -> None:
+    def dies_on_second_commit(run_dir: Path) -> None:
         if (run_dir / reproduce.INCOMING / "COMPLETE").is_file():
-            calls["n"] += 1
-            if calls["n"] == 3:
+            calls["finish"] += 1
+            if calls["finish"] == 2:
                 raise KeyboardInterrupt
         real_finish(run_dir)
 
-    def dies_while_staging(run_dir: Path, files: dict[str, bytes]) -> None:
+    def dies_while_staging_the_second(run_dir: Path, files: dict[str, bytes]) -> None:
+        calls["commit"] += 1
+        if calls["commit"] == 1:
+            return real_commit(run_dir, files)
         (run_dir / reproduce.INCOMING).mkdir(exist_ok=True)
         (run_dir / reproduce.INCOMING / "eval.csv").write_bytes(files["eval.csv"])
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(reproduce, "finish_commit", dies_on_third_commit)
+    monkeypatch.setattr(reproduce, "finish_commit", dies_on_second_commit)
     with pytest.raises(KeyboardInterrupt):
         main(["reproduce", *TINY, "--out", str(again)])
     monkeypatch.setattr(reproduce, "finish_commit", real_finish)
     run1, run2 = again / "maq_tdec" / "seed_1", again / "maq_tdec" / "seed_2"
     assert (run1 / reproduce.INCOMING / "COMPLETE").is_file() and not (run1 / "summary.json").exists()
-    monkeypatch.setattr(reproduce, "commit", dies_while_staging)
+    assert not run2.exists()  # run 1 went to its end before run 2 began
+    monkeypatch.setattr(reproduce, "commit", dies_while_staging_the_second)
     with pytest.raises(KeyboardInterrupt):
         main(["reproduce", *TINY, "--out", str(again)])
     monkeypatch.setattr(reproduce, "commit", real_commit)

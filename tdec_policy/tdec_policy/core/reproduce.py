@@ -34,7 +34,9 @@ run directory (:func:`commit`, journaled). Nothing stays on a worker's disk and 
 costs one slice. With Ray each call is a task of 1 CPU (torch at 1 thread) that Ray retries when
 its worker dies; with ``--workers 0`` the same calls run one after another in this process, with
 the same results. An interrupted sweep started again keeps its finished runs (summary.json) and
-continues the others from their last committed slice.
+continues the others from their last committed slice. A run's next slice goes to the front of the
+queue, so W workers train W runs to the end before starting others: finished runs (and their files
+to commit) arrive all along a long sweep, not all at its end.
 """
 
 from __future__ import annotations
@@ -584,8 +586,8 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
             state.slices.append(record)
             run_dir = sweep.run_dir(*key)
             commit(run_dir, {**out["files"], SLICES: json.dumps(state.slices, indent=1).encode()})
-            if state.episode < sweep.episodes:
-                ready.append((kind, key))
+            if state.episode < sweep.episodes:  # next in line: runs finish one after another, not all at the end
+                ready.appendleft((kind, key))
                 continue
             write_json(run_dir / SUMMARY, run_summary(sweep, state))
             state.finished = True
@@ -779,7 +781,6 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             "best_success": bootstrap_ci([r["best"]["success_rate"] for r in runs]),
             "best_return": bootstrap_ci([r["best"]["mean_return"] for r in runs]),
             "late_score": bootstrap_ci(late),
-            "train_cpu_hours": sum(r["cpu_seconds"] for r in runs) / 3600,
             "best_model": model,
             "paper_success": PAPER_SUCCESS_A.get(algo) if sweep.sim == "A" else None,
         }
@@ -791,7 +792,10 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             "paper_episodes": sweep.paper_episodes, "paper_runs": PAPER_RUNS,
             "test_trials": sweep.test_trials, "overrides": sweep.overrides, "task_names": task_names,
             "score": score_key(sweep.sim), "late_fraction": LATE_FRACTION, "algorithms": algos,
-            "claims": claims, "stalls": stalls, "cost": cost}
+            "claims": claims, "stalls": stalls, "cost": cost,
+            # what the finished runs took to train (their summary.json), whatever invocation trained them
+            "train_cpu_hours": {algo: sum(r["cpu_seconds"] for r in finished_runs(sweep, algo)) / 3600
+                                for algo in algos}}
 
 
 def _pct(ci: dict[str, Any] | None) -> str:
@@ -879,7 +883,7 @@ def results_markdown(res: dict[str, Any]) -> str:
             lines.append(f"| {st['algo']} stalls after {st['after']:,} episodes | change from episodes "
                          f"{st['after'] - 1000:,}-{st['after']:,} to the late window: {text} ({st['n']} runs) | | "
                          f"Wilcoxon (one-sided) p {_p(st['wilcoxon_p'])} | | {st['verdict']} |")
-    spent = ", ".join(f"{algo} {a['train_cpu_hours']:.2f}" for algo, a in algos.items())
+    spent = ", ".join(f"{algo} {hours:.2f}" for algo, hours in res["train_cpu_hours"].items())
     lines += ["", f"Training cost over the finished runs (their summary.json), CPU-hours: {spent}."]
     cost = res.get("cost")
     if cost:
