@@ -9,7 +9,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	@$(ENV) && tdec graph --scenario navigation --agents 3 --episodes 300 --out runs/demo --set tau=0.01 --set learning_starts=500
+	@$(ENV) && tdec graph --scenario navigation --agents 3 --episodes 300 --out runs/demo
 
 test: setup
 	@$(ENV) && python -m pytest

@@ -5,11 +5,11 @@ agents, the trainer (and, for the learning test, the recorder). Their defaults a
 agents explore with the trainer's noise, and the world's flow control waits for the trainer that is
 on the graph.
 
-The learning check runs 200 episodes (the trainer's planned run, over which its exploration noise
-decays), not 100: with the paper's hyper-parameters (learning starts after 1,000 transitions,
-tau 1e-3) in the world's current contact rule, headless `tdec train --episodes 200` (seeds 1-6)
-has the last quarter's per-task returns above the first quarter's on every task in 3 of 6 seeds
-after 100 episodes, 5 of 6 after 150 and 6 of 6 after 200 (every task by 3.1 or more).
+The learning check runs 100 episodes, the issue's figure. The trainer's defaults are the paper's
+Table III but for tau (1e-2) and the warm-up (250 transitions), `ONLINE_OVERRIDES` in
+`tdec_policy.core.config`: headless `tdec train --episodes 100` (seeds 1-12) has the last quarter's
+per-task returns above the first quarter's on every task in 12 of 12 seeds with them (smallest margin
+1.4), and in 2 of 6 with the paper's tau 1e-3 and 1,000 transitions.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ def wait_for_learning(probe: Probe, episodes: int, timeout: float) -> TrainingSt
     return probe.stats[-1]
 
 
-LEARNING_EPISODES = 200
+LEARNING_EPISODES = 100
 
 
 def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain, tmp_path: Path):

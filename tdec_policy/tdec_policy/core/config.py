@@ -180,6 +180,21 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
     )
 
 
+# The ROS trainer learns online, on a graph someone is watching: its defaults are the paper's table but
+# for these two, which the paper tunes for 20,000-episode runs. Measured headless on B
+# (madpg_tdec, `tdec train --episodes 100`, seeds 1-12; the last 25 episodes' per-task training returns
+# above the first 25's on every task): the paper's tau 1e-3 and 1,000 warm-up transitions 2 of 6 seeds,
+# tau 1e-2 with 500 9 of 12, tau 1e-3 with 250 7 of 12, tau 1e-2 with 250 12 of 12.
+# `tdec train` and `tdec reproduce` keep the paper's values.
+ONLINE_OVERRIDES: dict[str, object] = {"tau": 1e-2, "learning_starts": 250}
+
+
+def online_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
+    """The ROS trainer's defaults: :func:`paper_defaults` with ``ONLINE_OVERRIDES``."""
+    train_cfg, algo_cfg = paper_defaults(scenario)
+    return train_cfg, replace(algo_cfg, **ONLINE_OVERRIDES)
+
+
 def field_docs(cls: type) -> dict[str, str]:
     """The docstring written under each dataclass field, for ``--help`` texts."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))

@@ -28,7 +28,7 @@ from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, Train
 from tdec_policy.core.algos import ROS_TRAINABLE, algo_info, check_reads, make_algo
 from tdec_policy.core.assembler import Transition, TransitionAssembler
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, load_checkpoint, restore_learner, save_learner
-from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, paper_defaults
+from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, online_defaults
 from tdec_policy.core.spec import spec_from_env
 from tdec_policy.ros.weights_msg import pack_actor
 from tdec_sim.core.action_gate import applied_action
@@ -110,7 +110,7 @@ class TrainerNode(ManagedNode):
         self.algo: str = p["algo"]
         self.scenario: str = p["scenario"]
         self.episodes_planned: int = max(int(p["episodes"]), 1)
-        self.cfg = self._declare_algo_config(paper_defaults(p["scenario"])[1], algo_info(self.algo).reads)
+        self.cfg = self._declare_algo_config(online_defaults(p["scenario"])[1], algo_info(self.algo).reads)
         self.params = p
         self.working: list = []  # subscriptions and the timer, while active
         self.experience_subs: list = []
@@ -184,7 +184,8 @@ class TrainerNode(ManagedNode):
         self.learner = None
 
     def _declare_algo_config(self, defaults: AlgoConfig, reads: frozenset[str]) -> AlgoConfig:
-        """Every hyper-parameter the algorithm reads is a ROS parameter, defaulting to the paper's table.
+        """Every hyper-parameter the algorithm reads is a ROS parameter, defaulting to the paper's table
+        (but for ``ONLINE_OVERRIDES``, made for runs of minutes).
 
         A given value for a hyper-parameter it does not read is refused rather than silently ignored.
         """
