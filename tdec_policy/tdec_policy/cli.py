@@ -1,4 +1,5 @@
-"""The ``tdec`` command: train, eval, plot, render, reproduce and bench (ROS-free), and graph (``tdec_policy.ros``).
+"""The ``tdec`` command: train, eval, plot, render, reproduce, reference and bench (ROS-free), and graph
+(``tdec_policy.ros``).
 
 Each subcommand is registered by one function in :data:`SUBCOMMANDS` that adds its parser
 and sets ``func``; a new subcommand (e.g. ``tdec graph``) is one more such function appended
@@ -26,6 +27,7 @@ from tdec_policy.core.config import (
     paper_defaults,
     parse_assignments,
 )
+from tdec_policy.core.reference import add_parser as _add_reference
 from tdec_policy.core.reproduce import add_parser as _add_reproduce
 
 # Flags with their own dedicated option; every other config field gets a generated --flag.
@@ -230,7 +232,7 @@ def _run_graph(args: argparse.Namespace) -> int:
 
 # Subcommand registry: append a function here to add a subcommand.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_train, _add_eval, _add_plot, _add_render, _add_bench, _add_graph, _add_reproduce]
+    _add_train, _add_eval, _add_plot, _add_render, _add_bench, _add_graph, _add_reproduce, _add_reference]
 
 
 def build_parser() -> argparse.ArgumentParser:
