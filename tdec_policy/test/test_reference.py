@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -37,3 +40,28 @@ def test_reference_command_prints_the_score_and_refuses_a_world_without_targets(
     assert "steer on navigation, 3 episodes: mean return" in capsys.readouterr().out
     with pytest.raises(ValueError, match="robots and targets"):
         evaluate_reference("treasure_hunt", "steer", 1)
+
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+
+
+def readme_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
+    """The README's table of reference figures: (scenario, policy) -> (return, success %)."""
+    worlds = {"B, navigation": "navigation", "C, moving targets": "dynamic_targets"}
+    figures = {}
+    for line in README.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        found = [re.fullmatch(r"(−?[\d.]+), ([\d.]+) %", c) for c in cells[1:]]
+        if len(cells) == 3 and cells[0] in worlds and all(found):  # other tables name the worlds too
+            for policy, match in zip(("random", "steer"), found, strict=True):
+                ret, success = match.groups()
+                figures[(worlds[cells[0]], policy)] = (float(ret.replace("−", "-")), float(success))
+    return figures
+
+
+def test_the_readme_reference_figures_are_what_tdec_reference_prints() -> None:
+    figures = readme_reference_table()
+    assert len(figures) == 4
+    for (scenario, policy), (ret, success) in figures.items():
+        result = evaluate_reference(scenario, policy, 1000)
+        assert (round(result["mean_return"], 1), round(100 * result["success_rate"], 1)) == (ret, success)
