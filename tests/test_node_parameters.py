@@ -129,6 +129,9 @@ def test_runtime_parameters_are_validated_applied_and_the_rest_are_read_only(pro
     assert trainer_params.get_one("weights_period") == 0.5
     assert not trainer_params.set_one("stats_period", -1.0).successful
     assert not trainer_params.set_one("batch_size", 32).successful, "hyper-parameters are read-only"
+    # The trainer's defaults: the paper's Table III, but for the two online ones (config.ONLINE_OVERRIDES)
+    assert (trainer_params.get_one("tau"), trainer_params.get_one("learning_starts")) == (0.01, 250)
+    assert (trainer_params.get_one("gamma"), trainer_params.get_one("lr_actor")) == (0.95, 0.01)
     assert agent_params.set_one("status_period", 0.2).successful
     probe.spin_until(lambda: processes.log_of(agent).count("peers last acted") >= 2, 30,
                      "the agent's status lines at the new period")

@@ -194,3 +194,33 @@ def test_stall_verdict_compares_the_late_window_with_the_thousand_episodes_befor
     for seed in range(1, 6):
         _fake_run(flat, "madpg", seed, [-50.0] * 20 + [-50.0 - (seed % 2)] * 15)
     assert reproduce.stall(flat, "madpg", 2000)["verdict"] == "holds"
+
+
+def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_evaluation(tmp_path: Path) -> None:
+    sweep = reproduce.Sweep("A", ["maq_tdec"], 2, 1.0, tmp_path, select_trials=100)
+    # seed 1's 10-trial evaluation is the better one; seed 2 is better over the selection trials
+    evals = {1: {"episode": 50, "success_rate": 1.0, "mean_return": 130.0},
+             2: {"episode": 90, "success_rate": 1.0, "mean_return": 120.0}}
+    selected = {1: 0.95, 2: 0.99}
+    for seed in (1, 2):
+        run_dir = sweep.run_dir("maq_tdec", seed)
+        run_dir.mkdir(parents=True)
+        reproduce.write_json(run_dir / "summary.json", {"seed": seed, "best": evals[seed]})
+        reproduce.write_json(run_dir / "selection.json", {
+            "best": evals[seed], "trials": 100, "seed_base": SELECT_SEED_BASE,
+            "result": {"success_rate": selected[seed], "mean_return": 100.0}})
+    assert reproduce.best_run(sweep, "maq_tdec") == (2, evals[2])
+    sweep.select_trials = 0
+    assert reproduce.best_run(sweep, "maq_tdec") == (1, evals[1])
+    # A selection of another best model, over other trials or on other seeds is stale: scored again
+    sweep.select_trials = 100
+    assert reproduce.current_selection(sweep, "maq_tdec", 2) is not None
+    sweep.select_trials = 1000
+    assert reproduce.current_selection(sweep, "maq_tdec", 2) is None
+    sweep.select_trials = 100
+    reproduce.write_json(sweep.run_dir("maq_tdec", 2) / "summary.json",
+                         {"seed": 2, "best": {**evals[2], "episode": 100}})
+    assert reproduce.current_selection(sweep, "maq_tdec", 2) is None
+    reproduce.write_json(sweep.run_dir("maq_tdec", 1) / "selection.json", {
+        "best": evals[1], "trials": 100, "seed_base": 0, "result": {"success_rate": 1.0, "mean_return": 1.0}})
+    assert reproduce.current_selection(sweep, "maq_tdec", 1) is None

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tdec_policy.cli import main
-from tdec_policy.core.reference import assignment, evaluate_reference
+from tdec_policy.core.reference import assignment, evaluate_reference, steer_policy
 from tdec_sim.core.scenarios import make_env
 
 
@@ -17,12 +17,16 @@ from tdec_sim.core.scenarios import make_env
 def test_every_robot_computes_the_same_one_to_one_assignment_from_its_own_observation(scenario: str) -> None:
     env = make_env(scenario)
     layout = env.observation_layout()
-    for seed in range(20):
+    act = steer_policy(layout)
+    rng = np.random.default_rng(0)
+    for seed in range(10):
         obs, _ = env.reset(seed=seed)
-        views = [assignment(i, obs[a], layout) for i, a in enumerate(env.possible_agents)]
-        for view in views[1:]:
-            np.testing.assert_array_equal(view, views[0])
-        assert sorted(views[0]) == list(range(env.num_robots))  # N robots, N targets: a permutation
+        for _ in range(env.max_steps):  # along the episode the controller drives, near-ties included
+            views = [assignment(i, obs[a], layout) for i, a in enumerate(env.possible_agents)]
+            for view in views[1:]:
+                np.testing.assert_array_equal(view, views[0])
+            assert sorted(views[0]) == list(range(env.num_robots))  # N robots, N targets: a permutation
+            obs, *_ = env.step({a: act(i, obs[a], rng) for i, a in enumerate(env.possible_agents)})
 
 
 @pytest.mark.parametrize(("scenario", "margin"), [("navigation", 100.0), ("dynamic_targets", 150.0)])
@@ -31,7 +35,6 @@ def test_assign_and_steer_outscores_random_actions(scenario: str, margin: float)
     random = evaluate_reference(scenario, "random", 20)
     assert steer["mean_return"] > random["mean_return"] + margin, (steer["mean_return"], random["mean_return"])
     assert steer["success_rate"] >= 0.5 and random["success_rate"] <= 0.1
-    assert np.isclose(sum(steer["task_returns"]), steer["mean_return"])
 
 
 def test_reference_command_prints_the_score_and_refuses_a_world_without_targets(

@@ -5,7 +5,8 @@
   inputs as a learned actor): it rebuilds every robot's and target's position relative to itself,
   solves the robot-to-target assignment of least total distance (Hungarian method), and steers to
   its target with a PD force ``kp (T - A) + kd (v_T - v)`` (``v_T`` is 0 on B; C observes the
-  targets' velocities). Every robot solves the same assignment problem, so they agree on it.
+  targets' velocities). Every robot solves the same assignment problem (up to float32 rounding of
+  its observation), so they agree on it; the tests check that along whole episodes.
 
 ``tdec reference --scenario S --policy P`` scores one on the test seeds of ``tdec eval``, so its
 numbers sit beside the best models' tests in ``results/``.

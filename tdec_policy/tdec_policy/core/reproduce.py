@@ -446,11 +446,13 @@ def estimate(sweep: Sweep, states: list[RunState], refresh: bool = False) -> dic
             row["eval_steps"] += eval_steps
             row["cpu_seconds"] += (quiet * cal["act_s"] + (steps - quiet) * cal["learn_s"] + eval_steps * cal["act_s"]
                                    + slices * cal["slice_s"])
-        to_select = sum(1 for s in states if s.algo == algo and (not s.finished or _selection_needed(sweep, s)))
-        row["test_steps"] = to_select * sweep.select_trials * steps_per_episode
-        if not (sweep.out / algo / "test.json").is_file():
-            row["test_steps"] += sweep.test_trials * steps_per_episode
-        row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + (to_select + 1) * cal["slice_s"]
+        mine = [s for s in states if s.algo == algo]
+        to_select = 0 if sweep.select_trials == 0 else sum(not s.finished or _selection_needed(sweep, s) for s in mine)
+        done = read_json(sweep.out / algo / "test.json")
+        to_test = (to_select > 0 or any(not s.finished for s in mine) or done is None
+                   or (done["trials"], done.get("select_trials", 0)) != (sweep.test_trials, sweep.select_trials))
+        row["test_steps"] = (to_select * sweep.select_trials + to_test * sweep.test_trials) * steps_per_episode
+        row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + (to_select + to_test) * cal["slice_s"]
         per_algo[algo] = row
     total_steps = sum(r["train_steps"] + r["eval_steps"] + r["test_steps"] for r in per_algo.values())
     cpu = sum(r["cpu_seconds"] for r in per_algo.values())
@@ -504,13 +506,16 @@ def check_identity(sweep: Sweep) -> None:
 
 
 def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
-    """The run's selection.json if it scores the run's present best model over ``select_trials``."""
+    """The run's selection.json if it scores the run's present best model over ``select_trials`` on the
+    selection seeds."""
+    from tdec_policy.core.evaluate import SELECT_SEED_BASE
+
     run_dir = sweep.run_dir(algo, seed)
     selection = read_json(run_dir / SELECTION)
     if selection is None or not (run_dir / SUMMARY).is_file():
         return None
-    current = (read_json(run_dir / SUMMARY)["best"], sweep.select_trials)
-    return selection if (selection["best"], selection["trials"]) == current else None
+    current = (read_json(run_dir / SUMMARY)["best"], sweep.select_trials, SELECT_SEED_BASE)
+    return selection if (selection["best"], selection["trials"], selection.get("seed_base")) == current else None
 
 
 def _selection_needed(sweep: Sweep, state: RunState) -> bool:
@@ -552,9 +557,9 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
         if not state.finished and state.episode >= sweep.episodes:
             write_json(sweep.run_dir(state.algo, state.seed) / SUMMARY, run_summary(sweep, state))
             state.finished = True
-    ready: deque[tuple[str, Any]] = deque(("run", key) for key, s in states.items() if not s.finished)
-    ready.extend(("select", key) for key, s in states.items() if _selection_needed(sweep, s))
+    ready: deque[tuple[str, Any]] = deque(("select", key) for key, s in states.items() if _selection_needed(sweep, s))
     ready.extend(("test", algo) for algo in sweep.algos if _test_needed(sweep, algo, states))
+    ready.extend(("run", key) for key, s in states.items() if not s.finished)
     cpu_seconds = wall_seconds = 0.0
     tasks, failures = 0, []
     while ready or pool.in_flight():
@@ -591,16 +596,16 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
                 continue
             write_json(run_dir / SUMMARY, run_summary(sweep, state))
             state.finished = True
-            if _selection_needed(sweep, state):
-                ready.append(("select", key))
+            if _selection_needed(sweep, state):  # short tasks first: their results arrive as runs finish
+                ready.appendleft(("select", key))
             elif _test_needed(sweep, key[0], states):
-                ready.append(("test", key[0]))
+                ready.appendleft(("test", key[0]))
         elif kind == "select":
             write_json(sweep.run_dir(*key) / SELECTION,
                        {"algo": key[0], "seed": key[1], "best": read_json(sweep.run_dir(*key) / SUMMARY)["best"],
                         "trials": sweep.select_trials, "seed_base": SELECT_SEED_BASE, **out})
             if _test_needed(sweep, key[0], states):
-                ready.append(("test", key[0]))
+                ready.appendleft(("test", key[0]))
         else:
             seed, best = best_run(sweep, key)
             write_json(sweep.out / key / "test.json", {"algo": key, "seed": seed, "best": best,
@@ -826,8 +831,8 @@ def results_markdown(res: dict[str, Any]) -> str:
         f"Budget fraction **{res['budget']:g}** of the paper's {res['paper_episodes']:,} episodes: "
         f"{res['episodes']:,} episodes per run (the paper: {res['paper_runs']} runs of {res['paper_episodes']:,} per "
         f"algorithm; runs here: the column n). Evaluations on the paper's schedule (10 deterministic trials on fixed "
-        f"seeds); each run keeps its best model, the one with the best score over the selection trials is picked "
-        f"and tested over {res['test_trials']:,} trials on seeds of their own. Intervals: 95 % bootstrap "
+        f"seeds); each run keeps its best model, and one of them is picked (below) and tested over "
+        f"{res['test_trials']:,} trials on seeds of their own. Intervals: 95 % bootstrap "
         f"over runs." + (f" Overrides: {res['overrides']}." if res["overrides"] else ""),
         "",
         "| algorithm | n | best model: success % | " + ("paper (Table II) success % | " if sim == "A" else "")
@@ -845,10 +850,18 @@ def results_markdown(res: dict[str, Any]) -> str:
         lines.append(f"| {algo} | {len(a['runs'])} | {success} | {paper}{ret} | {_pct(a['final_success'])} | "
                      f"{_num(a['final_return'])} | {_pct(a['best_success'])} | {_num(a['best_return'])} |")
     for algo, a in algos.items():
-        scored = [(r["seed"], r["selection"]) for r in a["runs"] if r["selection"] is not None]
-        if a["best_model"] is None or not scored:
+        model = a["best_model"]
+        if model is None:
             continue
-        model, trials = a["best_model"], scored[0][1]["trials"]
+        if model["picked_on_trials"] == 0:
+            lines += ["", f"{algo}: picked seed {model['seed']}'s best model (episode {model['episode']:,}) by the "
+                      "best 10-trial evaluation (--select-trials 0; lowest seed on ties)."]
+            continue
+        scored = [(r["seed"], r["selection"]) for r in a["runs"] if r["selection"] is not None]
+        if [sel["trials"] for _, sel in scored] != [model["picked_on_trials"]] * len(a["runs"]):
+            lines += ["", f"{algo}: the test is of an earlier pick; run the sweep again to score and test anew."]
+            continue
+        trials = model["picked_on_trials"]
         scores = "; ".join(f"seed {seed} " + ("" if sel["success_rate"] is None else
                                                f"{100 * sel['success_rate']:.1f} %, ") + f"{sel['mean_return']:.2f}"
                            for seed, sel in scored)
