@@ -201,26 +201,33 @@ def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_
     # seed 1's 10-trial evaluation is the better one; seed 2 is better over the selection trials
     evals = {1: {"episode": 50, "success_rate": 1.0, "mean_return": 130.0},
              2: {"episode": 90, "success_rate": 1.0, "mean_return": 120.0}}
+    worse = {"episode": 100, "success_rate": 0.5, "mean_return": 10.0, "task_returns": [5.0, 5.0]}
     selected = {1: 0.95, 2: 0.99}
-    for seed in (1, 2):
+
+    def write(seed: int, final: dict, scored: list[tuple[str, dict, float]], seed_base: int = SELECT_SEED_BASE):
         run_dir = sweep.run_dir("maq_tdec", seed)
-        run_dir.mkdir(parents=True)
-        reproduce.write_json(run_dir / "summary.json", {"seed": seed, "best": evals[seed]})
-        reproduce.write_json(run_dir / "selection.json", {
-            "best": evals[seed], "trials": 100, "seed_base": SELECT_SEED_BASE,
-            "result": {"success_rate": selected[seed], "mean_return": 100.0}})
-    assert reproduce.best_run(sweep, "maq_tdec") == (2, evals[2])
+        run_dir.mkdir(parents=True, exist_ok=True)
+        reproduce.write_json(run_dir / "summary.json", {"seed": seed, "best": evals[seed], "final": final})
+        reproduce.write_json(run_dir / "selection.json", {"trials": 100, "seed_base": seed_base, "candidates": [
+            {"file": f, "record": r, "result": {"success_rate": x, "mean_return": 100.0}} for f, r, x in scored]})
+
+    for seed in (1, 2):
+        write(seed, worse, [("best.pt", evals[seed], selected[seed])])
+    assert reproduce.best_run(sweep, "maq_tdec") == (2, evals[2], "best.pt")
     sweep.select_trials = 0
-    assert reproduce.best_run(sweep, "maq_tdec") == (1, evals[1])
-    # A selection of another best model, over other trials or on other seeds is stale: scored again
-    sweep.select_trials = 100
-    assert reproduce.current_selection(sweep, "maq_tdec", 2) is not None
+    assert reproduce.best_run(sweep, "maq_tdec") == (1, evals[1], "best.pt")
+    # A selection over other trials, on other seeds, or of other candidates is stale: scored again
     sweep.select_trials = 1000
     assert reproduce.current_selection(sweep, "maq_tdec", 2) is None
     sweep.select_trials = 100
-    reproduce.write_json(sweep.run_dir("maq_tdec", 2) / "summary.json",
-                         {"seed": 2, "best": {**evals[2], "episode": 100}})
+    assert reproduce.current_selection(sweep, "maq_tdec", 2) is not None
+    write(2, worse, [("best.pt", evals[2], selected[2])], seed_base=0)
     assert reproduce.current_selection(sweep, "maq_tdec", 2) is None
-    reproduce.write_json(sweep.run_dir("maq_tdec", 1) / "selection.json", {
-        "best": evals[1], "trials": 100, "seed_base": 0, "result": {"success_rate": 1.0, "mean_return": 1.0}})
+    # Seed 1's final evaluation ties its best one (best.pt is the earlier): its final model is a candidate too
+    tied = {**evals[1], "episode": 100, "task_returns": [65.0, 65.0]}
+    write(1, tied, [("best.pt", evals[1], selected[1])])
+    assert [f for f, _ in reproduce.candidates(sweep, "maq_tdec", 1)] == ["best.pt", "checkpoint.pt"]
     assert reproduce.current_selection(sweep, "maq_tdec", 1) is None
+    write(2, worse, [("best.pt", evals[2], selected[2])])
+    write(1, tied, [("best.pt", evals[1], selected[1]), ("checkpoint.pt", {k: tied[k] for k in evals[1]}, 1.0)])
+    assert reproduce.best_run(sweep, "maq_tdec") == (1, {k: tied[k] for k in evals[1]}, "checkpoint.pt")

@@ -8,11 +8,13 @@ models is tested over 1,000 trials (Table II, Figs. 5, 8, 11).
 
 Which best model is "the best of the 15" the paper leaves to its 10-trial evaluations, and on A those
 tie: several runs score 10/10, and 10 trials cannot tell a 95 % model from a 99 % one (a 94.7 %
-model passes 10/10 with probability 0.58). So each finished run's best model is scored again over
-``--select-trials`` episodes on seeds of their own (``SELECT_SEED_BASE``, disjoint from the training
-evaluations and from the test), the best of those scores picks the model, and the test then runs on
-the test seeds, so it stays an unbiased estimate of the picked model. ``--select-trials 0`` is the
-literal rule: the best 10-trial evaluation, the lowest seed on ties.
+model passes 10/10 with probability 0.58), and best.pt keeps the earliest of a run's tied evaluations.
+So each finished run's candidates, its best model and (when its last evaluation ties the best one)
+its final model, are scored again over ``--select-trials`` episodes on seeds of their own
+(``SELECT_SEED_BASE``, disjoint from the training evaluations and from the test); the best of those
+scores picks the model, and the test then runs on the test seeds, so it stays an unbiased estimate
+of the picked model. ``--select-trials 0`` is the literal rule: best.pt of the best 10-trial
+evaluation, the lowest seed on ties.
 
 Output directory (every file names the budget fraction)::
 
@@ -20,7 +22,7 @@ Output directory (every file names the budget fraction)::
     <algo>/seed_<k>/           one run: train.csv, eval.csv, checkpoint.pt, best.pt, best.json,
                                replay.pt (uncommitted), slices.json (each slice's cost and result),
                                summary.json (written last: the run is finished),
-                               selection.json (its best model over --select-trials episodes)
+                               selection.json (its candidates over --select-trials episodes)
     <algo>/test.json           the picked best model over --test-trials episodes
     results.json               every number, per algorithm and run, and the cost
     results.md                 the table beside the paper's (Table II on A, the rankings on B and C)
@@ -245,6 +247,14 @@ def run_slice(train_cfg: dict, algo_cfg: dict, files: dict[str, bytes], stop_aft
             "wall_seconds": time.perf_counter() - wall, **_where()}
 
 
+def score_models(checkpoints: list[bytes], trials: int, seed_base: int) -> dict[str, Any]:
+    """:func:`score_model` of each checkpoint: one task scores all of a run's candidates."""
+    cpu, wall = time.process_time(), time.perf_counter()
+    results = [score_model(c, trials, seed_base)["result"] for c in checkpoints]
+    return {"results": results, "cpu_seconds": time.process_time() - cpu, "wall_seconds": time.perf_counter() - wall,
+            **_where()}
+
+
 def score_model(checkpoint: bytes, trials: int, seed_base: int) -> dict[str, Any]:
     """Deterministic evaluation of a checkpoint over ``trials`` episodes on seeds ``seed_base + j``
     (the test: ``tdec eval``'s seeds; the selection: ``SELECT_SEED_BASE``)."""
@@ -312,7 +322,8 @@ class RayPool:
             ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, logging_level=logging.WARNING,
                      log_to_driver=False, _system_config={"enable_metrics_collection": False})
         self.workers = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
-        self.remote = {fn: ray.remote(num_cpus=1, max_retries=max_retries)(fn) for fn in (run_slice, score_model)}
+        self.remote = {fn: ray.remote(num_cpus=1, max_retries=max_retries)(fn)
+                       for fn in (run_slice, score_model, score_models)}
         self.pending: dict[Any, Any] = {}
 
     def submit(self, token: Any, fn: Callable[..., Any], *args: Any) -> None:
@@ -447,11 +458,13 @@ def estimate(sweep: Sweep, states: list[RunState], refresh: bool = False) -> dic
             row["cpu_seconds"] += (quiet * cal["act_s"] + (steps - quiet) * cal["learn_s"] + eval_steps * cal["act_s"]
                                    + slices * cal["slice_s"])
         mine = [s for s in states if s.algo == algo]
-        to_select = 0 if sweep.select_trials == 0 else sum(not s.finished or _selection_needed(sweep, s) for s in mine)
+        selecting = [s for s in mine if sweep.select_trials > 0 and (not s.finished or _selection_needed(sweep, s))]
+        to_select = len(selecting)
+        models = sum(len(candidates(sweep, algo, s.seed)) if s.finished else 1 for s in selecting)
         done = read_json(sweep.out / algo / "test.json")
         to_test = (to_select > 0 or any(not s.finished for s in mine) or done is None
                    or (done["trials"], done.get("select_trials", 0)) != (sweep.test_trials, sweep.select_trials))
-        row["test_steps"] = (to_select * sweep.select_trials + to_test * sweep.test_trials) * steps_per_episode
+        row["test_steps"] = (models * sweep.select_trials + to_test * sweep.test_trials) * steps_per_episode
         row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + (to_select + to_test) * cal["slice_s"]
         per_algo[algo] = row
     total_steps = sum(r["train_steps"] + r["eval_steps"] + r["test_steps"] for r in per_algo.values())
@@ -505,8 +518,20 @@ def check_identity(sweep: Sweep) -> None:
     write_json(sweep.out / "sweep.json", sweep.identity())
 
 
+def candidates(sweep: Sweep, algo: str, seed: int) -> list[tuple[str, dict[str, Any]]]:
+    """A finished run's best models as (file, evaluation): best.pt, and checkpoint.pt when the final
+    evaluation (of the final model) ties the best one, which best.pt, the earliest of the ties, is not."""
+    from tdec_policy.core.checkpoint import is_better
+
+    summary = read_json(sweep.run_dir(algo, seed) / SUMMARY)
+    best = summary["best"]
+    final = {k: summary["final"][k] for k in ("episode", "success_rate", "mean_return")}
+    tied = final["episode"] != best["episode"] and not is_better(best, final)
+    return [("best.pt", best)] + ([("checkpoint.pt", final)] if tied else [])
+
+
 def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
-    """The run's selection.json if it scores the run's present best model over ``select_trials`` on the
+    """The run's selection.json if it scores the run's present candidates over ``select_trials`` on the
     selection seeds."""
     from tdec_policy.core.evaluate import SELECT_SEED_BASE
 
@@ -514,33 +539,47 @@ def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | No
     selection = read_json(run_dir / SELECTION)
     if selection is None or not (run_dir / SUMMARY).is_file():
         return None
-    current = (read_json(run_dir / SUMMARY)["best"], sweep.select_trials, SELECT_SEED_BASE)
-    return selection if (selection["best"], selection["trials"], selection.get("seed_base")) == current else None
+    current = ([{"file": f, "record": r} for f, r in candidates(sweep, algo, seed)], sweep.select_trials,
+               SELECT_SEED_BASE)
+    scored = [{"file": c["file"], "record": c["record"]} for c in selection.get("candidates", [])]
+    return selection if (scored, selection["trials"], selection.get("seed_base")) == current else None
+
+
+def pick_of_run(candidates_scored: list[dict[str, Any]]) -> dict[str, Any]:
+    """The best of a run's scored candidates (best.pt first on ties)."""
+    from tdec_policy.core.checkpoint import is_better
+
+    pick = candidates_scored[0]
+    for c in candidates_scored[1:]:
+        if is_better(c["result"], pick["result"]):
+            pick = c
+    return pick
 
 
 def _selection_needed(sweep: Sweep, state: RunState) -> bool:
     return sweep.select_trials > 0 and state.finished and current_selection(sweep, state.algo, state.seed) is None
 
 
-def best_run(sweep: Sweep, algo: str) -> tuple[int, dict[str, Any]]:
-    """(seed, best evaluation) of the run whose best model is picked: the best selection score (or, with
-    ``select_trials`` 0, the best 10-trial evaluation); the lowest seed on ties. Every run is finished
-    and, with selection, scored."""
+def best_run(sweep: Sweep, algo: str) -> tuple[int, dict[str, Any], str]:
+    """(seed, its evaluation, file) of the picked model: the best selection score over every run's
+    candidates (or, with ``select_trials`` 0, best.pt of the best 10-trial evaluation); the lowest seed
+    on ties. Every run is finished and, with selection, scored."""
     from tdec_policy.core.checkpoint import is_better
 
-    best_seed, best, best_score = 0, None, None
+    best_seed, best, best_file, best_score = 0, None, "best.pt", None
     for seed in range(1, sweep.runs + 1):
-        record = read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"]
         if sweep.select_trials > 0:
             selection = current_selection(sweep, algo, seed)
             assert selection is not None, f"{algo} seed {seed} has no selection score"
-            score = selection["result"]
+            pick = pick_of_run(selection["candidates"])
+            record, file, score = pick["record"], pick["file"], pick["result"]
         else:
+            record, file = read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"], "best.pt"
             score = record
         if is_better(score, best_score):
-            best_seed, best, best_score = seed, record, score
+            best_seed, best, best_file, best_score = seed, record, file, score
     assert best is not None
-    return best_seed, best
+    return best_seed, best, best_file
 
 
 def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: float,
@@ -571,11 +610,11 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
                 pool.submit((kind, key), run_slice, to_dict(train_cfg), to_dict(algo_cfg), files,
                             sweep.slice_episodes())
             elif kind == "select":
-                data = (sweep.run_dir(*key) / "best.pt").read_bytes()
-                pool.submit((kind, key), score_model, data, sweep.select_trials, SELECT_SEED_BASE)
+                data = [(sweep.run_dir(*key) / f).read_bytes() for f, _ in candidates(sweep, *key)]
+                pool.submit((kind, key), score_models, data, sweep.select_trials, SELECT_SEED_BASE)
             else:
-                seed, best = best_run(sweep, key)
-                data = (sweep.run_dir(key, seed) / "best.pt").read_bytes()
+                seed, _, file = best_run(sweep, key)
+                data = (sweep.run_dir(key, seed) / file).read_bytes()
                 pool.submit((kind, key), score_model, data, sweep.test_trials, TEST_SEED_BASE)
         try:
             (kind, key), out = pool.next_done()
@@ -601,14 +640,16 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
             elif _test_needed(sweep, key[0], states):
                 ready.appendleft(("test", key[0]))
         elif kind == "select":
+            scored = [{"file": f, "record": r, "result": res}
+                      for (f, r), res in zip(candidates(sweep, *key), out.pop("results"), strict=True)]
             write_json(sweep.run_dir(*key) / SELECTION,
-                       {"algo": key[0], "seed": key[1], "best": read_json(sweep.run_dir(*key) / SUMMARY)["best"],
-                        "trials": sweep.select_trials, "seed_base": SELECT_SEED_BASE, **out})
+                       {"algo": key[0], "seed": key[1], "trials": sweep.select_trials, "seed_base": SELECT_SEED_BASE,
+                        "candidates": scored, **out})
             if _test_needed(sweep, key[0], states):
                 ready.appendleft(("test", key[0]))
         else:
-            seed, best = best_run(sweep, key)
-            write_json(sweep.out / key / "test.json", {"algo": key, "seed": seed, "best": best,
+            seed, best, file = best_run(sweep, key)
+            write_json(sweep.out / key / "test.json", {"algo": key, "seed": seed, "best": best, "file": file,
                                                        "trials": sweep.test_trials,
                                                        "select_trials": sweep.select_trials, "budget": sweep.budget,
                                                        "episodes": sweep.episodes, **out})
@@ -627,9 +668,11 @@ def _test_needed(sweep: Sweep, algo: str, states: dict[tuple[str, int], RunState
     if not all(s.finished for s in runs) or any(_selection_needed(sweep, s) for s in runs):
         return False
     done = read_json(sweep.out / algo / "test.json")
-    seed, best = best_run(sweep, algo)
-    return done is None or ((done["seed"], done["best"], done["trials"], done.get("select_trials", 0))
-                            != (seed, best, sweep.test_trials, sweep.select_trials))
+    seed, best, file = best_run(sweep, algo)
+    if done is None:
+        return True
+    tested = (done["seed"], done["best"], done.get("file", "best.pt"), done["trials"], done.get("select_trials", 0))
+    return tested != (seed, best, file, sweep.test_trials, sweep.select_trials)
 
 
 def run_summary(sweep: Sweep, state: RunState) -> dict[str, Any]:
@@ -752,12 +795,13 @@ def stall(sweep: Sweep, algo: str, after: int) -> dict[str, Any]:
 
 
 def _selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
-    """The run's best model over the selection trials (success rate, mean return), if scored."""
+    """The run's best candidate over the selection trials (file, episode, success rate, mean return)."""
     selection = current_selection(sweep, algo, seed)
     if selection is None:
         return None
-    return {"trials": selection["trials"],
-            **{k: selection["result"][k] for k in ("success_rate", "mean_return")}}
+    pick = pick_of_run(selection["candidates"])
+    return {"trials": selection["trials"], "file": pick["file"], "episode": pick["record"]["episode"],
+            **{k: pick["result"][k] for k in ("success_rate", "mean_return")}}
 
 
 def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
@@ -772,7 +816,7 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             t = test["result"]
             task_names = t["task_names"]
             model = {"seed": test["seed"], "episode": test["best"]["episode"],
-                     "file": f"{algo}/seed_{test['seed']}/best.pt", "trials": test["trials"],
+                     "file": f"{algo}/seed_{test['seed']}/{test.get('file', 'best.pt')}", "trials": test["trials"],
                      "picked_on_trials": test.get("select_trials", 0),
                      **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}}
         late = [late_score(sweep, r) for r in runs]
@@ -862,12 +906,17 @@ def results_markdown(res: dict[str, Any]) -> str:
             lines += ["", f"{algo}: the test is of an earlier pick; run the sweep again to score and test anew."]
             continue
         trials = model["picked_on_trials"]
-        scores = "; ".join(f"seed {seed} " + ("" if sel["success_rate"] is None else
-                                               f"{100 * sel['success_rate']:.1f} %, ") + f"{sel['mean_return']:.2f}"
-                           for seed, sel in scored)
-        lines += ["", f"{algo}: picked seed {model['seed']}'s best model (episode {model['episode']:,}) from each "
-                  f"run's best model over {trials:,} selection trials (success first where the world reports it, "
-                  f"then mean return): {scores}."]
+
+        def kind(sel: dict[str, Any]) -> str:
+            return "final model" if sel["file"] == "checkpoint.pt" else "best.pt"
+
+        scores = "; ".join(f"seed {seed} ({kind(sel)}, episode {sel['episode']:,}) "
+                           + ("" if sel["success_rate"] is None else f"{100 * sel['success_rate']:.1f} %, ")
+                           + f"{sel['mean_return']:.2f}" for seed, sel in scored)
+        lines += ["", f"{algo}: picked seed {model['seed']}'s model of episode {model['episode']:,} "
+                  f"(`{model['file']}`). Each run's candidates, its best model and its final model where the final "
+                  f"evaluation ties the best one, over {trials:,} selection trials (success first where the world "
+                  f"reports it, then mean return), the run's best candidate shown: {scores}."]
     tested = [name for name in algos if algos[name]["best_model"] is not None]
     ranked = sorted(tested, key=lambda name: -algos[name]["best_model"]["mean_return"])
     if ranked:
