@@ -84,6 +84,7 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     algo = res["algorithms"]["maq_tdec"]
     assert [r["seed"] for r in algo["runs"]] == [1, 2] and algo["paper_success"] == 98.4
     assert algo["final_return"]["n"] == 2 and algo["best_model"]["trials"] == 10
+    assert algo["best_model"]["current"], "the test is of the model the runs pick"
     best_file = ref / algo["best_model"]["file"]
     seed = algo["best_model"]["seed"]
     summary = json.loads((ref / "maq_tdec" / f"seed_{seed}" / "summary.json").read_text())
@@ -158,6 +159,7 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     runs = algo["runs"]
     by_eval = next(r for r in runs if not any(is_better(o["best"], r["best"]) for o in runs))["seed"]
     assert test["select_trials"] == 0 and test["seed"] == by_eval
+    assert json.loads((literal / "results.json").read_text())["algorithms"]["maq_tdec"]["best_model"]["current"]
 
     with pytest.raises(SystemExit, match="holds another sweep"):
         main(["reproduce", *TINY[:-2], "--budget", "0.008", "--workers", "0", "--out", str(again)])

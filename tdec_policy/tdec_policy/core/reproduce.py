@@ -804,6 +804,27 @@ def _selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | Non
             **{k: pick["result"][k] for k in ("success_rate", "mean_return")}}
 
 
+def _test_is_current(sweep: Sweep, algo: str, seeds: list[int], test: dict[str, Any]) -> bool:
+    """Whether test.json tests the model that the folder's finished runs pick now, by the test's rule."""
+    from tdec_policy.core.checkpoint import is_better
+
+    trials = test.get("select_trials", 0)
+    if trials == 0:
+        picks = [(seed, "best.pt", read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"]) for seed in seeds]
+    else:
+        probe = Sweep(sweep.sim, [algo], len(seeds), sweep.budget, sweep.out, select_trials=trials)
+        selections = [current_selection(probe, algo, seed) for seed in seeds]
+        if any(sel is None for sel in selections):
+            return False
+        chosen = [pick_of_run(sel["candidates"]) for sel in selections]
+        picks = [(seed, c["file"], c["result"]) for seed, c in zip(seeds, chosen, strict=True)]
+    best = picks[0]
+    for pick in picks[1:]:
+        if is_better(pick[2], best[2]):
+            best = pick
+    return (best[0], best[1]) == (test["seed"], test.get("file", "best.pt"))
+
+
 def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
     """results.json: every algorithm with finished runs in the folder, its scores over runs, its best
     model's test (when all its runs are finished), and a verdict on each of the paper's claims."""
@@ -818,6 +839,7 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             model = {"seed": test["seed"], "episode": test["best"]["episode"],
                      "file": f"{algo}/seed_{test['seed']}/{test.get('file', 'best.pt')}", "trials": test["trials"],
                      "picked_on_trials": test.get("select_trials", 0),
+                     "current": _test_is_current(sweep, algo, [r["seed"] for r in runs], test),
                      **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}}
         late = [late_score(sweep, r) for r in runs]
         algos[algo] = {
@@ -897,14 +919,14 @@ def results_markdown(res: dict[str, Any]) -> str:
         model = a["best_model"]
         if model is None:
             continue
+        if not model["current"]:
+            lines += ["", f"{algo}: the test is of an earlier pick; run the sweep again to score and test anew."]
+            continue
         if model["picked_on_trials"] == 0:
             lines += ["", f"{algo}: picked seed {model['seed']}'s best model (episode {model['episode']:,}) by the "
                       "best 10-trial evaluation (--select-trials 0; lowest seed on ties)."]
             continue
         scored = [(r["seed"], r["selection"]) for r in a["runs"] if r["selection"] is not None]
-        if [sel["trials"] for _, sel in scored] != [model["picked_on_trials"]] * len(a["runs"]):
-            lines += ["", f"{algo}: the test is of an earlier pick; run the sweep again to score and test anew."]
-            continue
         trials = model["picked_on_trials"]
 
         def kind(sel: dict[str, Any]) -> str:
