@@ -806,23 +806,14 @@ def _selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | Non
 
 def _test_is_current(sweep: Sweep, algo: str, seeds: list[int], test: dict[str, Any]) -> bool:
     """Whether test.json tests the model that the folder's finished runs pick now, by the test's rule."""
-    from tdec_policy.core.checkpoint import is_better
-
     trials = test.get("select_trials", 0)
-    if trials == 0:
-        picks = [(seed, "best.pt", read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"]) for seed in seeds]
-    else:
-        probe = Sweep(sweep.sim, [algo], len(seeds), sweep.budget, sweep.out, select_trials=trials)
-        selections = [current_selection(probe, algo, seed) for seed in seeds]
-        if any(sel is None for sel in selections):
-            return False
-        chosen = [pick_of_run(sel["candidates"]) for sel in selections]
-        picks = [(seed, c["file"], c["result"]) for seed, c in zip(seeds, chosen, strict=True)]
-    best = picks[0]
-    for pick in picks[1:]:
-        if is_better(pick[2], best[2]):
-            best = pick
-    return (best[0], best[1]) == (test["seed"], test.get("file", "best.pt"))
+    probe = Sweep(sweep.sim, [algo], len(seeds), sweep.budget, sweep.out, select_trials=trials)
+    if seeds != list(range(1, len(seeds) + 1)):  # a gap in the seeds: the pick was not over these runs
+        return False
+    if trials > 0 and any(current_selection(probe, algo, seed) is None for seed in seeds):
+        return False
+    seed, _, file = best_run(probe, algo)
+    return (seed, file) == (test["seed"], test.get("file", "best.pt"))
 
 
 def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
