@@ -205,7 +205,9 @@ def finish_commit(run_dir: Path) -> None:
 
 
 def write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
+    """Atomic write; the temporary is named after this process because serial drivers of distinct
+    algorithms share an output folder (and its ``sweep.json``)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(data, indent=1) + "\n")
     os.replace(tmp, path)
 
