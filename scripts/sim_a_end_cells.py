@@ -1,0 +1,62 @@
+"""Where the two agents of simulation A stand when a model's evaluation episodes end.
+
+Counts, over deterministic episodes on the selection seeds, the episodes that end with the agents
+on distinct targets (a success), with one agent on a target, or with neither, and which target
+each agent holds, and how often an agent shuttles between two cells at the end. It tells a policy
+that splits the targets from one that dithers between them (Distillation in the README's Results A).
+
+    python scripts/sim_a_end_cells.py results/A/distillation/seed_1/best.pt --episodes 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+
+import numpy as np
+
+from tdec_policy.core.evaluate import SELECT_SEED_BASE
+from tdec_policy.core.train import load_run
+
+TAIL = 6  # steps looked at for an agent that shuttles between two cells instead of holding one
+
+
+def end_cells(checkpoint: str, episodes: int) -> collections.Counter:
+    """Counter of end states: "distinct targets" / "one agent on a target" / "no agent on a target",
+    and "agent targets (k1, k2)" with k the target an agent stands on (0: none)."""
+    run, _ = load_run(checkpoint)
+    if run.train_cfg.scenario != "treasure_hunt":
+        raise SystemExit(f"{checkpoint}: not a simulation A (treasure_hunt) model")
+    env = run.eval_runner.env
+    count: collections.Counter = collections.Counter()
+    for j in range(episodes):
+        trail: list[np.ndarray] = []
+
+        def record(t: int, infos: dict, trail: list[np.ndarray] = trail) -> None:
+            trail.append(env.snapshot().robot_positions.copy())
+
+        run.eval_runner.run_episode(SELECT_SEED_BASE + j, explore=False, train=False, on_step=record)
+        for i, path in enumerate(np.stack(trail[-TAIL:], axis=1), start=1):  # [agent, TAIL, 2]
+            if len({tuple(p) for p in np.round(path, 6)}) == 2:
+                count[f"agent {i} alternates between 2 cells over the last {TAIL} steps"] += 1
+        snap = env.snapshot()
+        gap = np.linalg.norm(snap.robot_positions[:, None] - snap.target_positions[None], axis=-1)
+        on = gap < 1e-6  # [agent, target]: standing on the target's cell
+        held = tuple(int(np.argmax(row)) + 1 if row.any() else 0 for row in on)
+        on_target = sum(k > 0 for k in held)
+        count[("no agent on a target", "one agent on a target", "distinct targets")[on_target]] += 1
+        count[f"agent targets {held}"] += 1
+    return count
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint")
+    parser.add_argument("--episodes", type=int, default=1000)
+    args = parser.parse_args()
+    for label, n in sorted(end_cells(args.checkpoint, args.episodes).items()):
+        print(f"{label:24s} {n:5d}  {100.0 * n / args.episodes:5.1f} %")
+
+
+if __name__ == "__main__":
+    main()
