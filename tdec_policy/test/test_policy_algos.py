@@ -69,3 +69,35 @@ def test_value_learners_discretise_continuous_worlds_to_nine_actions() -> None:
         make_algo("madpg_tdec", spec_from_env(env_factory("treasure_hunt")(), seed=0), cfg, seed=0)
     with pytest.raises(KeyError, match="unknown algorithm"):
         make_algo("dqn", spec, cfg)
+
+
+@pytest.mark.parametrize("mode", ["same", "combinations"])
+def test_distillation_phase_one_agents_follow_their_episode_teacher(mode: str) -> None:
+    """Phase 1 acts greedily on each agent's teacher of the episode: one teacher for all ("same"),
+    or every combination of the agents' teachers in turn ("combinations")."""
+    env = env_factory("treasure_hunt")()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults("treasure_hunt")
+    cfg.distill_teachers, cfg.epsilon_init, cfg.epsilon_final = mode, 0.0, 0.0
+    learner = make_algo("distillation", spec, cfg, seed=0)
+    obs = np.random.default_rng(0).random((spec.num_agents, spec.obs_dim), dtype=np.float32)
+    with torch.no_grad():
+        q = learner.sub_q(learner.online["q"], torch.from_numpy(obs).unsqueeze(1))[:, :, 0]  # [N, M, A]
+    m, n = spec.num_tasks, spec.num_agents
+    seen = set()
+    for e in range(m**n):
+        learner.begin_episode(e)
+        teachers = tuple(learner._teachers.tolist())
+        seen.add(teachers)
+        expected = [int(q[i, k].argmax()) for i, k in enumerate(teachers)]
+        assert learner.act(obs, explore=True).tolist() == expected
+    assert seen == ({(k,) * n for k in range(m)} if mode == "same" else
+                    {(a, b) for a in range(m) for b in range(m)})
+
+
+def test_distillation_refuses_an_unknown_teacher_schedule() -> None:
+    env = env_factory("treasure_hunt")()
+    _, cfg = paper_defaults("treasure_hunt")
+    cfg.distill_teachers = "random"
+    with pytest.raises(ValueError, match="distill_teachers must be one of"):
+        make_algo("distillation", spec_from_env(env, seed=0), cfg, seed=0)

@@ -4,9 +4,11 @@ Design, adapted to tasks that are reward components of one environment:
 
 * Phase 1 (the first ``distill_fraction`` of the episodes): M task-specific teachers per agent,
   Q_k^i(s_i, a_i) over the agent's own actions, each learned by independent DQN on its own
-  reward r_k^i alone: y = r_k^i + gamma * max_a Q_k^i'(s'_i, a). Episode e is driven by teacher
-  k = e mod M (each agent epsilon-greedy on its Q_k^i), so every teacher collects the data
-  of its task-specific policy; all teachers learn off-policy from the shared replay.
+  reward r_k^i alone: y = r_k^i + gamma * max_a Q_k^i'(s'_i, a). In episode e each agent acts
+  epsilon-greedy on one of its teachers: teacher e mod M for every agent (``distill_teachers``
+  "same"), or teacher (e // M^i) mod M for agent i ("combinations": every combination of the
+  agents' teachers in turn), so every teacher collects the data of its task-specific policy; all
+  teachers learn off-policy from the shared replay.
 * Phase 2: one student Q^i per agent is regressed onto the teachers by policy distillation
   (Rusu et al.): minimise mean_k KL(softmax(Q_k^i(s_i)/T) || softmax(Q^i(s_i))) on replayed
   states, T = ``distill_temperature``. The student acts (epsilon-greedy) and is what
@@ -29,15 +31,19 @@ from tdec_policy.core.nets import EnsembleMLP
 from tdec_policy.core.replay import Batch
 from tdec_policy.core.spec import EnvSpec
 
+DISTILL_TEACHERS = ("same", "combinations")
+
 
 class Distillation(ValueLearner):
     """Task-specific teachers (phase 1), then KL distillation into one student per agent."""
 
-    reads = ValueLearner.reads | {"distill_fraction", "distill_temperature"}
+    reads = ValueLearner.reads | {"distill_fraction", "distill_temperature", "distill_teachers"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int) -> None:
+        if cfg.distill_teachers not in DISTILL_TEACHERS:
+            raise ValueError(f"distill_teachers must be one of {DISTILL_TEACHERS}, not {cfg.distill_teachers!r}")
         super().__init__(spec, cfg, seed, holistic=False)
-        self._teacher = 0
+        self._teachers = torch.zeros(self.num_agents, dtype=torch.long)  # each agent's teacher this episode
 
     @property
     def phase(self) -> int:
@@ -51,7 +57,9 @@ class Distillation(ValueLearner):
         }
 
     def begin_episode(self, episode: int) -> None:
-        self._teacher = episode % self.num_tasks
+        m, agents = self.num_tasks, torch.arange(self.num_agents)
+        power = agents if self.cfg.distill_teachers == "combinations" else torch.zeros_like(agents)
+        self._teachers = (episode // m**power) % m
 
     def _greedy(self, q_sum: torch.Tensor) -> np.ndarray:
         return q_sum.argmax(-1).numpy()
@@ -61,7 +69,7 @@ class Distillation(ValueLearner):
         with torch.no_grad():
             x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).unsqueeze(1)
             if explore and self.phase == 1:
-                q = self.sub_q(self.online["q"], x)[:, self._teacher, 0]
+                q = self.sub_q(self.online["q"], x)[torch.arange(self.num_agents), self._teachers, 0]
             else:
                 q = self.online["student"](x)[:, 0]
         return self._epsilon_greedy(q, explore)
