@@ -123,10 +123,12 @@ class AlgoConfig:
     """distillation: fraction of episodes spent learning the task-specific teachers (phase 1)"""
     distill_temperature: float = 0.01
     """distillation: softmax temperature of the teachers' Q values (Rusu et al. use 0.01)"""
-    distill_teachers: str = "same"
-    """distillation, phase 1: which teacher drives each agent in episode e: "same" = every agent follows
-    teacher e mod M; "combinations" = agent i follows teacher (e // M^i) mod M, so every combination of
-    the agents' teachers comes in turn (ours; the paper says only that the tasks are learned individually)"""
+    distill_teachers: str = "combinations"
+    """distillation, phase 1: which teacher drives each agent in episode e: "combinations" = agent i
+    follows teacher (e // M^i) mod M, so every combination of the agents' teachers comes in turn;
+    "same" = every agent follows teacher e mod M (ours; the paper says only that the tasks are learned
+    individually; on A "same" teachers never see the agents split the targets and split them in at most
+    43 % of episodes, "combinations" teachers in 84-97 %: docs/experiments/sim_a_distillation.md)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

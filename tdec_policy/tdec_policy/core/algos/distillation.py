@@ -4,11 +4,11 @@ Design, adapted to tasks that are reward components of one environment:
 
 * Phase 1 (the first ``distill_fraction`` of the episodes): M task-specific teachers per agent,
   Q_k^i(s_i, a_i) over the agent's own actions, each learned by independent DQN on its own
-  reward r_k^i alone: y = r_k^i + gamma * max_a Q_k^i'(s'_i, a). In episode e each agent acts
-  epsilon-greedy on one of its teachers: teacher e mod M for every agent (``distill_teachers``
-  "same"), or teacher (e // M^i) mod M for agent i ("combinations": every combination of the
-  agents' teachers in turn), so every teacher collects the data of its task-specific policy; all
-  teachers learn off-policy from the shared replay.
+  reward r_k^i alone: y = r_k^i + gamma * max_a Q_k^i'(s'_i, a). In episode e agent i acts
+  epsilon-greedy on its teacher (e // M^i) mod M (``distill_teachers`` "combinations", the
+  default: every combination of the agents' teachers in turn), or every agent on teacher e mod M
+  ("same"), so every teacher collects the data of its task-specific policy; all teachers learn
+  off-policy from the shared replay.
 * Phase 2: one student Q^i per agent is regressed onto the teachers by policy distillation
   (Rusu et al.): minimise mean_k KL(softmax(Q_k^i(s_i)/T) || softmax(Q^i(s_i))) on replayed
   states, T = ``distill_temperature``. The student acts (epsilon-greedy) and is what
