@@ -450,6 +450,9 @@ def spin(node: Node, until: Callable[[], bool] = lambda: False, slice_seconds: f
         executor.shutdown()
 
 
+EXIT_LINGER_SECONDS = 1.0  # how long a finalized node still spins, so its last answer reaches the caller
+
+
 def run_node(node: Node, until: Callable[[], bool] = lambda: False,
              before_exit: Callable[[], None] | None = None) -> None:
     """A node's whole life after construction: spin, then ``before_exit`` (flush, checkpoint), then clean up.
@@ -458,6 +461,12 @@ def run_node(node: Node, until: Callable[[], bool] = lambda: False,
     """
     try:
         spin(node, until)
+        if getattr(node, "finalized", False):
+            # The shutdown transition ends a managed node from inside its own change_state call: keep
+            # the node alive a moment so that DDS can deliver, or resend, that answer. Destroyed at
+            # once, the caller sometimes waited in vain (seen once under load, in tests/test_lifecycle.py).
+            linger_until = time.monotonic() + EXIT_LINGER_SECONDS
+            spin(node, lambda: time.monotonic() > linger_until)
     finally:
         try:
             if before_exit is not None:
