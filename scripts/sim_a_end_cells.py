@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import argparse
 import collections
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import torch
 
 from tdec_policy.core.evaluate import SELECT_SEED_BASE
 from tdec_policy.core.train import load_run
@@ -21,12 +24,18 @@ from tdec_policy.core.train import load_run
 TAIL = 6  # steps looked at for an agent that shuttles between two cells instead of holding one
 
 
-def end_cells(checkpoint: str, episodes: int) -> collections.Counter:
+def end_cells(checkpoint: str, episodes: int, teachers: tuple[int, ...] | None = None) -> collections.Counter:
     """Counter of end states: "distinct targets" / "one agent on a target" / "no agent on a target",
-    and "agent targets (k1, k2)" with k the target an agent stands on (0: none)."""
+    and "agent targets (k1, k2)" with k the target an agent stands on (0: none).
+
+    ``teachers`` (a distillation model only): agent i acts greedily on its phase-1 teacher
+    ``teachers[i]`` (1-based) instead of the student, to see whether the teachers can split the targets.
+    """
     run, _ = load_run(checkpoint)
     if run.train_cfg.scenario != "treasure_hunt":
         raise SystemExit(f"{checkpoint}: not a simulation A (treasure_hunt) model")
+    if teachers is not None:
+        run.learner.act = teacher_policy(run.learner, teachers)
     env = run.eval_runner.env
     count: collections.Counter = collections.Counter()
     for j in range(episodes):
@@ -49,12 +58,29 @@ def end_cells(checkpoint: str, episodes: int) -> collections.Counter:
     return count
 
 
+def teacher_policy(learner: Any, teachers: tuple[int, ...]) -> Callable[[np.ndarray, bool], np.ndarray]:
+    """Greedy actions of agent i's teacher ``teachers[i]`` (1-based) of a Distillation learner."""
+    if not hasattr(learner, "sub_q") or "student" not in learner.online:
+        raise SystemExit("--teachers needs a distillation model")
+    pick = torch.tensor(teachers) - 1
+
+    def act(obs: np.ndarray, explore: bool) -> np.ndarray:
+        with torch.no_grad():
+            q = learner.sub_q(learner.online["q"], torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(1))
+        return q[torch.arange(len(teachers)), pick, 0].argmax(-1).numpy()
+
+    return act
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
     parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--teachers", help="distillation: act with these phase-1 teachers, e.g. 2,1 "
+                        "(agent 1 on its target-2 teacher, agent 2 on its target-1 teacher)")
     args = parser.parse_args()
-    for label, n in sorted(end_cells(args.checkpoint, args.episodes).items()):
+    teachers = tuple(int(k) for k in args.teachers.split(",")) if args.teachers else None
+    for label, n in sorted(end_cells(args.checkpoint, args.episodes, teachers).items()):
         print(f"{label:24s} {n:5d}  {100.0 * n / args.episodes:5.1f} %")
 
 
