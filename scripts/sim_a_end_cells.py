@@ -13,11 +13,12 @@ from __future__ import annotations
 import argparse
 import collections
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 import torch
 
+from tdec_policy.core.algos.base import Learner
+from tdec_policy.core.algos.distillation import Distillation
 from tdec_policy.core.evaluate import SELECT_SEED_BASE
 from tdec_policy.core.train import load_run
 
@@ -58,9 +59,9 @@ def end_cells(checkpoint: str, episodes: int, teachers: tuple[int, ...] | None =
     return count
 
 
-def teacher_policy(learner: Any, teachers: tuple[int, ...]) -> Callable[[np.ndarray, bool], np.ndarray]:
+def teacher_policy(learner: Learner, teachers: tuple[int, ...]) -> Callable[[np.ndarray, bool], np.ndarray]:
     """Greedy actions of agent i's teacher ``teachers[i]`` (1-based) of a Distillation learner."""
-    if not hasattr(learner, "sub_q") or "student" not in learner.online:
+    if not isinstance(learner, Distillation):
         raise SystemExit("--teachers needs a distillation model")
     pick = torch.tensor(teachers) - 1
 
