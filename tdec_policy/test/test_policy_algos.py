@@ -95,9 +95,57 @@ def test_distillation_phase_one_agents_follow_their_episode_teacher(mode: str) -
                     {(a, b) for a in range(m) for b in range(m)})
 
 
-def test_distillation_refuses_an_unknown_teacher_schedule() -> None:
+def test_distillation_refuses_an_unknown_teacher_schedule_or_match() -> None:
     env = env_factory("treasure_hunt")()
     _, cfg = paper_defaults("treasure_hunt")
     cfg.distill_teachers = "random"
     with pytest.raises(ValueError, match="distill_teachers must be one of"):
         make_algo("distillation", spec_from_env(env, seed=0), cfg, seed=0)
+    _, cfg = paper_defaults("treasure_hunt")
+    cfg.distill_match = "max"
+    with pytest.raises(ValueError, match="distill_match must be one of"):
+        make_algo("distillation", spec_from_env(env, seed=0), cfg, seed=0)
+
+
+@pytest.mark.parametrize("match", ["mean", "driver"])
+def test_distillation_student_matches_the_teachers_its_mode_names(match: str) -> None:
+    """Phase-1 rows are labelled with the teachers that drove them (through the transition stager);
+    "driver" keeps that memory in phase 2 and distils each row from its driver, "mean" keeps adding
+    rows and distils every row from the mean KL to all teachers."""
+    torch.set_num_threads(1)
+    env = env_factory("treasure_hunt")()
+    spec = spec_from_env(env, seed=0)
+    _, cfg = paper_defaults("treasure_hunt")
+    cfg.batch_size, cfg.learning_starts, cfg.distill_fraction, cfg.distill_match = 32, 32, 0.5, match
+    learner = make_algo("distillation", spec, cfg, seed=1)
+    runner = EnvRunner(env, spec, learner, 20)
+    episodes, steps = 8, 20
+    teachers = []
+    for e in range(episodes):
+        learner.begin_episode(e)
+        learner.set_progress(e / episodes)
+        teachers.append(learner._teachers.tolist())
+        runner.run_episode(episode_seed(1, e), explore=True, train=True)
+    phase_one_rows = episodes // 2 * steps
+    for e in range(episodes // 2):
+        assert learner.drivers[e * steps:(e + 1) * steps].tolist() == [teachers[e]] * steps
+    assert len(learner.buffer) == (phase_one_rows if match == "driver" else episodes * steps)
+    assert (learner.drivers[phase_one_rows:] == -1).all()
+    resumed = make_algo("distillation", spec, cfg, seed=1)
+    resumed.load_state_dict(learner.state_dict(include_replay=True))  # replay.pt carries the labels
+    assert (resumed.drivers == learner.drivers).all() and len(resumed.buffer) == len(learner.buffer)
+
+    batch = learner.buffer.sample(64)
+    with torch.no_grad():
+        loss, per_task = learner._loss(batch)
+        obs = batch.obs.transpose(0, 1)
+        teacher = torch.softmax(learner.sub_q(learner.online["q"], obs) / cfg.distill_temperature, -1)
+        log_student = torch.log_softmax(learner.online["student"](obs), -1)
+        kl = (teacher * (teacher.clamp_min(1e-12).log() - log_student.unsqueeze(1))).sum(-1)  # [N, M, B]
+    if match == "mean":
+        expected = kl.mean(1).mean(-1).sum()
+    else:
+        driver = torch.from_numpy(learner.drivers[batch.slots].T)  # [N, B]
+        expected = kl.gather(1, driver.unsqueeze(1)).squeeze(1).mean(-1).sum()
+    assert torch.allclose(loss, expected, rtol=1e-5)
+    assert per_task.shape == (spec.num_tasks,)

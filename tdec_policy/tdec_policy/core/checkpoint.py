@@ -148,7 +148,7 @@ def save_learner(out_dir: Path, train_cfg: TrainConfig, algo_cfg: AlgoConfig, sp
     if with_replay:
         save_atomic(
             Path(out_dir) / REPLAY_NAME,
-            {"episode": episode, "replay": learner.buffer.state_dict(), "stager": learner.stager.state_dict()},
+            {"episode": episode, **learner.replay_state()},
         )
 
 
@@ -170,6 +170,5 @@ def restore_learner(learner: Learner, checkpoint: dict[str, Any], run_dir: str |
     replay = load_checkpoint(replay_file)
     if int(replay["episode"]) != int(checkpoint["progress"]["episode"]):
         return False
-    learner.buffer.load_state_dict(replay["replay"])
-    learner.stager.load_state_dict(replay["stager"])
+    learner.load_replay_state(replay)
     return True

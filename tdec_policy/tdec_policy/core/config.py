@@ -129,6 +129,11 @@ class AlgoConfig:
     "same" = every agent follows teacher e mod M (ours; the paper says only that the tasks are learned
     individually; on A "same" teachers never see the agents split the targets and split them in at most
     43 % of episodes, "combinations" teachers in 84-97 %: docs/experiments/sim_a_distillation.md)"""
+    distill_match: str = "mean"
+    """distillation, phase 2: which teacher the student matches on a replayed state: "mean" = the mean
+    KL to all M teachers on every replayed state (Rusu et al.'s multi-task distillation); "driver" = the
+    KL to the teacher that drove the agent in that transition's episode, and the student learns only from
+    the phase-1 memory, which phase 2 no longer overwrites (Omidshafiei et al.'s task-specific memories)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

@@ -29,6 +29,7 @@ class Batch:
     next_obs: torch.Tensor  # [B, N, D] float32
     next_act: torch.Tensor  # like act
     terminated: torch.Tensor  # [B, N] float32, 1 where the episode ended without bootstrap
+    slots: np.ndarray | None = None  # [B] buffer rows sampled, for learners that keep per-row labels
 
 
 class ReplayBuffer:
@@ -120,6 +121,7 @@ class ReplayBuffer:
             next_obs=rows[:, :, sl["next_obs"]],
             next_act=next_act,
             terminated=rows[:, :, sl["terminated"].start],
+            slots=idx,
         )
 
     def state_dict(self) -> dict:

@@ -186,8 +186,17 @@ class Learner(ABC):
             "stager": self.stager.state_dict(),
         }
         if include_replay:
-            state["replay"] = self.buffer.state_dict()
+            state.update(self.replay_state())
         return state
+
+    def replay_state(self) -> dict:
+        """The replay and the transition waiting for its successor (``replay.pt``'s content)."""
+        return {"replay": self.buffer.state_dict(), "stager": self.stager.state_dict()}
+
+    def load_replay_state(self, state: dict) -> None:
+        """Inverse of :meth:`replay_state`."""
+        self.buffer.load_state_dict(state["replay"])
+        self.stager.load_state_dict(state["stager"])
 
     def load_state_dict(self, state: dict) -> None:
         """Restore :meth:`state_dict` (replay only if it was included)."""
@@ -199,8 +208,7 @@ class Learner(ABC):
         self._update_debt = float(c["update_debt"])
         self.rng.bit_generator.state = state["rng"]
         if "replay" in state:
-            self.buffer.load_state_dict(state["replay"])
-            self.stager.load_state_dict(state["stager"])
+            self.load_replay_state(state)
 
 
 LearnerFactory = Callable[[EnvSpec, AlgoConfig, int], Learner]

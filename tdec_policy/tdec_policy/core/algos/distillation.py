@@ -9,11 +9,14 @@ Design, adapted to tasks that are reward components of one environment:
   default: every combination of the agents' teachers in turn), or every agent on teacher e mod M
   ("same"), so every teacher collects the data of its task-specific policy; all teachers learn
   off-policy from the shared replay.
-* Phase 2: one student Q^i per agent is regressed onto the teachers by policy distillation
-  (Rusu et al.): minimise mean_k KL(softmax(Q_k^i(s_i)/T) || softmax(Q^i(s_i))) on replayed
-  states, T = ``distill_temperature``. The student acts (epsilon-greedy) and is what
-  evaluation runs in both phases (it is untrained in phase 1, so only the final
-  performance is comparable, as in the paper).
+* Phase 2: one student Q^i per agent is regressed onto the teachers by policy distillation,
+  KL(softmax(Q_k^i(s_i)/T) || softmax(Q^i(s_i))), T = ``distill_temperature``. Which teacher k
+  (``distill_match``): "mean", the mean over all M teachers on every replayed state (Rusu et
+  al.'s multi-task distillation, the default); or "driver", the teacher that drove agent i in
+  the transition's phase-1 episode, each transition thus labelled by its own task as in
+  Omidshafiei et al.'s task-specific memories; the replay then keeps the phase-1 memory (phase 2
+  adds nothing). The student acts (epsilon-greedy) and is what evaluation runs in both phases
+  (it is untrained in phase 1, so only the final performance is comparable, as in the paper).
 
 The N*M teachers are one ensemble and the N students another; one Adam optimises both (each
 phase's loss touches only its own networks).
@@ -32,18 +35,23 @@ from tdec_policy.core.replay import Batch
 from tdec_policy.core.spec import EnvSpec
 
 DISTILL_TEACHERS = ("same", "combinations")
+DISTILL_MATCH = ("mean", "driver")
 
 
 class Distillation(ValueLearner):
     """Task-specific teachers (phase 1), then KL distillation into one student per agent."""
 
-    reads = ValueLearner.reads | {"distill_fraction", "distill_temperature", "distill_teachers"}
+    reads = ValueLearner.reads | {"distill_fraction", "distill_temperature", "distill_teachers", "distill_match"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int) -> None:
         if cfg.distill_teachers not in DISTILL_TEACHERS:
             raise ValueError(f"distill_teachers must be one of {DISTILL_TEACHERS}, not {cfg.distill_teachers!r}")
+        if cfg.distill_match not in DISTILL_MATCH:
+            raise ValueError(f"distill_match must be one of {DISTILL_MATCH}, not {cfg.distill_match!r}")
         super().__init__(spec, cfg, seed, holistic=False)
         self._teachers = torch.zeros(self.num_agents, dtype=torch.long)  # each agent's teacher this episode
+        # The teacher that drove each agent in each replay row (-1: not a phase-1 row).
+        self.drivers = np.full((self.buffer.capacity, self.num_agents), -1, np.int64)
 
     @property
     def phase(self) -> int:
@@ -60,6 +68,23 @@ class Distillation(ValueLearner):
         m, agents = self.num_tasks, torch.arange(self.num_agents)
         power = agents if self.cfg.distill_teachers == "combinations" else torch.zeros_like(agents)
         self._teachers = (episode // m**power) % m
+
+    def add_transition(self, obs, act, reward, next_obs, next_act, terminated) -> None:
+        """Label phase-1 rows with their driving teachers; under "driver" phase 2 keeps that memory."""
+        if self.phase == 1:
+            slot = self.buffer.add(obs, act, reward, next_obs, next_act, terminated)
+            self.drivers[slot] = self._teachers.numpy()
+        elif self.cfg.distill_match == "mean":
+            slot = self.buffer.add(obs, act, reward, next_obs, next_act, terminated)
+            self.drivers[slot] = -1
+
+    def replay_state(self) -> dict:
+        """The replay with each row's driving teachers, so a resumed phase 2 distils the same labels."""
+        return {**super().replay_state(), "drivers": torch.from_numpy(self.drivers.copy())}
+
+    def load_replay_state(self, state: dict) -> None:
+        super().load_replay_state(state)
+        self.drivers[:] = state["drivers"].numpy() if "drivers" in state else -1
 
     def _greedy(self, q_sum: torch.Tensor) -> np.ndarray:
         return q_sum.argmax(-1).numpy()
@@ -93,5 +118,12 @@ class Distillation(ValueLearner):
             teacher = torch.softmax(self.sub_q(self.online["q"], obs) / self.cfg.distill_temperature, -1)
         log_student = torch.log_softmax(self.online["student"](obs), -1).unsqueeze(1)  # [N, 1, B, A]
         kl = (teacher * (teacher.clamp_min(1e-12).log() - log_student)).sum(-1)  # [N, M, B]
-        per_task = kl.mean(-1).sum(0)
-        return per_task.mean(), per_task
+        if self.cfg.distill_match == "mean":
+            per_task = kl.mean(-1).sum(0)
+            return per_task.mean(), per_task
+        driver = torch.from_numpy(self.drivers[batch.slots].T)  # [N, B]
+        chosen = (driver.unsqueeze(1) == torch.arange(self.num_tasks).view(1, -1, 1)).float()  # [N, M, B]
+        if not bool((driver >= 0).all()):
+            raise RuntimeError("distill_match='driver' sampled a replay row without its phase-1 teacher")
+        per_task = (kl * chosen).sum((0, 2)) / chosen.sum((0, 2)).clamp_min(1.0)
+        return (kl * chosen).sum() / chosen.sum() * self.num_agents, per_task
