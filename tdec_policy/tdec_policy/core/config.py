@@ -133,7 +133,9 @@ class AlgoConfig:
     """distillation, phase 2: which teacher the student matches on a replayed state: "mean" = the mean
     KL to all M teachers on every replayed state (Rusu et al.'s multi-task distillation); "driver" = the
     KL to the teacher that drove the agent in that transition's episode, and the student learns only from
-    the phase-1 memory, which phase 2 no longer overwrites (Omidshafiei et al.'s task-specific memories)"""
+    the phase-1 memory, which phase 2 no longer overwrites (Omidshafiei et al.'s task-specific memories).
+    On A "driver" is worse: best models 26.2 and 37.1 % against 54.7 and 71.7 % for "mean" on seeds 1-2
+    (docs/experiments/sim_a_distillation.md)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
