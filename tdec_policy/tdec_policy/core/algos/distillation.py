@@ -71,12 +71,10 @@ class Distillation(ValueLearner):
 
     def add_transition(self, obs, act, reward, next_obs, next_act, terminated) -> None:
         """Label phase-1 rows with their driving teachers; under "driver" phase 2 keeps that memory."""
-        if self.phase == 1:
-            slot = self.buffer.add(obs, act, reward, next_obs, next_act, terminated)
-            self.drivers[slot] = self._teachers.numpy()
-        elif self.cfg.distill_match == "mean":
-            slot = self.buffer.add(obs, act, reward, next_obs, next_act, terminated)
-            self.drivers[slot] = -1
+        if self.phase == 2 and self.cfg.distill_match == "driver":
+            return
+        slot = self.buffer.add(obs, act, reward, next_obs, next_act, terminated)
+        self.drivers[slot] = self._teachers.numpy() if self.phase == 1 else -1
 
     def replay_state(self) -> dict:
         """The replay with each row's driving teachers, so a resumed phase 2 distils the same labels."""
@@ -122,8 +120,9 @@ class Distillation(ValueLearner):
             per_task = kl.mean(-1).sum(0)
             return per_task.mean(), per_task
         driver = torch.from_numpy(self.drivers[batch.slots].T)  # [N, B]
-        chosen = (driver.unsqueeze(1) == torch.arange(self.num_tasks).view(1, -1, 1)).float()  # [N, M, B]
         if not bool((driver >= 0).all()):
             raise RuntimeError("distill_match='driver' sampled a replay row without its phase-1 teacher")
-        per_task = (kl * chosen).sum((0, 2)) / chosen.sum((0, 2)).clamp_min(1.0)
-        return (kl * chosen).sum() / chosen.sum() * self.num_agents, per_task
+        kl_driver = kl.gather(1, driver.unsqueeze(1)).squeeze(1)  # [N, B]
+        rows = torch.bincount(driver.flatten(), minlength=self.num_tasks).clamp_min(1)
+        per_task = torch.zeros(self.num_tasks).index_add_(0, driver.flatten(), kl_driver.flatten()) / rows
+        return kl_driver.mean(-1).sum(), per_task
