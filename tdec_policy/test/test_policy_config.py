@@ -21,6 +21,8 @@ def test_paper_tables() -> None:
     assert (a.lr_actor, a.batch_size, a.buffer_size, a.sigma_init, a.hidden_sizes) == (
         1e-3, 256, 200_000, 0.2, (64, 64))
     assert t.episodes == 35_000
+    # ours on every world: the value learners' TD targets stay inside the return range (QMIX diverges on B without)
+    assert all(paper_defaults(s)[1].clip_targets for s in ("treasure_hunt", "navigation", "dynamic_targets"))
 
 
 def test_every_field_is_documented_and_overridable() -> None:

@@ -174,6 +174,7 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
                 buffer_size=200_000,
                 sigma_init=0.2,
                 hidden_sizes=(64, 64),
+                clip_targets=True,  # ours, as on B (value-based learners only; see below)
             ),
         )
     # Table III, simulation B (also the starting point for users' own environments).
@@ -189,6 +190,11 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
             buffer_size=100_000,
             sigma_init=0.3,
             hidden_sizes=(32, 32),
+            # Ours, measured (results/B_noclip/, README "Results B"): without it QMIX's and QMIX-TDec's TD
+            # targets on B run to 3.4 and 30 times the largest return the rewards allow and both end
+            # below random actions (late return -367.6 and -382.6, 2 runs each); with it qmix_tdec
+            # reaches -158.8. The paper is silent; it is a no-op at the fixed point. madpg(_tdec) ignore it.
+            clip_targets=True,
         ),
     )
 
