@@ -149,6 +149,14 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     claim = next(c for c in both["claims"] if (c["better"], c["worse"]) == ("maq_tdec", "maq"))
     assert claim["n"] == [2, 2] and claim["verdict"].startswith("undecided")
     assert "| maq_tdec > maq |" in (ref / "results.md").read_text()
+    # An algorithm in the folder whose pick is not tested (runs moved in from another folder) does not stop
+    # the invocation of another one: its figures stay empty until its own invocation tests the pick
+    (ref / "maq_tdec" / "test.json").unlink()
+    capsys.readouterr()
+    assert main(["reproduce", *TINY[:3], "maq", *TINY[4:], "--out", str(ref)]) == 0
+    last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert last["maq_tdec"] is None and last["maq"] == both["algorithms"]["maq"]["best_model"]["success_rate"]
+    assert json.loads((ref / "results.json").read_text())["algorithms"]["maq_tdec"]["best_model"] is None
 
     # --select-trials 0: the paper's literal pick, the best 10-trial evaluation (lowest seed on ties); the
     # same folder re-tests only the model that rule picks

@@ -1074,6 +1074,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     res = write_outputs(sweep, cost)
     print((sweep.out / "results.md").read_text())
     print(f"cost: {format_cost(cost)}")
+    # Every algorithm in the folder, null where no pick is tested yet (runs another invocation has not picked)
     print(json.dumps({"results": str(sweep.out / "results.json"), "budget": res["budget"],
-                      **{a: r["best_model"]["success_rate"] for a, r in res["algorithms"].items()}}))
+                      **{a: r["best_model"] and r["best_model"]["success_rate"]
+                         for a, r in res["algorithms"].items()}}))
     return 0
