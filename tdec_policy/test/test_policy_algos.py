@@ -102,16 +102,17 @@ def test_distillation_refuses_an_unknown_teacher_schedule_or_match() -> None:
     with pytest.raises(ValueError, match="distill_teachers must be one of"):
         make_algo("distillation", spec_from_env(env, seed=0), cfg, seed=0)
     _, cfg = paper_defaults("treasure_hunt")
-    cfg.distill_match = "max"
+    cfg.distill_match = "median"
     with pytest.raises(ValueError, match="distill_match must be one of"):
         make_algo("distillation", spec_from_env(env, seed=0), cfg, seed=0)
 
 
-@pytest.mark.parametrize("match", ["mean", "driver"])
+@pytest.mark.parametrize("match", ["mean", "driver", "max"])
 def test_distillation_student_matches_the_teachers_its_mode_names(match: str) -> None:
     """Phase-1 rows are labelled with the teachers that drove them (through the transition stager);
     "driver" keeps that memory in phase 2 and distils each row from its driver, "mean" keeps adding
-    rows and distils every row from the mean KL to all teachers."""
+    rows and distils every row from the mean KL to all teachers, "max" from the KL to the softmax of
+    the teachers' elementwise maximum."""
     torch.set_num_threads(1)
     env = env_factory("treasure_hunt")()
     spec = spec_from_env(env, seed=0)
@@ -142,8 +143,14 @@ def test_distillation_student_matches_the_teachers_its_mode_names(match: str) ->
         teacher = torch.softmax(learner.sub_q(learner.online["q"], obs) / cfg.distill_temperature, -1)
         log_student = torch.log_softmax(learner.online["student"](obs), -1)
         kl = (teacher * (teacher.clamp_min(1e-12).log() - log_student.unsqueeze(1))).sum(-1)  # [N, M, B]
+        q_max = learner.sub_q(learner.online["q"], obs).amax(1)  # [N, B, A]
+        composed = torch.softmax(q_max / cfg.distill_temperature, -1)
+        kl_max = (composed * (composed.clamp_min(1e-12).log() - log_student)).sum(-1)  # [N, B]
     if match == "mean":
         expected = kl.mean(1).mean(-1).sum()
+    elif match == "max":
+        expected = kl_max.mean(-1).sum()
+        assert not torch.allclose(expected, kl.mean(1).mean(-1).sum(), rtol=1e-3)  # the modes differ here
     else:
         driver = torch.from_numpy(learner.drivers[batch.slots].T)  # [N, B]
         expected = kl.gather(1, driver.unsqueeze(1)).squeeze(1).mean(-1).sum()

@@ -134,8 +134,10 @@ class AlgoConfig:
     KL to all M teachers on every replayed state (Rusu et al.'s multi-task distillation); "driver" = the
     KL to the teacher that drove the agent in that transition's episode, and the student learns only from
     the phase-1 memory, which phase 2 no longer overwrites (Omidshafiei et al.'s task-specific memories).
-    On A "driver" is worse: best models 26.2 and 37.1 % against 54.7 and 71.7 % for "mean" on seeds 1-2
-    (docs/experiments/sim_a_distillation.md)"""
+    On A "driver" is worse: best models 26.2 and 37.1 % against 54.7 and 71.7 % for "mean" on seeds 1-2;
+    "max" = the KL to softmax(max_k Q_k / T), the teachers composed by their maximum, the composition
+    of value functions for "solve any one sub-task" (Van Niekerk et al., 2019), which an agent's
+    reward on A is (docs/experiments/sim_a_distillation.md)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

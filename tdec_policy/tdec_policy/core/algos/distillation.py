@@ -15,7 +15,10 @@ Design, adapted to tasks that are reward components of one environment:
   al.'s multi-task distillation, the default); or "driver", the teacher that drove agent i in
   the transition's phase-1 episode, each transition thus labelled by its own task as in
   Omidshafiei et al.'s task-specific memories; the replay then keeps the phase-1 memory (phase 2
-  adds nothing). The student acts (epsilon-greedy) and is what evaluation runs in both phases
+  adds nothing); or "max", the teachers composed by their maximum, softmax(max_k Q_k^i(s_i, .)/T),
+  the composition of value functions for a task that is solved by solving any one of the
+  sub-tasks (Van Niekerk et al., 2019): on A an agent's holistic reward is +4 on either target and
+  -2 elsewhere, one such disjunction. The student acts (epsilon-greedy) and is what evaluation runs in both phases
   (it is untrained in phase 1, so only the final performance is comparable, as in the paper).
 
 The N*M teachers are one ensemble and the N students another; one Adam optimises both (each
@@ -35,7 +38,7 @@ from tdec_policy.core.replay import Batch
 from tdec_policy.core.spec import EnvSpec
 
 DISTILL_TEACHERS = ("same", "combinations")
-DISTILL_MATCH = ("mean", "driver")
+DISTILL_MATCH = ("mean", "driver", "max")
 
 
 class Distillation(ValueLearner):
@@ -113,8 +116,12 @@ class Distillation(ValueLearner):
             per_member = (q_taken - y).square().mean(-1)
             return per_member.sum(), per_member.mean(0)
         with torch.no_grad():
-            teacher = torch.softmax(self.sub_q(self.online["q"], obs) / self.cfg.distill_temperature, -1)
-        log_student = torch.log_softmax(self.online["student"](obs), -1).unsqueeze(1)  # [N, 1, B, A]
+            q_teachers = self.sub_q(self.online["q"], obs)  # [N, M, B, A]
+        log_student = torch.log_softmax(self.online["student"](obs), -1)  # [N, B, A]
+        if self.cfg.distill_match == "max":
+            return self._max_composition_loss(q_teachers, log_student)
+        teacher = torch.softmax(q_teachers / self.cfg.distill_temperature, -1)
+        log_student = log_student.unsqueeze(1)  # [N, 1, B, A]
         kl = (teacher * (teacher.clamp_min(1e-12).log() - log_student)).sum(-1)  # [N, M, B]
         if self.cfg.distill_match == "mean":
             per_task = kl.mean(-1).sum(0)
@@ -126,3 +133,15 @@ class Distillation(ValueLearner):
         rows = torch.bincount(driver.flatten(), minlength=self.num_tasks).clamp_min(1)
         per_task = torch.zeros(self.num_tasks).index_add_(0, driver.flatten(), kl_driver.flatten()) / rows
         return kl_driver.mean(-1).sum(), per_task
+
+    def _max_composition_loss(
+        self, q_teachers: torch.Tensor, log_student: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """KL from softmax(max_k Q_k / T) to the student; each row's KL is reported under the task
+        whose teacher values the state most (the teacher the maximum follows there)."""
+        composed = torch.softmax(q_teachers.amax(1) / self.cfg.distill_temperature, -1)  # [N, B, A]
+        kl = (composed * (composed.clamp_min(1e-12).log() - log_student)).sum(-1)  # [N, B]
+        leader = q_teachers.amax(-1).argmax(1).flatten()  # [N * B]
+        rows = torch.bincount(leader, minlength=self.num_tasks).clamp_min(1)
+        per_task = torch.zeros(self.num_tasks).index_add_(0, leader, kl.detach().flatten()) / rows
+        return kl.mean(-1).sum(), per_task
