@@ -6,6 +6,7 @@ each agent holds, and how often an agent shuttles between two cells at the end. 
 that splits the targets from one that dithers between them (Distillation in the README's Results A).
 
     python scripts/sim_a_end_cells.py results/A/distillation/seed_1/best.pt --episodes 1000
+    python scripts/sim_a_end_cells.py results/A/distillation/seed_2/checkpoint.pt --compose max
 """
 
 from __future__ import annotations
@@ -25,18 +26,23 @@ from tdec_policy.core.train import load_run
 TAIL = 6  # steps looked at for an agent that shuttles between two cells instead of holding one
 
 
-def end_cells(checkpoint: str, episodes: int, teachers: tuple[int, ...] | None = None) -> collections.Counter:
+def end_cells(
+    checkpoint: str, episodes: int, teachers: tuple[int, ...] | None = None, compose: str | None = None
+) -> collections.Counter:
     """Counter of end states: "distinct targets" / "one agent on a target" / "no agent on a target",
     and "agent targets (k1, k2)" with k the target an agent stands on (0: none).
 
     ``teachers`` (a distillation model only): agent i acts greedily on its phase-1 teacher
-    ``teachers[i]`` (1-based) instead of the student, to see whether the teachers can split the targets.
+    ``teachers[i]`` (1-based) instead of the student, to see whether the teachers can split the targets;
+    ``compose`` ("max" or "sum"): every agent acts greedily on its teachers' elementwise max or sum.
     """
     run, _ = load_run(checkpoint)
     if run.train_cfg.scenario != "treasure_hunt":
         raise SystemExit(f"{checkpoint}: not a simulation A (treasure_hunt) model")
     if teachers is not None:
         run.learner.act = teacher_policy(run.learner, teachers)
+    if compose is not None:
+        run.learner.act = composed_policy(run.learner, compose)
     env = run.eval_runner.env
     count: collections.Counter = collections.Counter()
     for j in range(episodes):
@@ -73,15 +79,33 @@ def teacher_policy(learner: Learner, teachers: tuple[int, ...]) -> Callable[[np.
     return act
 
 
+def composed_policy(learner: Learner, compose: str) -> Callable[[np.ndarray, bool], np.ndarray]:
+    """Greedy actions on max_k Q_k^i or sum_k Q_k^i, agent i's phase-1 teachers composed."""
+    if not isinstance(learner, Distillation):
+        raise SystemExit("--compose needs a distillation model")
+
+    def act(obs: np.ndarray, explore: bool) -> np.ndarray:
+        with torch.no_grad():
+            q = learner.sub_q(learner.online["q"], torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(1))
+        q = q[:, :, 0]  # [N, M, A]
+        return (q.amax(1) if compose == "max" else q.sum(1)).argmax(-1).numpy()
+
+    return act
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoint")
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--teachers", help="distillation: act with these phase-1 teachers, e.g. 2,1 "
                         "(agent 1 on its target-2 teacher, agent 2 on its target-1 teacher)")
+    parser.add_argument("--compose", choices=("max", "sum"), help="distillation: every agent acts on its "
+                        "teachers' elementwise max or sum (the compositions distill_match=max is built on)")
     args = parser.parse_args()
+    if args.teachers and args.compose:
+        parser.error("--teachers and --compose are exclusive")
     teachers = tuple(int(k) for k in args.teachers.split(",")) if args.teachers else None
-    for label, n in sorted(end_cells(args.checkpoint, args.episodes, teachers).items()):
+    for label, n in sorted(end_cells(args.checkpoint, args.episodes, teachers, args.compose).items()):
         print(f"{label:24s} {n:5d}  {100.0 * n / args.episodes:5.1f} %")
 
 
