@@ -23,6 +23,10 @@ def test_paper_tables() -> None:
     assert t.episodes == 35_000
     # ours on every world: the value learners' TD targets stay inside the return range (QMIX diverges on B without)
     assert all(paper_defaults(s)[1].clip_targets for s in ("treasure_hunt", "navigation", "dynamic_targets"))
+    # ours on A: Distillation's student matches the teachers composed by their maximum (A's reward is a
+    # disjunction of its targets); elsewhere the mean KL of Rusu et al.
+    assert paper_defaults("treasure_hunt")[1].distill_match == "max"
+    assert paper_defaults("navigation")[1].distill_match == paper_defaults("dynamic_targets")[1].distill_match == "mean"
 
 
 def test_every_field_is_documented_and_overridable() -> None:

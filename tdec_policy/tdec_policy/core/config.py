@@ -137,7 +137,8 @@ class AlgoConfig:
     On A "driver" is worse: best models 26.2 and 37.1 % against 54.7 and 71.7 % for "mean" on seeds 1-2;
     "max" = the KL to softmax(max_k Q_k / T), the teachers composed by their maximum, the composition
     of value functions for "solve any one sub-task" (Van Niekerk et al., 2019), which an agent's
-    reward on A is (docs/experiments/sim_a_distillation.md)"""
+    reward on A is: A's default (pick 97.8 % against 70.2 % for "mean", 5 runs each;
+    docs/experiments/sim_a_distillation.md)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
@@ -159,6 +160,11 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
                 # still run away (seed 2 at episode ~13,500); projecting the targets onto the return
                 # range the rewards allow stops the held states' self-loops from inflating them.
                 clip_targets=True,
+                # Ours, measured (docs/experiments/sim_a_distillation.md): an agent's reward here is the
+                # same on either target, a disjunction of the two sub-tasks, whose composed values are the
+                # teachers' maximum; distilling that instead of the mean KL to the teachers lifts the
+                # runs' late success from 6.6 % to 79.7 % and the pick from 70.2 % to 97.8 % (5 runs each).
+                distill_match="max",
                 hidden_sizes=(16, 16),
                 team_reward=True,  # Remark 1: cooperative agents share one reward (see team_reward)
             ),
