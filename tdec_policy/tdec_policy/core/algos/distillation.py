@@ -12,14 +12,15 @@ Design, adapted to tasks that are reward components of one environment:
 * Phase 2: one student Q^i per agent is regressed onto the teachers by policy distillation,
   KL(softmax(Q_k^i(s_i)/T) || softmax(Q^i(s_i))), T = ``distill_temperature``. Which teacher k
   (``distill_match``): "mean", the mean over all M teachers on every replayed state (Rusu et
-  al.'s multi-task distillation, the default); or "driver", the teacher that drove agent i in
-  the transition's phase-1 episode, each transition thus labelled by its own task as in
-  Omidshafiei et al.'s task-specific memories; the replay then keeps the phase-1 memory (phase 2
-  adds nothing); or "max", the teachers composed by their maximum, softmax(max_k Q_k^i(s_i, .)/T),
-  the composition of value functions for a task that is solved by solving any one of the
-  sub-tasks (Van Niekerk et al., 2019): on A an agent's holistic reward is +4 on either target and
-  -2 elsewhere, one such disjunction. The student acts (epsilon-greedy) and is what evaluation runs in both phases
-  (it is untrained in phase 1, so only the final performance is comparable, as in the paper).
+  al.'s multi-task distillation, the config's default); or "driver", the teacher that drove
+  agent i in the transition's phase-1 episode, each transition thus labelled by its own task as
+  in Omidshafiei et al.'s task-specific memories; the replay then keeps the phase-1 memory
+  (phase 2 adds nothing); or "max" (A's default), the teachers composed by their maximum,
+  softmax(max_k Q_k^i(s_i, .)/T), the composition of value functions for a task that is solved by
+  solving any one of the sub-tasks (Van Niekerk et al., 2019): on A an agent's holistic reward is
+  +4 on either target and -2 elsewhere, one such disjunction. The student acts (epsilon-greedy)
+  and is what evaluation runs in both phases (it is untrained in phase 1, so only the final
+  performance is comparable, as in the paper).
 
 The N*M teachers are one ensemble and the N students another; one Adam optimises both (each
 phase's loss touches only its own networks).
