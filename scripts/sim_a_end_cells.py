@@ -65,32 +65,29 @@ def end_cells(
     return count
 
 
+def teacher_values(learner: Learner, flag: str) -> Callable[[np.ndarray], torch.Tensor]:
+    """The phase-1 teachers' values [N, M, A] of a Distillation learner at one observation per agent."""
+    if not isinstance(learner, Distillation):
+        raise SystemExit(f"{flag} needs a distillation model")
+
+    def values(obs: np.ndarray) -> torch.Tensor:
+        with torch.no_grad():
+            x = torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(1)
+            return learner.sub_q(learner.online["q"], x)[:, :, 0]
+
+    return values
+
+
 def teacher_policy(learner: Learner, teachers: tuple[int, ...]) -> Callable[[np.ndarray, bool], np.ndarray]:
     """Greedy actions of agent i's teacher ``teachers[i]`` (1-based) of a Distillation learner."""
-    if not isinstance(learner, Distillation):
-        raise SystemExit("--teachers needs a distillation model")
-    pick = torch.tensor(teachers) - 1
-
-    def act(obs: np.ndarray, explore: bool) -> np.ndarray:
-        with torch.no_grad():
-            q = learner.sub_q(learner.online["q"], torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(1))
-        return q[torch.arange(len(teachers)), pick, 0].argmax(-1).numpy()
-
-    return act
+    values, pick = teacher_values(learner, "--teachers"), torch.tensor(teachers) - 1
+    return lambda obs, explore: values(obs)[torch.arange(len(teachers)), pick].argmax(-1).numpy()
 
 
 def composed_policy(learner: Learner, compose: str) -> Callable[[np.ndarray, bool], np.ndarray]:
     """Greedy actions on max_k Q_k^i or sum_k Q_k^i, agent i's phase-1 teachers composed."""
-    if not isinstance(learner, Distillation):
-        raise SystemExit("--compose needs a distillation model")
-
-    def act(obs: np.ndarray, explore: bool) -> np.ndarray:
-        with torch.no_grad():
-            q = learner.sub_q(learner.online["q"], torch.from_numpy(np.asarray(obs, np.float32)).unsqueeze(1))
-        q = q[:, :, 0]  # [N, M, A]
-        return (q.amax(1) if compose == "max" else q.sum(1)).argmax(-1).numpy()
-
-    return act
+    values = teacher_values(learner, "--compose")
+    return lambda obs, explore: (values(obs).amax(1) if compose == "max" else values(obs).sum(1)).argmax(-1).numpy()
 
 
 def main() -> None:
