@@ -8,6 +8,8 @@ target parameters and both optimisers' moments and step counts must agree.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -101,6 +103,30 @@ def test_unknown_update_impl_or_peer_reading_is_refused() -> None:
         _learner(update_impl="autograd")
     with pytest.raises(ValueError, match="peer_next_actions"):
         _learner(peer_next_actions="taken")
+
+
+def test_holistic_critics_each_regress_an_equal_share_of_the_holistic_reward() -> None:
+    """madpg with K critics: K members per agent, every one's reward R / K; the update codes still agree."""
+    learner = _learner("madpg", holistic_critics=2)
+    raw = learner.buffer.sample(BATCH)
+    learner.buffer.sample = lambda _size: dataclasses.replace(raw)  # type: ignore[method-assign]
+    share = learner.sample().reward
+    assert share.shape == (BATCH, N, 2) and learner.num_tasks == 2
+    torch.testing.assert_close(share, raw.reward.sum(-1, keepdim=True).div(2).expand(-1, -1, 2))
+    assert learner.critic.layers[0].weight.shape[0] == N * 2
+
+    fused, reference = _learner("madpg", holistic_critics=2), _learner("madpg", holistic_critics=2,
+                                                                        update_impl="reference")
+    for _ in range(K):
+        assert fused.update() == pytest.approx(reference.update(), rel=1e-4, abs=1e-6)
+    _assert_same_state(fused, reference)
+
+
+def test_holistic_critics_are_refused_for_madpg_tdec_and_below_one() -> None:
+    with pytest.raises(ValueError, match="holistic_critics"):
+        _learner("madpg_tdec", holistic_critics=2)
+    with pytest.raises(ValueError, match="holistic_critics"):
+        _learner("madpg", holistic_critics=0)
 
 
 def test_policy_is_the_default_reading_of_the_peers_next_actions() -> None:

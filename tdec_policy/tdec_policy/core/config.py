@@ -100,6 +100,10 @@ class AlgoConfig:
     """madpg/madpg_tdec: the peers' next actions a'_-i in the critic targets (eq. 33): "policy" = each peer's
     target actor on its own next observation, pi_j'(s'_j) (the paper's "calculated by their own actors", as
     MADDPG); "replay" = the actions the peers took at t+1, as stored in the replay"""
+    holistic_critics: int = 1
+    """madpg: critics per agent, each regressing R / K, whose sum the actor ascends (1: the paper's one
+    critic of R). K = M is madpg_tdec's networks and value scale without the decomposition: an ablation
+    that tells what the sub-critics' rewards bring from what their number brings (ours)"""
     actor_preact_penalty: float = 0.0
     """madpg/madpg_tdec: add c * mean(pre-tanh actor output^2) to the actor loss (MADDPG's reference code uses
     1e-3); it pulls saturated actors back to where tanh has a gradient (ours; 0: the paper's plain eq. 30)"""

@@ -19,7 +19,9 @@ its own action first, then the peers' in robot order; it never sees the peers' o
 * Soft target updates with tau (one ``lerp_`` on the flat target parameters), Gaussian
   exploration whose std decays linearly from ``sigma_init`` to ``sigma_final``.
 
-MADPG is the identical code with M = 1 trained on the holistic reward R^i = sum_k r_k^i.
+MADPG is the identical code with M = 1 trained on the holistic reward R^i = sum_k r_k^i. With
+``holistic_critics`` K > 1 it has K critics that each regress R^i / K (an ablation: madpg_tdec's
+critics, value scale and actor gradient, with the sub-critics' rewards replaced by equal shares).
 
 Two implementations of the update compute the same numbers (``update_impl``):
 
@@ -59,6 +61,7 @@ from tdec_policy.core.optim import (
     grad_views,
     load_flat_adam_state,
 )
+from tdec_policy.core.replay import Batch
 from tdec_policy.core.spec import EnvSpec
 
 UPDATE_IMPLS = ("fused", "reference")
@@ -70,7 +73,8 @@ class ActorCritic(Learner):
 
     discrete = False
     reads = Learner.reads | {"gamma", "lr_actor", "lr_critic", "tau", "hidden_sizes", "sigma_init", "sigma_final",
-                             "max_grad_norm", "update_impl", "peer_next_actions", "actor_preact_penalty"}
+                             "max_grad_norm", "update_impl", "peer_next_actions", "actor_preact_penalty",
+                             "holistic_critics"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
@@ -81,8 +85,13 @@ class ActorCritic(Learner):
             raise ValueError(f"actor_preact_penalty must be >= 0, not {cfg.actor_preact_penalty}")
         if cfg.peer_next_actions not in PEER_NEXT_ACTIONS:
             raise ValueError(f"peer_next_actions must be one of {PEER_NEXT_ACTIONS}, not {cfg.peer_next_actions!r}")
+        if cfg.holistic_critics < 1 or (cfg.holistic_critics > 1 and not holistic):
+            raise ValueError(f"holistic_critics must be >= 1 and is for madpg only, not {cfg.holistic_critics}")
         self._peers_from_policy = cfg.peer_next_actions == "policy"
         super().__init__(spec, cfg, seed, holistic)
+        if holistic and cfg.holistic_critics > 1:
+            self.num_tasks = cfg.holistic_critics
+            self.task_names = tuple(f"holistic/{self.num_tasks}" for _ in range(self.num_tasks))
         n, m, d, a = self.num_agents, self.num_tasks, spec.obs_dim, spec.act_dim
         with seeded_torch(seed):
             self.actor = EnsembleMLP(n, d, a, cfg.hidden_sizes, tanh_output=True)
@@ -123,6 +132,13 @@ class ActorCritic(Learner):
         self._x_next = torch.zeros_like(self._x)  # critic input of the target pass
         self._dq_actor = torch.full((n * m, b, 1), -1.0 / b)  # d(-mean_b sum_k Q)/dQ
         self._last_losses = (torch.zeros(n, m), torch.zeros(n))
+
+    def sample(self) -> Batch:
+        """The base's batch; with K holistic critics every one regresses an equal share R / K."""
+        batch = super().sample()
+        if self.holistic and self.num_tasks > 1:
+            batch.reward = batch.reward.div(self.num_tasks).expand(-1, -1, self.num_tasks)
+        return batch
 
     # ---- acting -------------------------------------------------------------------------
 
