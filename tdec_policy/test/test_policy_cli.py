@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tdec_policy.cli import main
@@ -74,3 +75,31 @@ def test_bench_functions_return_numbers() -> None:
     training = bench.training_throughput(num_agents=2, episodes=1)
     assert training["steps_per_s"] > 0 and training["paper_b_minutes"] > 0
     assert "projected" in bench.format_results({"updates": updates, "training": training})
+
+
+def test_plot_keeps_the_success_rate_band_within_0_and_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two runs at 0 and 1 success: the 95 % band of the mean (0.5 +- 1.39) is drawn clipped to [0, 1]."""
+    import matplotlib.axes
+
+    from tdec_policy.core.plotting import plot
+
+    for seed, success in ((1, 0.0), (2, 1.0)):
+        run = tmp_path / "algo" / f"seed_{seed}"
+        run.mkdir(parents=True)
+        rows = [f"{e},{e * 50},1.0,{-100.0 - seed},1.0,{-100.0 - seed},{success}" for e in (100, 200, 300)]
+        (run / "eval.csv").write_text("episode,env_steps,wall_time,mean_return,std_return,task_a,success_rate\n"
+                                      + "\n".join(rows) + "\n")
+    bands = []
+    fill_between = matplotlib.axes.Axes.fill_between
+
+    def recording_fill_between(ax: matplotlib.axes.Axes, x: object, low: np.ndarray, high: np.ndarray,
+                               **kw: object) -> object:
+        bands.append((low, high))
+        return fill_between(ax, x, low, high, **kw)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "fill_between", recording_fill_between)
+    plot([tmp_path / "algo"], tmp_path / "curves.png")
+    assert len(bands) == 3  # the panels in order: holistic, task_a, success rate
+    assert min(float(low.min()) for low, _ in bands[:2]) < -102.0  # return bands are not clipped
+    low, high = bands[2]
+    assert low.min() == 0.0 and high.max() == 1.0

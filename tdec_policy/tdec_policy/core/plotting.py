@@ -133,7 +133,10 @@ def plot(paths: list[str | Path], out: str | Path, title: str = "", labels: list
                 continue
             episodes, mean, half, seeds = series[key]
             (line,) = ax.plot(episodes, mean, label=f"{label} ({seeds} seeds)")
-            ax.fill_between(episodes, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+            low, high = mean - half, mean + half
+            if key == "success_rate":  # a rate's interval ends at 0 and 1 (a t-interval over few runs does not)
+                low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+            ax.fill_between(episodes, low, high, color=line.get_color(), alpha=0.2)
         ax.set_title({"return": "holistic task", "success_rate": "success rate"}.get(key, key.removeprefix("task_")))
         ax.set_xlabel("episode")
         ax.set_ylabel("success rate" if key == "success_rate" else "team return")
