@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 
@@ -16,7 +17,22 @@ from tdec_msgs.msg import EpisodeStats, RewardVector, TrainingStats
 from tdec_sim.ros.plumbing import STATS_QOS
 
 AGENT_STOP = 4.0  # seconds: four lockstep timeouts of the default action_timeout (1 s)
-TRAINER_STOP = 6.0
+MAX_TRAINER_LAG = 200  # the world's default: it holds a step while the trainer is more steps behind
+QUIET = 1.5  # seconds without a step: the world is held (an agent's timeout would step it every 1 s)
+HOLD_CHECK = 3.0  # seconds the held world must stay held (stop in all well below the 20 s lease)
+
+
+def _steps_when_quiet(probe: Probe, quiet: float, timeout: float) -> int:
+    """The number of robot 2's rewards once none has arrived for ``quiet`` seconds."""
+    deadline = time.monotonic() + timeout
+    count, since = len(probe.rewards), time.monotonic()
+    while time.monotonic() < deadline:
+        probe.spin_for(0.05)
+        if len(probe.rewards) != count:
+            count, since = len(probe.rewards), time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return count
+    raise AssertionError(f"the world still stepped {timeout:.0f}s after the trainer stopped")
 
 
 @pytest.fixture
@@ -50,11 +66,14 @@ def test_stopped_agent_and_trainer_then_a_killed_trainer(processes, probe):
                      "robot 2 to act again after SIGCONT")
 
     # A stopped trainer holds the world within the flow-control window; continued, it loses nothing.
+    # How fast the world reaches the window depends on the machine's load, so wait for the hold.
     os.kill(nodes["trainer"].pid, signal.SIGSTOP)
     try:
-        probe.spin_for(TRAINER_STOP / 2)
-        held = len(probe.rewards)
-        probe.spin_for(TRAINER_STOP / 2)
+        at_stop = len(probe.rewards)
+        held = _steps_when_quiet(probe, QUIET, timeout=12.0)
+        # The window counts from the trainer's last reported step; allow for the steps in flight.
+        assert held - at_stop <= MAX_TRAINER_LAG + 20, "the world ran past the flow-control window"
+        probe.spin_for(HOLD_CHECK)
         assert len(probe.rewards) == held, "the world must be held while the trainer is stopped"
     finally:
         os.kill(nodes["trainer"].pid, signal.SIGCONT)
