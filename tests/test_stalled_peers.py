@@ -15,9 +15,10 @@ import pytest
 from harness import Probe, ended, stock_graph
 from tdec_msgs.msg import EpisodeStats, RewardVector, TrainingStats
 from tdec_sim.ros.plumbing import STATS_QOS
+from tdec_sim.ros.world_node import PARAMETERS
 
 AGENT_STOP = 4.0  # seconds: four lockstep timeouts of the default action_timeout (1 s)
-MAX_TRAINER_LAG = 200  # the world's default: it holds a step while the trainer is more steps behind
+MAX_TRAINER_LAG = PARAMETERS["max_trainer_lag"].default  # the world holds while the trainer is more steps behind
 QUIET = 1.5  # seconds without a step: the world is held (an agent's timeout would step it every 1 s)
 HOLD_CHECK = 3.0  # seconds the held world must stay held (stop in all well below the 20 s lease)
 
