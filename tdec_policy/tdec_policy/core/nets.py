@@ -142,21 +142,76 @@ def numpy_views(layers: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> NumpyLay
     return [(w.detach().numpy(), b.detach().numpy()) for w, b in layers]
 
 
-def actor_forward_numpy(layers: NumpyLayers, obs: np.ndarray) -> np.ndarray:
-    """The actor MLP (ReLU hidden layers, tanh output) in numpy: ``h = h @ weight + bias`` per layer.
+def matmul_fixed_order(h: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """``h @ weight`` whose every product and sum is done in one fixed order, on any CPU.
+
+    ``np.matmul`` hands the dot products to BLAS, whose kernel (chosen per CPU: AVX-512, AVX2,
+    SSE) sums them in its own order; one rounding difference in an action is then amplified by
+    the contact physics over an episode. Here each product is one correctly rounded float32
+    multiply and the sum over the input axis is a pairwise tree of whole-array adds (the first
+    half of the terms added to the second, until one is left), so the bits depend on the
+    IEEE-754 rules alone, never on the CPU, the BLAS or numpy's SIMD dispatch. ``h`` is [in] or
+    [..., B, in] against weights [in, out] or [..., in, out], as ``np.matmul`` broadcasts them.
+    ``np.add.accumulate`` (in order by definition) took 2.5x the tree's time and a loop of
+    in-place adds 5x, on [3, 1, 64] x [3, 64, 64]; BLAS takes a twentieth.
+    """
+    terms = h[:, None] * weight if h.ndim == 1 else h[..., :, :, None] * weight[..., None, :, :]
+    while (n := terms.shape[-2]) > 1:
+        half = n // 2
+        paired = terms[..., :half, :] + terms[..., half : 2 * half, :]
+        terms = np.concatenate([paired, terms[..., 2 * half :, :]], axis=-2) if n % 2 else paired
+    return terms[..., 0, :]
+
+
+# Eigen's float32 tanh (13/6-degree rational minimax, within ~2 ulp; also onnxruntime's MLAS tanh).
+_TANH_CLAMP = np.float32(7.90531110763549805)
+_TANH_NUMERATOR = tuple(np.float32(c) for c in (
+    -2.76076847742355e-16, 2.00018790482477e-13, -8.60467152213735e-11, 5.12229709037114e-08,
+    1.48572235717979e-05, 6.37261928875436e-04, 4.89352455891786e-03))
+_TANH_DENOMINATOR = tuple(np.float32(c) for c in (
+    1.19825839466702e-06, 1.18534705686654e-04, 2.26843463243900e-03, 4.89352518554385e-03))
+
+
+def tanh_fixed_order(x: np.ndarray) -> np.ndarray:
+    """tanh in float32 by plain multiplies, adds and one divide, identical on every CPU.
+
+    ``np.tanh`` dispatches by CPU (its AVX2 and SSE loops differ in the last bit here, and
+    AVX-512 machines have their own); a rational form evaluated one whole-array operation at a
+    time (never fused) leaves only correctly rounded IEEE-754 steps.
+    """
+    x = np.clip(np.asarray(x, np.float32), -_TANH_CLAMP, _TANH_CLAMP)
+    x2 = x * x
+    p = np.full_like(x, _TANH_NUMERATOR[0])
+    for c in _TANH_NUMERATOR[1:]:
+        p = p * x2 + c
+    q = np.full_like(x, _TANH_DENOMINATOR[0])
+    for c in _TANH_DENOMINATOR[1:]:
+        q = q * x2 + c
+    return (x * p) / q
+
+
+def mlp_forward_numpy(layers: NumpyLayers, x: np.ndarray) -> np.ndarray:
+    """An MLP with ReLU hidden layers and a linear output in numpy, bit-identical on every CPU.
 
     ``layers`` holds [..., in, out] weights and biases broadcastable to the layer outputs, e.g.
-    one :class:`Actor` (weights [in, out], ``obs`` [in]) or an actor ensemble (weights [E, in, out],
-    biases [E, 1, out], ``obs`` [E, 1, in]). Acting is one observation per agent, far too small
-    for torch's per-op dispatch: this takes a few microseconds where torch takes ~100.
+    one :class:`Actor` (weights [in, out], ``x`` [in]) or an ensemble (weights [E, in, out],
+    biases [E, 1, out], ``x`` [E, 1, in]). Every acting path (training's rollouts, ``tdec eval``,
+    the agent and deploy nodes) goes through here, so a published model takes the same actions,
+    and gives the same evaluation, on any x86-64 machine (:func:`matmul_fixed_order`). Acting is
+    one observation per agent, far too small for torch's per-op dispatch.
     """
-    h = obs
+    h = np.asarray(x, np.float32)
     last = len(layers) - 1
     for j, (weight, bias) in enumerate(layers):
-        h = np.matmul(h, weight) + bias
+        h = matmul_fixed_order(h, weight) + bias
         if j < last:
             np.maximum(h, 0.0, out=h)
-    return np.tanh(h)
+    return h
+
+
+def actor_forward_numpy(layers: NumpyLayers, obs: np.ndarray) -> np.ndarray:
+    """The actor (:func:`mlp_forward_numpy` with a tanh output, :func:`tanh_fixed_order`)."""
+    return tanh_fixed_order(mlp_forward_numpy(layers, obs))
 
 
 class Actor(nn.Module):

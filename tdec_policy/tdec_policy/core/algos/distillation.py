@@ -34,7 +34,7 @@ from torch import nn
 
 from tdec_policy.core.algos.value import ValueLearner
 from tdec_policy.core.config import AlgoConfig
-from tdec_policy.core.nets import EnsembleMLP
+from tdec_policy.core.nets import EnsembleMLP, mlp_forward_numpy, numpy_views
 from tdec_policy.core.replay import Batch
 from tdec_policy.core.spec import EnvSpec
 
@@ -53,6 +53,7 @@ class Distillation(ValueLearner):
         if cfg.distill_match not in DISTILL_MATCH:
             raise ValueError(f"distill_match must be one of {DISTILL_MATCH}, not {cfg.distill_match!r}")
         super().__init__(spec, cfg, seed, holistic=False)
+        self._student_numpy = numpy_views([(layer.weight, layer.bias) for layer in self.online["student"].layers])
         self._teachers = torch.zeros(self.num_agents, dtype=torch.long)  # each agent's teacher this episode
         # The teacher that drove each agent in each replay row (-1: not a phase-1 row).
         self.drivers = np.full((self.buffer.capacity, self.num_agents), -1, np.int64)
@@ -93,13 +94,11 @@ class Distillation(ValueLearner):
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """Phase 1 exploration follows the episode's teacher; otherwise the student acts."""
-        with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).unsqueeze(1)
-            if explore and self.phase == 1:
-                q = self.sub_q(self.online["q"], x)[torch.arange(self.num_agents), self._teachers, 0]
-            else:
-                q = self.online["student"](x)[:, 0]
-        return self._epsilon_greedy(q, explore)
+        if explore and self.phase == 1:
+            q = self.sub_q_numpy(obs)[np.arange(self.num_agents), self._teachers.numpy(), :]
+        else:
+            q = mlp_forward_numpy(self._student_numpy, np.asarray(obs, np.float32)[:, None, :])[:, 0]
+        return self._epsilon_greedy(torch.from_numpy(q), explore)
 
     def _loss(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
         obs = batch.obs.transpose(0, 1)

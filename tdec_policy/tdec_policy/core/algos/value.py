@@ -43,7 +43,7 @@ from torch import nn
 
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
-from tdec_policy.core.nets import EnsembleLinear, EnsembleMLP
+from tdec_policy.core.nets import EnsembleLinear, EnsembleMLP, mlp_forward_numpy, numpy_views
 from tdec_policy.core.optim import FlatAdam, clip_grad_norm_, flatten_into
 from tdec_policy.core.replay import Batch, ReplayBuffer
 from tdec_policy.core.spec import ActionAdapter, EnvSpec
@@ -64,6 +64,8 @@ class ValueLearner(Learner):
         self.target = copy.deepcopy(self.online).requires_grad_(False)
         self._theta = flatten_into(self.online.parameters())
         self._theta_target = flatten_into(self.target.parameters())
+        # Zero-copy views of the (now flat) acting Q weights; in-place updates show in them.
+        self._q_numpy = numpy_views([(layer.weight, layer.bias) for layer in self.online["q"].layers])
         self._grad = torch.zeros_like(self._theta)
         # One Adam per network (a slice of the flat tensor): a network that a loss does not touch
         # (the frozen teachers while distilling) is not moved by stale moments.
@@ -136,12 +138,20 @@ class ValueLearner(Learner):
                 actions[rand] = self.rng.integers(0, self.num_actions, size=int(rand.sum()))
         return actions
 
+    def sub_q_numpy(self, obs: np.ndarray) -> np.ndarray:
+        """Every agent's sub-Q values [N, M, outputs] at one observation each ([N, obs]), as
+        :meth:`sub_q` computes them but through :func:`mlp_forward_numpy`: acting gives the
+        same actions on any CPU, and one state is far too small for torch's per-op dispatch."""
+        x = np.repeat(np.asarray(obs, np.float32), self.num_tasks, axis=0)[:, None, :]  # member n*M + m
+        return mlp_forward_numpy(self._q_numpy, x)[:, 0].reshape(self.num_agents, self.num_tasks, -1)
+
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """Epsilon-greedy (or greedy) own-action indices [N] on sum_k Q_k^i."""
-        with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).unsqueeze(1)
-            q_sum = self.sub_q(self.online["q"], x)[:, :, 0].sum(1)
-        return self._epsilon_greedy(q_sum, explore)
+        q = self.sub_q_numpy(obs)
+        q_sum = q[:, 0]
+        for k in range(1, self.num_tasks):  # in task order, as the training loss sums them
+            q_sum = q_sum + q[:, k]
+        return self._epsilon_greedy(torch.from_numpy(q_sum), explore)
 
     # ---- update -------------------------------------------------------------------------
 

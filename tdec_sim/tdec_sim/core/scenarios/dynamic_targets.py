@@ -68,7 +68,9 @@ class DynamicTargetsEnv(NavigationEnv):
         velocities = option_array(options, "target_velocities", m, math.inf)
         if velocities is None:
             heading = self._rng.uniform(0.0, 2.0 * math.pi, m)
-            velocities = self.target_speed * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+            # libm's cos and sin, not numpy's: numpy's AVX-512 loops (SVML) may differ from libm in the
+            # last bit, and a target's velocity steers the whole episode (tdec reproduces across CPUs).
+            velocities = self.target_speed * np.array([[math.cos(t), math.sin(t)] for t in heading])
         self._target_space = room_space(self.half_extent, 1.0, 0.01 * r)
         shapes = add_discs(self._target_space, positions, velocities, r, 1.0, 1.0, TARGET_COLLISION_TYPE)
         self._targets.bind(self._target_space, [s.body for s in shapes])

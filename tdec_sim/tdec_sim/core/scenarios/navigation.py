@@ -163,7 +163,7 @@ def sample_separated(rng: np.random.Generator, count: int, limit: float, min_dis
         for _ in range(_SPAWN_TRIES):
             p = rng.uniform(-limit, limit, 2)
             d = points[:k] - p
-            if k == 0 or np.einsum("ij,ij->i", d, d).min() > min_distance * min_distance:
+            if k == 0 or (d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]).min() > min_distance * min_distance:
                 points[k] = p
                 break
         else:
