@@ -73,6 +73,7 @@ def probe(ros_domain: int):
     p.close()
 
 
+@pytest.mark.cross_cpu
 def test_deployed_checkpoint_on_twist_scores_what_tdec_eval_scores(processes, probe, checkpoint: Path):
     headless = subprocess.Popen([str(executable_path("tdec_policy", "tdec")), "eval", str(checkpoint),
                                  "--episodes", str(EPISODES)], stdout=subprocess.PIPE, text=True)

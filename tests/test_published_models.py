@@ -32,6 +32,7 @@ def test_the_results_publish_best_models_for_simulations_a_and_b() -> None:
     assert {algo for folder, algo, _ in MODELS if folder.name == "B"} >= {"madpg_tdec"}
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[f"{f.name}-{a}" for f, a, _ in MODELS])
 def test_tdec_eval_of_a_published_best_model_gives_its_published_test(folder: Path, algo: str, model: dict) -> None:
     result = evaluate_checkpoint(folder / model["file"], model["trials"])

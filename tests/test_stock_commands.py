@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from harness import Probe, ended, stock_graph
 from tdec_msgs.msg import EpisodeStats, TrainingStats
@@ -45,6 +46,7 @@ def wait_for_learning(probe: Probe, episodes: int, timeout: float) -> TrainingSt
 LEARNING_EPISODES = 100
 
 
+@pytest.mark.cross_cpu
 def test_the_stock_commands_train_without_losing_a_transition(processes, ros_domain, tmp_path: Path):
     probe = make_probe()
     try:

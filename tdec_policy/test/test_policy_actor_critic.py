@@ -54,6 +54,7 @@ def _assert_same_state(a: ActorCritic, b: ActorCritic) -> None:
                                    msg=f"{opt} exp_avg_sq")
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("max_grad_norm", [0.0, 0.05])
 @pytest.mark.parametrize("peers", ["policy", "replay"])
 @pytest.mark.parametrize("algo", ["madpg_tdec", "madpg"])
@@ -73,6 +74,7 @@ def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, p
         np.testing.assert_allclose(value, reference.loss_breakdown()[key], rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize(("peers", "penalty"), [("policy", 0.0), ("replay", 0.0), ("policy", 0.5)])
 def test_one_update_has_the_gradients_of_the_reference(peers: str, penalty: float) -> None:
     """The sharpest diagnostic: per-parameter gradients of one update, before Adam scales them."""

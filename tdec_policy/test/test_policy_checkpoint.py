@@ -39,6 +39,7 @@ def test_save_load_gives_identical_actions_and_load_actor_matches(tmp_path: Path
     np.testing.assert_array_equal(run.learner.act(obs, explore=True), again.learner.act(obs, explore=True))
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize("algo", ["madpg_tdec", "qmix_tdec"])
 def test_resume_continues_counters_and_matches_an_uninterrupted_run(tmp_path: Path, algo: str) -> None:
     t, a = _cfg(algo, episodes=6)

@@ -5,10 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.rollout import EnvRunner, evaluate
 from tdec_policy.core.train import build_run, train
+
+pytestmark = pytest.mark.cross_cpu
 
 
 class RandomPolicy:

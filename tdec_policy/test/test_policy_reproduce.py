@@ -73,6 +73,7 @@ def test_dry_run_prints_runs_steps_and_cpu_hours_and_trains_nothing(tmp_path: Pa
     assert not (tmp_path / "sweep" / "maq_tdec").exists()
 
 
+@pytest.mark.cross_cpu
 def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_sweep_exactly(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     ref = tmp_path / "ref"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tdec_sim.core.scenarios import make_env
 
@@ -21,6 +22,7 @@ def test_exact_policy_evaluation_decomposes_on_a_random_mdp() -> None:
     np.testing.assert_allclose(q_sub.sum(0), q_holistic, rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.cross_cpu
 def test_tabular_td_evaluation_on_treasure_hunt_decomposes() -> None:
     """Sample-based TD(0) evaluation of a fixed random joint policy with the env's own reward vectors."""
     env = make_env("treasure_hunt")

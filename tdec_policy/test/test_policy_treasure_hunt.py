@@ -7,12 +7,14 @@ import logging
 from pathlib import Path
 
 import pytest
+import torch
 
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.evaluate import evaluate_checkpoint
 from tdec_policy.core.train import VALUE_RATIO_ALARM, train
 
 
+@pytest.mark.cross_cpu
 def test_tabular_maq_tdec_reaches_95_percent_success(tmp_path: Path) -> None:
     t, a = paper_defaults("treasure_hunt")
     t.algo, t.episodes, t.seed = "maq_tdec", 6000, 1
@@ -36,22 +38,51 @@ def _value_ratios(run: Path) -> list[float]:
         return [float(r["value_ratio"]) for r in csv.DictReader(f) if r["value_ratio"]]
 
 
-@pytest.mark.parametrize(("lr", "diverges"), [(1e-3, False), (3e-2, True)])
-def test_td_targets_beyond_the_return_bound_flag_a_diverging_run_within_600_episodes(
-        tmp_path: Path, caplog: pytest.LogCaptureFixture, lr: float, diverges: bool) -> None:
-    """Table I's lr keeps every TD target inside max|r| / (1 - gamma); 30x that lr breaks the bound
-    (measured before clip_targets was A's default: at episode 446, the loss at 6,000 by episode 1,000)
-    and training says so."""
+def _maq_tdec_run(episodes: int) -> tuple:
     t, a = paper_defaults("treasure_hunt")
-    t.algo, t.episodes, t.seed = "maq_tdec", 600, 1
+    t.algo, t.episodes, t.seed = "maq_tdec", episodes, 1
     t.eval_interval, t.progress, t.tensorboard, t.save_replay = 0, False, False, False
-    a.lr = lr
+    return t, a
+
+
+@pytest.mark.cross_cpu
+def test_table_i_lr_keeps_every_td_target_inside_the_return_bound(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Table I's lr keeps every TD target inside max|r| / (1 - gamma) over 600 episodes: the
+    largest ratio stays below the alarm, with no warning."""
+    t, a = _maq_tdec_run(600)
     with caplog.at_level(logging.WARNING, logger="tdec_policy.core.train"):
         train(t, a, tmp_path)
     ratios = _value_ratios(tmp_path)
     assert len(ratios) > 500  # updates began after learning_starts and every episode logged its ratio
-    assert (max(ratios) > VALUE_RATIO_ALARM) == diverges, max(ratios)
-    assert ("the values are diverging" in caplog.text) == diverges
+    assert max(ratios) < VALUE_RATIO_ALARM, max(ratios)
+    assert "the values are diverging" not in caplog.text
+
+
+def test_values_beyond_the_return_bound_are_flagged_from_the_first_update(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Sub-Q values 10,000 above every return the rewards allow (what a diverging run reaches) give
+    TD targets ~25x the bound at once, and training warns. The state is set, not waited for: 30x
+    Table I's lr diverged by episode 446 on one CPU but stayed at 0.93x the bound on another, so a
+    run left to diverge tests the CPU's kernels, not the alarm."""
+    import tdec_policy.core.train as train_module
+
+    build_run = train_module.build_run
+
+    def build_run_with_inflated_values(*args, **kwargs):
+        run = build_run(*args, **kwargs)
+        with torch.no_grad():
+            for nets in (run.learner.online, run.learner.target):
+                nets["q"].layers[-1].bias += 10_000.0
+        return run
+
+    monkeypatch.setattr(train_module, "build_run", build_run_with_inflated_values)
+    t, a = _maq_tdec_run(150)
+    with caplog.at_level(logging.WARNING, logger="tdec_policy.core.train"):
+        train(t, a, tmp_path)
+    ratios = _value_ratios(tmp_path)
+    assert ratios and ratios[0] > 20.0, ratios[:3]  # gamma * 10,000 over a bound of max|r| / (1 - gamma) = 400
+    assert "the values are diverging (clip_targets holds the targets inside)" in caplog.text
 
 
 @pytest.mark.parametrize("clip", [False, True])

@@ -29,6 +29,7 @@ def test_every_robot_computes_the_same_one_to_one_assignment_from_its_own_observ
             obs, *_ = env.step({a: act(i, obs[a], rng) for i, a in enumerate(env.possible_agents)})
 
 
+@pytest.mark.cross_cpu
 @pytest.mark.parametrize(("scenario", "margin"), [("navigation", 100.0), ("dynamic_targets", 150.0)])
 def test_assign_and_steer_outscores_random_actions(scenario: str, margin: float) -> None:
     steer = evaluate_reference(scenario, "steer", 20)
@@ -62,6 +63,7 @@ def readme_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
     return figures
 
 
+@pytest.mark.cross_cpu
 def test_the_readme_reference_figures_are_what_tdec_reference_prints() -> None:
     figures = readme_reference_table()
     assert len(figures) == 4

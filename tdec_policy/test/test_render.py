@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from tdec_policy.cli import main
@@ -14,6 +15,7 @@ from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.train import load_run
 
 
+@pytest.mark.cross_cpu
 def test_render_traces_the_evaluated_episode_and_writes_one_frame_per_step(tmp_path: Path):
     run_dir = tmp_path / "run"
     assert main(["train", "--scenario", "navigation", "--algo", "madpg_tdec", "--episodes", "3", "--out",

@@ -1,0 +1,133 @@
+"""Run the CPU-sensitive tests under each floating-point kernel this CPU can execute; print a table.
+
+Machines differ in the kernels their libraries pick: OpenBLAS (numpy's BLAS) by CPU family, ATen's
+vectorised loops (torch) by instruction set, MKL (torch's BLAS) by vendor. ``OPENBLAS_CORETYPE``
+and ``ATEN_CPU_CAPABILITY`` make this machine run another machine's kernels, so a test that holds
+under every one of them holds on those machines too. The tests run are those marked ``cross_cpu``
+(``pytest -m cross_cpu``): the published models' 1,000-trial tests and every test whose outcome
+rides a training trajectory. Each variant runs the same pytest selection in its own process; a
+variant whose kernel needs an instruction set this CPU lacks is skipped, with the reason.
+
+The fingerprint column hashes a float32 matrix product through numpy (OpenBLAS) and a tanh
+through torch (ATen): where it differs from the default row, the variant really ran other kernels.
+
+    python scripts/kernel_matrix.py                 # every variant, two at a time
+    python scripts/kernel_matrix.py --jobs 1 --variants Prescott,aten-default -- -k published
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+import xml.etree.ElementTree as ET
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class Variant:
+    """One set of kernels: environment variables and the CPU flags those kernels execute."""
+
+    name: str
+    env: dict[str, str] = field(default_factory=dict)
+    needs: tuple[str, ...] = ()
+
+
+VARIANTS = [
+    Variant("default"),
+    Variant("Prescott", {"OPENBLAS_CORETYPE": "Prescott"}, ("sse3",)),
+    Variant("Nehalem", {"OPENBLAS_CORETYPE": "Nehalem"}, ("sse4_2",)),
+    Variant("Sandybridge", {"OPENBLAS_CORETYPE": "Sandybridge"}, ("avx",)),
+    Variant("Haswell", {"OPENBLAS_CORETYPE": "Haswell"}, ("avx2", "fma")),
+    Variant("Zen", {"OPENBLAS_CORETYPE": "Zen"}, ("avx2", "fma")),
+    Variant("SkylakeX", {"OPENBLAS_CORETYPE": "SkylakeX"}, ("avx512f", "avx512bw", "avx512vl")),
+    Variant("Cooperlake", {"OPENBLAS_CORETYPE": "Cooperlake"}, ("avx512_bf16",)),
+    Variant("aten-default", {"ATEN_CPU_CAPABILITY": "default"}),
+]
+
+FINGERPRINT = """
+import hashlib, numpy as np, torch
+rng = np.random.default_rng(0)
+a, b = rng.standard_normal((64, 257)).astype(np.float32), rng.standard_normal((257, 64)).astype(np.float32)
+x = torch.from_numpy(rng.standard_normal(4099).astype(np.float32) * 3)
+print(hashlib.md5((a @ b).tobytes()).hexdigest()[:6] + "/" + hashlib.md5(torch.tanh(x).numpy().tobytes()).hexdigest()[:6])
+"""
+
+
+def cpu_flags() -> set[str]:
+    """The instruction-set flags of this CPU (/proc/cpuinfo)."""
+    for line in Path("/proc/cpuinfo").read_text().splitlines():
+        if line.startswith("flags"):
+            return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def run_variant(variant: Variant, pytest_args: list[str], out_dir: Path) -> dict:
+    """The variant's fingerprint and its pytest outcome (counts, failed test ids, minutes)."""
+    env = {**os.environ, **variant.env}
+    fingerprint = subprocess.run([sys.executable, "-c", FINGERPRINT], env=env, capture_output=True, text=True,
+                                 check=False).stdout.strip() or "?"
+    junit = out_dir / f"{variant.name}.xml"
+    start = time.perf_counter()
+    with (out_dir / f"{variant.name}.log").open("w") as log:
+        code = subprocess.run([sys.executable, "-m", "pytest", "-m", "cross_cpu", "-q", "-p", "no:cacheprovider",
+                               f"--junitxml={junit}", *pytest_args], cwd=ROOT, env=env, stdout=log,
+                              stderr=subprocess.STDOUT, check=False).returncode
+    counts = {"passed": 0, "failed": 0, "skipped": 0}
+    failed = []
+    if junit.is_file():
+        for case in ET.parse(junit).getroot().iter("testcase"):
+            kinds = {child.tag for child in case}
+            if kinds & {"failure", "error"}:
+                counts["failed"] += 1
+                failed.append(case.get("name", "?"))
+            elif "skipped" in kinds:
+                counts["skipped"] += 1
+            else:
+                counts["passed"] += 1
+    return {"fingerprint": fingerprint, "exit": code, "minutes": (time.perf_counter() - start) / 60,
+            "failed_tests": failed, **counts}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", type=int, default=2, help="variants run at once (default 2, one per core)")
+    parser.add_argument("--variants", default="", help="comma-separated names (default: all)")
+    parser.add_argument("--out", type=Path, default=None, help="where the logs and junit files go (default: a temp dir)")
+    parser.add_argument("pytest_args", nargs="*", help="more pytest arguments, after --")
+    args = parser.parse_args(argv)
+    chosen = [v for v in VARIANTS if not args.variants or v.name in args.variants.split(",")]
+    if not chosen:
+        raise SystemExit(f"kernel_matrix: no variant named {args.variants!r}; choose from "
+                         f"{', '.join(v.name for v in VARIANTS)}")
+    flags = cpu_flags()
+    out_dir = args.out or Path(tempfile.mkdtemp(prefix="tdec-kernels-"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runnable = [v for v in chosen if set(v.needs) <= flags]
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        outcomes = dict(zip([v.name for v in runnable],
+                            pool.map(lambda v: run_variant(v, args.pytest_args, out_dir), runnable), strict=True))
+    print(f"\n{'variant':<13} {'environment':<30} {'blas/aten':<13} {'passed':>6} {'failed':>6} {'skipped':>7} "
+          f"{'min':>5}  failed tests")
+    for v in chosen:
+        env = " ".join(f"{k}={x}" for k, x in v.env.items()) or "(none)"
+        if v.name not in outcomes:
+            missing = ", ".join(sorted(set(v.needs) - flags))
+            print(f"{v.name:<13} {env:<30} {'-':<13} {'':>6} {'':>6} {'':>7} {'':>5}  skipped: this CPU lacks {missing}")
+            continue
+        o = outcomes[v.name]
+        print(f"{v.name:<13} {env:<30} {o['fingerprint']:<13} {o['passed']:>6} {o['failed']:>6} {o['skipped']:>7} "
+              f"{o['minutes']:>5.1f}  {', '.join(o['failed_tests']) or '-'}")
+    print(f"\nlogs and junit files: {out_dir}")
+    return 0 if all(o["exit"] == 0 for o in outcomes.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
