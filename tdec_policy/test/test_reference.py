@@ -45,14 +45,14 @@ def test_reference_command_prints_the_score_and_refuses_a_world_without_targets(
         evaluate_reference("treasure_hunt", "steer", 1)
 
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+ALGORITHMS_GUIDE = Path(__file__).resolve().parents[2] / "docs" / "algorithms.md"
 
 
-def readme_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
-    """The README's table of reference figures: (scenario, policy) -> (return, success %)."""
+def guide_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
+    """The algorithms guide's table of reference figures: (scenario, policy) -> (return, success %)."""
     worlds = {"B, navigation": "navigation", "C, moving targets": "dynamic_targets"}
     figures = {}
-    for line in README.read_text().splitlines():
+    for line in ALGORITHMS_GUIDE.read_text().splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         found = [re.fullmatch(r"(−?[\d.]+), ([\d.]+) %", c) for c in cells[1:]]
         if len(cells) == 3 and cells[0] in worlds and all(found):  # other tables name the worlds too
@@ -62,8 +62,8 @@ def readme_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
     return figures
 
 
-def test_the_readme_reference_figures_are_what_tdec_reference_prints() -> None:
-    figures = readme_reference_table()
+def test_the_guides_reference_figures_are_what_tdec_reference_prints() -> None:
+    figures = guide_reference_table()
     assert len(figures) == 4
     for (scenario, policy), (ret, success) in figures.items():
         result = evaluate_reference(scenario, policy, 1000)
