@@ -6,8 +6,12 @@ The fused MADPG-TDec update against its autograd reference is in test_policy_act
 from __future__ import annotations
 
 import copy
+import os
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -20,7 +24,9 @@ from tdec_policy.core.nets import (
     actor_state_dict,
     backward,
     forward_cached,
+    matmul_fixed_order,
     numpy_views,
+    tanh_fixed_order,
 )
 
 
@@ -107,3 +113,50 @@ def test_actor_act_in_numpy_equals_the_torch_forward_also_after_new_weights_are_
         actor.load_state_dict(other.state_dict())  # how an agent takes a new policy version
         np.testing.assert_allclose(actor.act(obs), other(torch.from_numpy(obs)).numpy(), rtol=1e-5, atol=1e-6)
     assert actor.act(obs).shape == (2,)
+
+
+def test_fixed_order_tanh_is_within_six_ulp_of_tanh_odd_and_saturates() -> None:
+    x = np.linspace(-12.0, 12.0, 400_001, dtype=np.float32)
+    y = tanh_fixed_order(x)
+    exact = np.tanh(x.astype(np.float64))
+    assert y.dtype == np.float32
+    assert np.all(np.abs(y - exact) <= 6 * np.spacing(np.abs(exact).astype(np.float32)) + 1e-30)
+    assert np.array_equal(tanh_fixed_order(-x), -y) and tanh_fixed_order(np.zeros(1))[0] == 0.0
+    assert np.all(np.abs(y) <= 1.0)
+
+
+def test_fixed_order_matmul_equals_matmul_to_rounding_for_every_layout() -> None:
+    rng = np.random.default_rng(0)
+    for h_shape, w_shape in [((7,), (7, 5)), ((3, 1, 9), (3, 9, 4)), ((2, 6, 64), (2, 64, 3)), ((1, 1, 1), (1, 1, 2))]:
+        h, w = rng.standard_normal(h_shape).astype(np.float32), rng.standard_normal(w_shape).astype(np.float32)
+        out = matmul_fixed_order(h, w)
+        assert out.shape == np.matmul(h, w).shape and out.dtype == np.float32
+        np.testing.assert_allclose(out, np.matmul(h.astype(np.float64), w.astype(np.float64)), rtol=1e-5, atol=1e-5)
+
+
+# Weights from numpy's generator, not torch's: torch's uniform_ itself moves a bit under another ATen
+# capability, so a torch-made network would differ before the forward ran.
+ACT_ELSEWHERE = """
+import sys, numpy as np
+from tdec_policy.core.nets import actor_forward_numpy, mlp_forward_numpy
+rng = np.random.default_rng(7)
+sizes = [18, 64, 64, 9]
+layers = [(rng.uniform(-0.3, 0.3, (3, a, b)).astype(np.float32), rng.uniform(-0.3, 0.3, (3, 1, b)).astype(np.float32))
+          for a, b in zip(sizes, sizes[1:])]
+obs = rng.standard_normal((3, 1, 18)).astype(np.float32)
+sys.stdout.write((actor_forward_numpy(layers, obs).tobytes() + mlp_forward_numpy(layers, obs).tobytes()).hex())
+"""
+
+
+@pytest.mark.parametrize("kernels", [{"OPENBLAS_CORETYPE": "Prescott"}, {"OPENBLAS_CORETYPE": "Sandybridge"},
+                                     {"ATEN_CPU_CAPABILITY": "default"}, {"NPY_DISABLE_CPU_FEATURES": "X86_V3"}],
+                         ids=lambda k: next(iter(k.values())))
+def test_acting_gives_the_same_bits_under_another_cpus_kernels(kernels: dict[str, str]) -> None:
+    """The forward every acting path uses does not move a bit when BLAS, ATen or numpy's SIMD loops
+    are another machine's (np.matmul and np.tanh do: the reason for the fixed order)."""
+    if "NPY_DISABLE_CPU_FEATURES" in kernels and not np._core._multiarray_umath.__cpu_features__.get("AVX2"):
+        pytest.skip("this CPU has no X86_V3 loops to disable")
+    here = subprocess.run([sys.executable, "-c", ACT_ELSEWHERE], capture_output=True, text=True, check=True).stdout
+    there = subprocess.run([sys.executable, "-c", ACT_ELSEWHERE], capture_output=True, text=True, check=True,
+                           env={**os.environ, **kernels}).stdout
+    assert here and here == there

@@ -183,11 +183,15 @@ def tanh_fixed_order(x: np.ndarray) -> np.ndarray:
     x2 = x * x
     p = np.full_like(x, _TANH_NUMERATOR[0])
     for c in _TANH_NUMERATOR[1:]:
-        p = p * x2 + c
+        p *= x2
+        p += c
     q = np.full_like(x, _TANH_DENOMINATOR[0])
     for c in _TANH_DENOMINATOR[1:]:
-        q = q * x2 + c
-    return (x * p) / q
+        q *= x2
+        q += c
+    p *= x
+    p /= q
+    return p
 
 
 def mlp_forward_numpy(layers: NumpyLayers, x: np.ndarray) -> np.ndarray:
