@@ -1,7 +1,9 @@
 """The published best models (results/<sim>/) load as they are, out of a fresh clone.
 
 `tdec eval` on each best model gives exactly the test numbers the results report (the same 1,000
-deterministic trials), and the agent node deploys each published actor (madpg, madpg_tdec).
+deterministic trials), on any x86-64 CPU: acting is bit-identical across CPUs (docs/reproducing.md,
+"Across machines"), so the check is exact and a model one bit away fails it. The agent node deploys
+each published actor (madpg, madpg_tdec).
 """
 
 from __future__ import annotations
@@ -39,6 +41,26 @@ def test_tdec_eval_of_a_published_best_model_gives_its_published_test(folder: Pa
     assert result["algo"] == algo
     assert result["success_rate"] == model["success_rate"]
     assert result["mean_return"] == pytest.approx(model["mean_return"], rel=1e-9)
+
+
+@pytest.mark.cross_cpu
+def test_the_published_test_fails_for_the_b_pick_with_its_actor_weights_one_bit_away() -> None:
+    """The exact check is not merely strict on paper: moving every actor weight of B's pick by one
+    float32 ulp changes its 1,000-trial test, so a wrong model (another run's, a retrained one, a
+    corrupted file) cannot pass it."""
+    import torch
+
+    from tdec_policy.core.evaluate import TEST_SEED_BASE
+    from tdec_policy.core.rollout import evaluate
+    from tdec_policy.core.train import load_run
+
+    folder, _, model = next(m for m in MODELS if m[0].name == "B" and m[1] == "madpg_tdec")
+    run, _ = load_run(folder / model["file"])
+    with torch.no_grad():
+        for p in run.learner.actor.parameters():
+            p.copy_(torch.nextafter(p, torch.full_like(p, torch.inf)))
+    result = evaluate(run.eval_runner, model["trials"], seed_base=TEST_SEED_BASE)
+    assert (result["success_rate"], result["mean_return"]) != (model["success_rate"], model["mean_return"])
 
 
 ACTORS = [(folder, algo, model) for folder, algo, model in MODELS if algo.startswith("madpg")]
