@@ -124,13 +124,15 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("eval", help="evaluate a trained run deterministically; last line is JSON")
     p.add_argument("dir", help="run directory (or a directory of seed_* runs, pooled)")
     p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per run")
+    p.add_argument("--env-kwargs", default="", help='JSON object of scenario arguments over the run\'s own, '
+                   'e.g. \'{"drive": "differential"}\' to drive unicycles with a holonomic policy')
     p.set_defaults(func=cmd_eval)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from tdec_policy.core.evaluate import evaluate_checkpoint, format_table
 
-    result = evaluate_checkpoint(args.dir, args.episodes)
+    result = evaluate_checkpoint(args.dir, args.episodes, env_kwargs=json.loads(args.env_kwargs or "{}"))
     print(format_table(result))
     summary = {k: v for k, v in result.items() if k != "runs"}
     print(json.dumps(summary))

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError
+from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint
+from tdec_policy.core.config import TrainConfig, from_dict
 from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.train import load_run
 
@@ -28,9 +31,12 @@ def run_dirs(path: str | Path) -> list[Path]:
     return runs
 
 
-def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_SEED_BASE) -> dict[str, Any]:
+def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_SEED_BASE,
+                        env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
     """Deterministic evaluation of the run(s) at ``path`` on episode seeds ``seed_base + j``; several
-    runs are pooled.
+    runs are pooled. ``env_kwargs`` override the runs' own scenario arguments (e.g. ``{"drive":
+    "differential"}``: a policy trained on holonomic robots driving unicycles); the observation and
+    action spaces must stay those the policy was trained on.
 
     Returns ``success_rate`` (None when the env reports no success), ``mean_return`` and
     ``task_returns`` (per task, summed over agents and steps, averaged over episodes), the
@@ -39,7 +45,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_S
     per_run = []
     meta: dict[str, Any] = {}
     for run_dir in run_dirs(path):
-        run, ckpt = load_run(run_dir)
+        run, ckpt = load_run(run_dir, overrides=_with_env_kwargs(run_dir, env_kwargs) if env_kwargs else None)
         meta = ckpt["meta"]
         stats = evaluate(run.eval_runner, episodes, seed_base=seed_base)
         per_run.append({"run": str(run_dir), "seed": run.train_cfg.seed, "episode": run.episode, **stats})
@@ -57,6 +63,13 @@ def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_S
         "trained_episodes": [r["episode"] for r in per_run],
         "runs": per_run,
     }
+
+
+def _with_env_kwargs(run_dir: Path, env_kwargs: dict[str, Any]) -> TrainConfig:
+    """The run's saved TrainConfig with ``env_kwargs`` merged over its own."""
+    cfg = from_dict(TrainConfig, load_checkpoint(run_dir)["meta"]["train_config"])
+    merged = {**(json.loads(cfg.env_kwargs) if cfg.env_kwargs else {}), **env_kwargs}
+    return dataclasses.replace(cfg, env_kwargs=json.dumps(merged))
 
 
 def format_table(result: dict[str, Any]) -> str:

@@ -8,15 +8,31 @@ involved:
   ``<fleet>/targets`` (``geometry_msgs/PoseArray``, the targets T_1..T_M in the order of the tasks the
   policy was trained on); all positions in one common frame (the world publishes them in ``world``),
   each odometry's twist in its child (base_link) frame as REP 105 says;
-- out: ``robot<N>/cmd_vel`` (``geometry_msgs/Twist``), a holonomic velocity in base_link axes.
+- out: ``robot<N>/cmd_vel`` (``geometry_msgs/Twist``): with ``drive:=holonomic`` (default) a
+  holonomic velocity in base_link axes (``linear.x``, ``linear.y``); with ``drive:=differential`` a
+  unicycle command, ``linear.x`` forward and ``angular.z`` (``linear.y`` zero).
 
 At ``rate`` Hz of the node's clock (simulated time under ``use_sim_time``) it builds the observation
 the world builds (``tdec_sim.core.scenarios.navigation.navigation_observations``: own position and
-velocity, T_k - A_i, A_j - A_i), runs the checkpoint's actor on it, and turns the force action a
-into the velocity the robot would have after one step of the world it was trained in
-(``HolonomicDynamics.velocity_after``: v' = (1 - damping) v + B a; B = 0.45 m/s with the paper's
-values), which it sends as cmd_vel. The world tracks that command with exactly the inverse map, so
-a deployed policy drives the simulated robot as it did in training.
+velocity, T_k - A_i, the targets' velocities for a simulation C policy, A_j - A_i), runs the
+checkpoint's actor on it, and turns the force action a into the velocity the robot would have after
+one step of the world it was trained in (``HolonomicDynamics.velocity_after``: v' = (1 - damping) v
++ B a; B = 0.45 m/s with the paper's values). Holonomic: that velocity is the cmd_vel; the world
+tracks it with exactly the inverse map, so a deployed policy drives the simulated robot as it did in
+training. Differential: ``tdec_sim.core.dynamics.unicycle_command`` (the law the differential
+scenarios apply to the same action headless) turns it into (v, omega) from the robot's odometry
+heading: forward speed |v'| cos(heading error), zero when facing more than 90 degrees away (no
+reverse), omega = ``heading_gain`` x heading error, both clipped to ``max_linear_speed`` and
+``max_angular_speed``.
+
+Target velocities (simulation C policies): ``tdec_sim.core.target_velocity`` estimates them by finite
+differences over the stamps of successive PoseArrays. A PoseArray with the last one's stamp, an
+older one, or one older than ``targets_timeout`` on arrival is rejected (logged, counted in the
+status line): the robot keeps the last accepted targets and velocity estimate. A target faster than
+``max_target_speed`` between two arrays jumped (a new episode): its position is taken, its velocity
+keeps the last estimate. A stamp more than max(targets_timeout, 1 s) before the last accepted one is a
+restarted simulation (a reset of its time): the estimate starts again. Until two arrays have arrived
+the velocities are unknown and the robot waits.
 
 It stops its robot -- publishes a zero Twist at every tick -- while its own or a peer's odometry is
 older than ``odom_timeout``, the targets are older than ``targets_timeout`` (0: never, for targets
@@ -43,10 +59,15 @@ from tdec_policy.core.checkpoint import load_checkpoint
 from tdec_policy.core.nets import load_actor
 from tdec_policy.core.rollout import env_factory
 from tdec_policy.ros.agent_node import parse_robot_id
+from tdec_sim.core.dynamics import DRIVES, UnicycleLimits, unicycle_command
 from tdec_sim.core.scenarios.navigation import navigation_observations
+from tdec_sim.core.target_velocity import REJECTIONS, TargetVelocityEstimator
 from tdec_sim.ros.plumbing import (
     INPUT_QOS,
     TARGETS,
+    OneOf,
+    Param,
+    Range,
     RateLimitedLog,
     declare_parameters,
     fleet_topic,
@@ -57,16 +78,30 @@ from tdec_sim.ros.plumbing import (
     wall_timer,
 )
 
-PARAMETERS: dict[str, tuple[object, str]] = {
+PARAMETERS: dict[str, Param | tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
     "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation policy; required"),
     "rate": (0.0, "actions per second on the node's clock; 0: one per step of the trained world (10 Hz)"),
     "odom_timeout": (0.5, "seconds after which this robot's or a peer's odometry is too old: the robot stops"),
     "targets_timeout": (1.0, "seconds after which the targets are too old (0: never, for latched targets)"),
     "status_period": (10.0, "seconds of wall time between status log lines; 0 disables them"),
+    "drive": Param("holonomic", "the robot's drive: holonomic (cmd_vel linear.x, linear.y) or differential "
+                                "(cmd_vel linear.x, angular.z, steered by the unicycle law)", OneOf(DRIVES)),
+    "max_linear_speed": Param(UnicycleLimits.max_linear_speed, "differential: forward speed limit in m/s",
+                              Range(0, above=True)),
+    "max_angular_speed": Param(UnicycleLimits.max_angular_speed, "differential: turn rate limit in rad/s",
+                               Range(0, above=True)),
+    "heading_gain": Param(UnicycleLimits.heading_gain, "differential: turn rate per radian of heading error, in 1/s",
+                          Range(0, above=True)),
+    "max_target_speed": Param(5.0, "m/s: a target faster than this between two PoseArrays jumped (no velocity "
+                                   "estimate from that pair)", Range(0, above=True)),
 }
-# The layout deploy can rebuild from Odometry and a PoseArray (no target velocities: simulation C needs them).
-DEPLOYABLE_LAYOUT = ["own_position", "own_velocity", "target_relative_positions", "other_robot_relative_positions"]
+# The layouts deploy can rebuild from Odometry and a PoseArray (target velocities by finite differences).
+DEPLOYABLE_LAYOUTS = (
+    ["own_position", "own_velocity", "target_relative_positions", "other_robot_relative_positions"],
+    ["own_position", "own_velocity", "target_relative_positions", "target_velocities",
+     "other_robot_relative_positions"],
+)
 
 
 def yaw_of(msg: Odometry) -> float:
@@ -94,10 +129,14 @@ class DeployNode(Node):
         env = env_factory(cfg["scenario"], cfg.get("env", ""), cfg.get("num_agents", 0), cfg.get("max_steps", 0),
                           cfg.get("env_kwargs", ""))()
         layout = [name for name, _ in env.observation_layout()]
-        if layout != DEPLOYABLE_LAYOUT or getattr(env, "dynamics", None) is None:
+        if layout not in DEPLOYABLE_LAYOUTS or getattr(env, "dynamics", None) is None:
             raise ValueError(f"{p['checkpoint']}: a {meta['scenario']} policy observes {layout}; deploy rebuilds "
-                             f"{DEPLOYABLE_LAYOUT} from Odometry and a PoseArray (navigation policies)")
+                             f"{' or '.join(map(str, DEPLOYABLE_LAYOUTS))} from Odometry and a PoseArray "
+                             "(navigation and dynamic_targets policies)")
+        self.observes_target_velocities = "target_velocities" in layout
         self.dynamics = env.dynamics
+        self.differential = p["drive"] == "differential"
+        self.unicycle_limits = UnicycleLimits(p["max_linear_speed"], p["max_angular_speed"], p["heading_gain"])
         self.num_robots, self.num_targets = env.num_robots, env.num_targets
         if not 1 <= self.robot_id <= self.num_robots:
             raise ValueError(f"robot_id {self.robot_id} out of range 1..{self.num_robots} of the checkpoint")
@@ -107,6 +146,8 @@ class DeployNode(Node):
         self.targets_timeout: float = p["targets_timeout"]
         self.log = RateLimitedLog(self)
         self.counts = {"commands": 0, "stops": 0}
+        self.target_stream = TargetVelocityEstimator(p["max_target_speed"], self.targets_timeout,
+                                                     restart_gap=max(self.targets_timeout, 1.0))
         self.last_stop = ("", "")  # (kind, reason) of the current stop
 
         ns = self.get_namespace()
@@ -115,15 +156,29 @@ class DeployNode(Node):
             self.create_subscription(Odometry, peer_topic(ns, self.robot_id, j, "odom"),
                                      lambda msg, j=j: self.odom.__setitem__(j, msg), INPUT_QOS)
         self.targets: PoseArray | None = None
-        self.create_subscription(PoseArray, fleet_topic(ns, self.robot_id, TARGETS),
-                                 lambda msg: setattr(self, "targets", msg), INPUT_QOS)
+        self.create_subscription(PoseArray, fleet_topic(ns, self.robot_id, TARGETS), self._on_targets, INPUT_QOS)
         self.cmd_pub = self.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
         self.create_timer(1.0 / self.rate, self._tick)  # the node's clock: simulated time under use_sim_time
         if p["status_period"] > 0:
             wall_timer(self, p["status_period"], self._log_status)
         self.get_logger().info(
             f"deploying robot {self.robot_id} of {self.num_robots} ({meta['algo']} on {meta['scenario']}, "
-            f"{self.num_targets} targets) at {self.rate:g} Hz from {p['checkpoint']}")
+            f"{self.num_targets} targets, {p['drive']} drive) at {self.rate:g} Hz from {p['checkpoint']}")
+
+    def _on_targets(self, msg: PoseArray) -> None:
+        """Take a target array unless its stamp is a duplicate, older than the last, or stale (then log why)."""
+        positions = np.array([[pose.position.x, pose.position.y] for pose in msg.poses]).reshape(-1, 2)
+        stamp = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        verdict = self.target_stream.update(stamp, positions, self.get_clock().now().nanoseconds * 1e-9)
+        if verdict in REJECTIONS:
+            self.log.warn(f"targets-{verdict}", f"rejected a {verdict} PoseArray (stamp {stamp:.3f} s, last accepted "
+                          f"{self.target_stream.stamp} s): keeping the last targets and velocity estimate; "
+                          f"{self._target_counts()}")
+            return
+        self.targets = msg
+
+    def _target_counts(self) -> dict[str, int]:
+        return {k: n for k, n in self.target_stream.counts.items() if k != "accepted"}
 
     def _stale(self) -> tuple[str, str]:
         """What is wrong and why the robot must stop now (("", "") when every input is fresh and consistent)."""
@@ -148,6 +203,8 @@ class DeployNode(Node):
             return "frames", f"odometry and targets must share one frame, got {sorted(frames)}"
         if len(self.targets.poses) != self.num_targets:
             return "count", f"{len(self.targets.poses)} targets, the policy was trained on {self.num_targets}"
+        if self.observes_target_velocities and self.target_stream.velocities is None:
+            return "velocities", "no target velocity estimate yet (it needs two successive PoseArrays)"
         return "", ""
 
     def _tick(self) -> None:
@@ -160,11 +217,18 @@ class DeployNode(Node):
         velocities = np.array([rotate(np.array([self.odom[j].twist.twist.linear.x, self.odom[j].twist.twist.linear.y]),
                                       yaw_of(self.odom[j])) for j in ids])  # base_link -> common frame
         targets = np.array([[pose.position.x, pose.position.y] for pose in self.targets.poses])
+        target_velocities = self.target_stream.velocities if self.observes_target_velocities else None
         i = self.robot_id - 1
-        obs = navigation_observations(positions, velocities, targets)[i]
+        obs = navigation_observations(positions, velocities, targets, target_velocities)[i]
         command = self.dynamics.velocity_after(velocities[i], self.actor.act(obs))
-        vx, vy = rotate(command, -yaw_of(self.odom[self.robot_id]))  # back into this robot's base_link axes
-        self.cmd_pub.publish(Twist(linear=Vector3(x=float(vx), y=float(vy))))
+        heading = yaw_of(self.odom[self.robot_id])
+        if self.differential:
+            linear, angular = unicycle_command(command, np.array([heading]), self.unicycle_limits)
+            twist = Twist(linear=Vector3(x=float(linear[0])), angular=Vector3(z=float(angular[0])))
+        else:
+            vx, vy = rotate(command, -heading)  # back into this robot's base_link axes
+            twist = Twist(linear=Vector3(x=float(vx), y=float(vy)))
+        self.cmd_pub.publish(twist)
         self.counts["commands"] += 1
         self.last_stop = ("", "")
 
@@ -179,7 +243,8 @@ class DeployNode(Node):
         self.last_stop = (kind, reason)
 
     def _log_status(self) -> None:
-        self.get_logger().info(f"{self.counts}" + (f", stopped: {self.last_stop[1]}" if self.last_stop[0] else ""))
+        self.get_logger().info(f"{self.counts}, target arrays not used for velocities: {self._target_counts()}"
+                               + (f", stopped: {self.last_stop[1]}" if self.last_stop[0] else ""))
 
 
 def main(args: list[str] | None = None) -> None:

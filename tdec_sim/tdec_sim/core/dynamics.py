@@ -64,3 +64,51 @@ class HolonomicDynamics:
         """The action that brings ``velocity`` to ``command`` in one step, clipped to [-1, 1]."""
         needed = (np.asarray(command, np.float64) - self.keep * np.asarray(velocity, np.float64)) / self.gain
         return np.clip(needed, -1.0, 1.0)
+
+
+DRIVES = ("holonomic", "differential")
+
+
+@dataclass(frozen=True)
+class UnicycleLimits:
+    """A differential-drive robot's command limits and the heading gain of ``unicycle_command``.
+
+    Defaults: the holonomic robot's top speed (1.8 m/s, so both drives cover the room alike), an
+    angular limit of 4 rad/s (a Clearpath Jackal's) and a heading gain of 5 /s, which halves the
+    heading error at each 10 Hz step and stays stable (|1 - gain * dt| < 1) at any rate above 2.5 Hz.
+    """
+
+    max_linear_speed: float = 1.8
+    max_angular_speed: float = 4.0
+    heading_gain: float = 5.0
+
+    def __post_init__(self) -> None:
+        if min(self.max_linear_speed, self.max_angular_speed, self.heading_gain) <= 0.0:
+            raise ValueError(f"unicycle limits and heading gain must be positive, got {self}")
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles in [-pi, pi)."""
+    return (np.asarray(angle, np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def unicycle_command(desired_velocity: np.ndarray, heading: np.ndarray,
+                     limits: UnicycleLimits) -> tuple[np.ndarray, np.ndarray]:
+    """The (v, omega) that steer unicycles at ``heading`` [N] (rad) towards planar velocities [N, 2].
+
+    The law shared by the differential-drive scenarios and the deploy node, so that a policy
+    trained on holonomic robots (which outputs a planar velocity) drives unicycles the same way
+    headless and over ROS. With e the heading error (direction of the desired velocity minus the
+    heading, wrapped to [-pi, pi)):
+
+        v = min(|v_des| * max(cos e, 0), max_linear_speed)     (forward only: no reverse)
+        omega = clip(heading_gain * e, -max_angular_speed, max_angular_speed)
+
+    A robot facing more than 90 degrees away turns on the spot; a zero desired velocity gives (0, 0).
+    """
+    desired = np.asarray(desired_velocity, np.float64).reshape(-1, 2)
+    speed = np.hypot(desired[:, 0], desired[:, 1])
+    error = np.where(speed > 0.0, wrap_angle(np.arctan2(desired[:, 1], desired[:, 0]) - heading), 0.0)
+    linear = np.minimum(speed * np.maximum(np.cos(error), 0.0), limits.max_linear_speed)
+    angular = np.clip(limits.heading_gain * error, -limits.max_angular_speed, limits.max_angular_speed)
+    return linear, angular

@@ -2,9 +2,12 @@
 
 Every position the world publishes is a world coordinate (the frame of the markers and of the
 observations), so odometry says ``header.frame_id = "world"`` and ``child_frame_id =
-"robot<i>/base_link"``. Robots are discs that never rotate (infinite moment of inertia), so each
-base_link keeps the world's axes: orientation is the identity and the twist, which REP 105 gives in
-the child frame, is the world-frame velocity.
+"robot<i>/base_link"``. Holonomic robots are discs that never rotate (infinite moment of inertia), so
+each base_link keeps the world's axes: orientation is the identity and the twist, which REP 105 gives
+in the child frame, is the world-frame velocity. Differential-drive robots (``drive:=differential``)
+have a heading: the orientation is that yaw, the twist is the planar velocity in base_link axes
+(``linear.x`` forward; ``linear.y`` is zero unless a contact pushes the robot sideways) and
+``angular.z`` the turn rate; TF's base_link transform carries the same yaw.
 
 Covariances: the simulator's state is exact, but a zero covariance reads as "unknown" to some tools
 and is singular to filters that invert it (robot_localization), so pose and twist carry a diagonal
@@ -20,11 +23,12 @@ not installable from PyPI: there the broadcaster is off and says so once.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import TransformStamped
+from geometry_msgs.msg import Quaternion, TransformStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
@@ -38,16 +42,27 @@ def odom_frame(robot_id: int) -> str:
     return f"robot{robot_id}/odom"
 
 
-def odometry(robot_id: int, stamp: Time, position: np.ndarray, velocity: np.ndarray) -> Odometry:
-    """Robot ``robot_id``'s state as ``nav_msgs/Odometry`` in the world frame (see the module docstring)."""
+def yaw_quaternion(yaw: float) -> Quaternion:
+    return Quaternion(z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def odometry(robot_id: int, stamp: Time, position: np.ndarray, velocity: np.ndarray, heading: float = 0.0,
+             turn_rate: float = 0.0) -> Odometry:
+    """Robot ``robot_id``'s state as ``nav_msgs/Odometry`` in the world frame (see the module docstring).
+
+    ``velocity`` is world-frame; the twist is published in base_link axes, rotated by ``heading``.
+    """
     msg = Odometry()
     msg.header.stamp = stamp
     msg.header.frame_id = WORLD_FRAME
     msg.child_frame_id = base_link(robot_id)
     msg.pose.pose.position.x, msg.pose.pose.position.y = float(position[0]), float(position[1])
-    msg.pose.pose.orientation.w = 1.0
+    msg.pose.pose.orientation = yaw_quaternion(float(heading))
     msg.pose.covariance = _COVARIANCE
-    msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(velocity[0]), float(velocity[1])
+    c, s = math.cos(heading), math.sin(heading)
+    msg.twist.twist.linear.x = float(c * velocity[0] + s * velocity[1])
+    msg.twist.twist.linear.y = float(-s * velocity[0] + c * velocity[1])
+    msg.twist.twist.angular.z = float(turn_rate)
     msg.twist.covariance = _COVARIANCE
     return msg
 
@@ -81,24 +96,26 @@ class TfBroadcaster:
         self.static_pub = node.create_publisher(self.message_type, TF_STATIC, TF_STATIC_QOS)
 
     @staticmethod
-    def transform(stamp: Time, parent: str, child: str, x: float = 0.0, y: float = 0.0) -> TransformStamped:
+    def transform(stamp: Time, parent: str, child: str, x: float = 0.0, y: float = 0.0,
+                  yaw: float = 0.0) -> TransformStamped:
         t = TransformStamped()
         t.header.stamp = stamp
         t.header.frame_id = parent
         t.child_frame_id = child
         t.transform.translation.x, t.transform.translation.y = float(x), float(y)
-        t.transform.rotation.w = 1.0
+        t.transform.rotation = yaw_quaternion(float(yaw))
         return t
 
     def static_message(self, stamp: Time) -> Any:
         return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, odom_frame(rid))
                                              for rid in self.robot_ids])
 
-    def dynamic_message(self, stamp: Time, positions: np.ndarray) -> Any:
-        return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, base_link(rid), *positions[i])
+    def dynamic_message(self, stamp: Time, positions: np.ndarray, headings: np.ndarray | None = None) -> Any:
+        yaws = np.zeros(len(self.robot_ids)) if headings is None else headings
+        return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, base_link(rid), *positions[i], yaws[i])
                                              for i, rid in enumerate(self.robot_ids)])
 
-    def publish(self, stamp: Time, positions: np.ndarray, send=None) -> None:
+    def publish(self, stamp: Time, positions: np.ndarray, headings: np.ndarray | None = None, send=None) -> None:
         """Each robot's transform; the static ones once (latched, so late listeners get them).
 
         ``send(publisher, msg)`` publishes (the world's ``PublishGuard.publish``, which never raises).
@@ -108,4 +125,4 @@ class TfBroadcaster:
         send = send or (lambda publisher, msg: publisher.publish(msg) or True)
         if not self.static_sent:
             self.static_sent = send(self.static_pub, self.static_message(stamp)) is not False
-        send(self.tf_pub, self.dynamic_message(stamp, positions))
+        send(self.tf_pub, self.dynamic_message(stamp, positions, headings))

@@ -11,9 +11,14 @@ Modes:
 - ``realtime``: steps at ``rate`` Hz on each robot's latest command; a robot whose commands stop for
   longer than ``watchdog_timeout`` seconds gets a zero action until they resume. A command is an
   ``Action`` or, for teleop and other stacks, a ``geometry_msgs/Twist`` on ``robot<i>/cmd_vel``
-  (whichever came last): a holonomic velocity in the robot's base_link axes (the world's axes:
-  robots never rotate; angular is ignored), tracked with the force that reaches it in one step,
-  clipped to the force limit (``tdec_sim.core.dynamics``).
+  (whichever came last). With ``drive:=holonomic`` (the default, the paper's robots) it is a
+  holonomic velocity in the robot's base_link axes (the world's axes: robots never rotate; angular
+  is ignored), tracked with the force that reaches it in one step, clipped to the force limit
+  (``tdec_sim.core.dynamics``). With ``drive:=differential`` every robot is a unicycle: cmd_vel is
+  read as ``linear.x`` (forward speed) and ``angular.z`` (turn rate), ``linear.y`` is ignored, both
+  clipped to ``max_linear_speed`` and ``max_angular_speed``, and held for the step; Actions go
+  through the unicycle law of ``tdec_sim.core.dynamics.unicycle_command``. Odometry then carries
+  each robot's heading (``tdec_sim.ros.frames``).
 
 The world is the ``/clock`` source (its simulated time), so it never runs on ``use_sim_time``: given
 at start-up the parameter is ignored with a warning, and ``ros2 param set`` refuses it.
@@ -43,6 +48,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult
 from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
+from tdec_sim.core.dynamics import DRIVES, UnicycleLimits
 from tdec_sim.core.scenarios import SCENARIOS, make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
 from tdec_sim.ros.frames import TfBroadcaster, odometry
@@ -84,6 +90,8 @@ from tdec_sim.ros.plumbing import (
 # World parameters that are scenario constructor arguments (world name -> scenario name).
 SCENARIO_KWARGS = {"num_agents": "num_agents", "episode_length": "max_steps", "physics_dt": "dt",
                    "substeps": "substeps", "half_extent": "half_extent", "target_speed": "target_speed"}
+# Given to the scenario only with drive:=differential (the holonomic default takes none of them).
+DIFFERENTIAL_KWARGS = ("drive", "max_linear_speed", "max_angular_speed", "heading_gain")
 MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
 
 SHAPES = "the scenario, its robots and topics are built from it at start"
@@ -106,6 +114,15 @@ PARAMETERS: dict[str, Param] = {
     "half_extent": Param(0.0, "continuous worlds: walls at +-half_extent metres; 0 keeps the default (1.0)", NONNEG,
                          fixed=SHAPES),
     "target_speed": Param(0.0, "dynamic_targets: target speed in m/s; 0 keeps the default", NONNEG, fixed=SHAPES),
+    "drive": Param("holonomic", "continuous worlds: holonomic (the paper's robots; cmd_vel linear.x, linear.y) or "
+                                "differential (unicycles; cmd_vel linear.x, angular.z; heading in odometry)",
+                   OneOf(DRIVES), fixed=SHAPES),
+    "max_linear_speed": Param(UnicycleLimits.max_linear_speed, "differential: forward speed limit in m/s",
+                              Range(0, above=True), fixed=SHAPES),
+    "max_angular_speed": Param(UnicycleLimits.max_angular_speed, "differential: turn rate limit in rad/s",
+                               Range(0, above=True), fixed=SHAPES),
+    "heading_gain": Param(UnicycleLimits.heading_gain, "differential: turn rate per radian of heading error of "
+                          "an Action (the unicycle law), in 1/s", Range(0, above=True), fixed=SHAPES),
     "mode": Param("lockstep", "lockstep (step when every action arrived) or realtime (fixed rate)",
                   OneOf(("lockstep", "realtime")), fixed="the action rules and timers follow the mode"),
     "rate": Param(10.0, "realtime: steps per second", Range(0, 10_000, above=True), runtime=True),
@@ -206,7 +223,9 @@ class WorldNode(ManagedNode):
     @staticmethod
     def _scenario_kwargs(p: dict) -> dict:
         """The scenario's constructor arguments; 0 keeps the scenario's default."""
-        return {**{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()}, "num_agents": p["num_agents"]}
+        differential = {name: p[name] for name in DIFFERENTIAL_KWARGS} if p["drive"] == "differential" else {}
+        return {**{kwarg: p[name] or None for name, kwarg in SCENARIO_KWARGS.items()}, "num_agents": p["num_agents"],
+                **differential}
 
     def configure(self) -> None:
         """The scenario, every topic and service, and the first episode (nothing steps until activated)."""
@@ -216,6 +235,7 @@ class WorldNode(ManagedNode):
         self.seed: int = p["seed"]
         self.seed_each_episode: bool = p["seed_each_episode"]
         self.dynamics = getattr(self.env, "dynamics", None)  # continuous worlds: what cmd_vel is tracked with
+        self.differential = p["drive"] == "differential"
         self.robot_ids = tuple(range(1, len(self.env.possible_agents) + 1))
         self.agent_names = [agent_name(rid) for rid in self.robot_ids]
         self.task_names = list(self.env.task_names)
@@ -384,8 +404,12 @@ class WorldNode(ManagedNode):
         if self.velocity_commands:
             velocities = self.env.snapshot().robot_velocities
             for rid, command in self.velocity_commands.items():
-                self.gate.offer(rid, self.episode, self.step_index,
-                                self.dynamics.action_for(velocities[rid - 1], command))
+                if self.differential:  # (v, omega) drive the unicycle as given; the action is not used
+                    self.env.hold_unicycle_command(rid - 1, *command)
+                    action = np.zeros(2)
+                else:
+                    action = self.dynamics.action_for(velocities[rid - 1], command)
+                self.gate.offer(rid, self.episode, self.step_index, action)
         actions, missing = self.gate.take()
         if missing:
             self.tally.missing_actions += len(missing)
@@ -493,7 +517,7 @@ class WorldNode(ManagedNode):
             self.log.warn("cmd_vel-lockstep", f"ignoring robot{robot}/cmd_vel: velocity commands drive a realtime "
                                               "world (mode:=realtime); lockstep steps on per-step Actions")
             return
-        command = np.array([msg.linear.x, msg.linear.y])
+        command = np.array([msg.linear.x, msg.angular.z if self.differential else msg.linear.y])
         if not np.isfinite(command).all():
             self.tally.rejected_actions += 1
             self.log.warn("cmd_vel-bad", f"rejected robot{robot}/cmd_vel {command.tolist()}: not finite")
@@ -598,11 +622,13 @@ class WorldNode(ManagedNode):
             self.guard.publish(self.obs_pubs[rid], obs)
             if not publish_odom:
                 continue
+            heading, turn_rate = ((0.0, 0.0) if snap.robot_headings is None else
+                                  (snap.robot_headings[i], snap.robot_angular_velocities[i]))
             self.guard.publish(self.odom_pubs[rid], odometry(rid, stamp, snap.robot_positions[i],
-                                                                    snap.robot_velocities[i]))
+                                                             snap.robot_velocities[i], heading, turn_rate))
         if publish_odom:
             self.guard.publish(self.targets_pub, self._targets(snap, stamp))
-            self.tf.publish(stamp, snap.robot_positions, send=self.guard.publish)
+            self.tf.publish(stamp, snap.robot_positions, snap.robot_headings, send=self.guard.publish)
         if done:
             return
         self.guard.publish(self.clock_pub, Clock(clock=stamp))

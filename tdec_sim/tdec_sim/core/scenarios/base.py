@@ -52,6 +52,9 @@ class WorldSnapshot:
     target_radius: float
     half_extent: float  # walls at x, y = +-half_extent
     time: float  # simulated seconds since the episode began
+    # Differential drive: headings [N] (rad) and turn rates [N] (rad/s); None: robots never rotate.
+    robot_headings: np.ndarray | None = None
+    robot_angular_velocities: np.ndarray | None = None
 
 
 class TaskDecomposedEnv(ParallelEnv, ABC):

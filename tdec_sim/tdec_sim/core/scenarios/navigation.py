@@ -28,7 +28,7 @@ import pymunk
 import pymunk.batch as pmb
 from gymnasium import spaces
 
-from tdec_sim.core.dynamics import HolonomicDynamics
+from tdec_sim.core.dynamics import DRIVES, HolonomicDynamics, UnicycleLimits, unicycle_command, wrap_angle
 from tdec_sim.core.scenarios.base import (
     TASK_NAMES_KEY,
     StepResult,
@@ -236,9 +236,22 @@ class NavigationEnv(TaskDecomposedEnv):
     Success: every target has some robot centre within ``success_distance`` (default: the
     robot radius, i.e. the target lies under a robot).
 
+    ``drive``: ``"holonomic"`` (the paper's robots, pushed by the force above) or ``"differential"``:
+    each robot a unicycle with a heading. The action keeps its meaning and its space, so one policy
+    serves both drives: the force action gives the planar velocity the holonomic robot would reach
+    in one step (``HolonomicDynamics.velocity_after``), and ``unicycle_command`` turns it into a
+    forward speed v and a turn rate omega, limited by ``max_linear_speed`` (m/s) and
+    ``max_angular_speed`` (rad/s), steered with ``heading_gain`` (/s). In every substep pymunk gets the
+    force that brings the robot to v along its heading (a wheel controller holding its speed), then
+    resolves contacts, which stop a unicycle without bouncing it (``robot_elasticity`` is ignored);
+    the heading integrates omega. The observation keeps the holonomic layout: own velocity is the
+    robot's planar velocity, the heading is not observed.
+
     Reset options (for tests and scripted starts; other keys are ignored, as Gymnasium allows):
     ``robot_positions`` [N, 2] and ``target_positions`` [M, 2] in metres, replacing the
     random spawn. Robots spawn without touching each other; targets spawn independently.
+    Differential drive: ``robot_headings`` [N] in radians; by default uniform in [-pi, pi), drawn
+    after the targets, so a seed gives both drives the same robots and targets.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"name": "tdec_navigation", "render_modes": []}
@@ -262,6 +275,10 @@ class NavigationEnv(TaskDecomposedEnv):
         collision_rule: str = "onset",
         dt: float = 0.1,
         substeps: int = 4,
+        drive: str = "holonomic",
+        max_linear_speed: float = UnicycleLimits.max_linear_speed,
+        max_angular_speed: float = UnicycleLimits.max_angular_speed,
+        heading_gain: float = UnicycleLimits.heading_gain,
         render_mode: str | None = None,
     ) -> None:
         """``damping`` is MPE's: the fraction of velocity lost per ``dt`` when no force acts."""
@@ -277,6 +294,10 @@ class NavigationEnv(TaskDecomposedEnv):
             raise ValueError("the robots do not fit in the room")
         if collision_rule not in COLLISION_RULES:
             raise ValueError(f"collision_rule must be one of {COLLISION_RULES}, got {collision_rule!r}")
+        if drive not in DRIVES:
+            raise ValueError(f"drive must be one of {DRIVES}, got {drive!r}")
+        self.drive = drive
+        self.unicycle_limits = UnicycleLimits(max_linear_speed, max_angular_speed, heading_gain)
         if render_mode is not None:
             raise ValueError("tdec worlds render through ROS markers or snapshot(); render_mode must be None")
         self.render_mode = render_mode
@@ -319,6 +340,10 @@ class NavigationEnv(TaskDecomposedEnv):
         self._robot_vel = np.zeros((n, 2))
         self._target_pos = np.zeros((self.num_targets, 2))
         self._target_vel = np.zeros((self.num_targets, 2))
+        self._heading = np.zeros(n)  # differential drive: rad, and the last command (v, omega)
+        self._linear = np.zeros(n)
+        self._angular = np.zeros(n)
+        self._held_commands: dict[int, tuple[float, float]] = {}
         self._space: pymunk.Space | None = None
         self._shape_index: dict[pymunk.Shape, int] = {}
         self._robots = BodyBatch()
@@ -358,7 +383,7 @@ class NavigationEnv(TaskDecomposedEnv):
             None,
             self.robot_radius,
             self.robot_mass,
-            self.robot_elasticity,
+            self.robot_elasticity if self.drive == "holonomic" else 0.0,
             ROBOT_COLLISION_TYPE,
         )
         self._shape_index = {shape: i for i, shape in enumerate(shapes)}
@@ -366,6 +391,7 @@ class NavigationEnv(TaskDecomposedEnv):
         self._space.on_collision(ROBOT_COLLISION_TYPE, ROBOT_COLLISION_TYPE, **{event: self._on_robot_contact})
         self._robots.bind(self._space, [s.body for s in shapes])
         self._reset_targets(options)
+        self._reset_headings(options)
         self._steps = 0
         self._touched.fill(False)
         self.agents = list(self.possible_agents)
@@ -386,6 +412,34 @@ class NavigationEnv(TaskDecomposedEnv):
         self._target_pos = positions
         self._target_vel = np.zeros((self.num_targets, 2))
 
+    def _reset_headings(self, options: dict[str, Any]) -> None:
+        """Differential drive: headings from the options or uniform, drawn last; robots start still."""
+        n = self.num_robots
+        self._linear, self._angular, self._held_commands = np.zeros(n), np.zeros(n), {}
+        if self.drive != "differential":
+            return
+        if "robot_headings" in options:
+            headings = np.array(options["robot_headings"], dtype=np.float64)
+            if headings.shape != (n,) or not np.isfinite(headings).all():
+                raise ValueError(f"reset option 'robot_headings' must be {n} finite angles, got shape {headings.shape}")
+            self._heading = wrap_angle(headings)
+        else:
+            self._heading = self._rng.uniform(-math.pi, math.pi, n)
+
+    def hold_unicycle_command(self, robot: int, linear: float, angular: float) -> None:
+        """Differential drive: drive robot ``robot`` (0-based) at (v, omega) on the next step, ignoring its action.
+
+        For a velocity command (cmd_vel's linear.x, angular.z) that bypasses the policy's law; clipped
+        to the limits. A command holds for one step only.
+        """
+        if self.drive != "differential":
+            raise RuntimeError("unicycle commands drive differential robots (drive='differential')")
+        if not (math.isfinite(linear) and math.isfinite(angular)):
+            raise ValueError(f"a unicycle command must be finite, got ({linear}, {angular})")
+        lim = self.unicycle_limits
+        self._held_commands[robot] = (float(np.clip(linear, -lim.max_linear_speed, lim.max_linear_speed)),
+                                      float(np.clip(angular, -lim.max_angular_speed, lim.max_angular_speed)))
+
     def _on_robot_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
         """Marks the pair: ``begin`` fires on the substep a contact starts, ``pre_solve`` on every overlapping one."""
         a, b = arbiter.shapes
@@ -403,15 +457,11 @@ class NavigationEnv(TaskDecomposedEnv):
         if act.shape != (self.num_robots, 2) or not np.isfinite(act).all():
             raise ValueError(f"expected a finite 2-vector action for each of {self.possible_agents}")
         np.clip(act, -1.0, 1.0, out=act)
-        robots = self._robots
-        robots.set_forces(act * self.force_gain)
         self._touched.fill(False)
-        h = self._substep_dt
-        for _ in range(self.substeps):
-            robots.apply_forces()
-            self._advance(h)
-        self._robot_pos, self._robot_vel = robots.state()
-        self._settle_robot_velocities()
+        if self.drive == "differential":
+            self._drive_unicycles(act)
+        else:
+            self._push_discs(act)
         self._steps += 1
 
         rel_targets = self._target_pos[None, :, :] - self._robot_pos[:, None, :]
@@ -421,6 +471,47 @@ class NavigationEnv(TaskDecomposedEnv):
         vectors = self._reward_vectors(min_distances, contacts)
         success = bool((min_distances <= self.success_distance).all())
         return self._pack(obs, vectors, contacts, success, False, self._steps >= self.max_steps)
+
+    def _push_discs(self, act: np.ndarray) -> None:
+        """Holonomic robots: the force ``force_gain * act`` held over the step's substeps."""
+        robots = self._robots
+        robots.set_forces(act * self.force_gain)
+        h = self._substep_dt
+        for _ in range(self.substeps):
+            robots.apply_forces()
+            self._advance(h)
+        self._robot_pos, self._robot_vel = robots.state()
+        self._settle_robot_velocities()
+
+    def _drive_unicycles(self, act: np.ndarray) -> None:
+        """Differential robots: the law's (v, omega) (or a held command) tracked over the step's substeps.
+
+        Before each substep every robot gets the force that brings its velocity to v along its
+        heading by the end of the substep (an ideal wheel controller, no force limit); pymunk's
+        contact solver then acts on that velocity, so robots stop against walls and each other
+        instead of sinking in. The heading integrates omega.
+        """
+        desired = self.dynamics.velocity_after(self._robot_vel, act)
+        linear, angular = unicycle_command(desired, self._heading, self.unicycle_limits)
+        for robot, (v, omega) in self._held_commands.items():
+            linear[robot], angular[robot] = v, omega
+        self._held_commands = {}
+        robots = self._robots
+        heading = self._heading
+        h = self._substep_dt
+        keep = self.dynamics.keep ** (1.0 / self.substeps)  # pymunk's damping over one substep
+        velocity = self._robot_vel
+        for _ in range(self.substeps):
+            heading = heading + angular * h
+            target = linear[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+            robots.set_forces(self.robot_mass * (target - keep * velocity) / h)
+            robots.apply_forces()
+            self._advance(h)
+            _, velocity = robots.state()
+        self._heading = wrap_angle(heading)
+        self._linear, self._angular = linear, angular
+        self._robot_pos, self._robot_vel = robots.state()
+        self._settle_robot_velocities()
 
     def _reward_vectors(self, min_distances: np.ndarray, contacts: np.ndarray) -> np.ndarray:
         """Eq. (38) for every robot at once: [N, M] with r_k^i = -min_j dis(T_k, A_j) + rho^i."""
@@ -456,6 +547,8 @@ class NavigationEnv(TaskDecomposedEnv):
         return WorldSnapshot(
             robot_positions=self._robot_pos.copy(),
             robot_velocities=self._robot_vel.copy(),
+            robot_headings=self._heading.copy(),
+            robot_angular_velocities=self._angular.copy(),
             robot_radius=self.robot_radius,
             target_positions=self._target_pos.copy(),
             target_velocities=self._target_vel.copy(),
