@@ -30,10 +30,13 @@ from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.train import load_run, train
 from tdec_policy.ros.launching import executable_path
-from tdec_sim.ros.plumbing import STATS_QOS
+from tdec_sim.core.dynamics import DRIVES
+from tdec_sim.ros.plumbing import STATS_QOS, fleet_remaps
 
 ROBOTS = 3
 EPISODES = 20
+C_EPISODES = 20
+B_EPISODES = 40
 STANDARD_TYPES = {"nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseArray", "geometry_msgs/msg/Twist",
                   "rosgraph_msgs/msg/Clock", "rcl_interfaces/msg/Log", "rcl_interfaces/msg/ParameterEvent"}
 
@@ -73,45 +76,84 @@ def probe(ros_domain: int):
     p.close()
 
 
-def test_deployed_checkpoint_on_twist_scores_what_tdec_eval_scores(processes, probe, checkpoint: Path):
-    headless = subprocess.Popen([str(executable_path("tdec_policy", "tdec")), "eval", str(checkpoint),
-                                 "--episodes", str(EPISODES)], stdout=subprocess.PIPE, text=True)
-    stats = probe.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
-    twists = {rid: probe.collect(Twist, f"/robot{rid}/cmd_vel", QoSProfile(depth=10)) for rid in range(1, ROBOTS + 1)}
-    for rid in range(1, ROBOTS + 1):
-        processes.ros2_run("tdec_policy", "deploy", "--id", str(rid), "--ros-args", "-p", f"checkpoint:={checkpoint}",
-                           "-p", "use_sim_time:=true", name=f"deploy{rid}")
-    # tdec eval's episodes: seeds TEST_SEED_BASE + j. 50 steps/s of 0.1 s: simulated time runs 5x wall time.
-    world = processes.ros2_run("tdec_sim", "world", *world_args(
-        "navigation_realtime.yaml", num_agents=ROBOTS, rate=50.0, seed=TEST_SEED_BASE, seed_each_episode=True,
-        max_episodes=EPISODES, marker_period=0.0))
-    probe.spin_until(lambda: all(any(t.linear.x or t.linear.y for t in ts) for ts in twists.values()), 60,
-                     "every deploy node to drive its robot")
+def headless_eval(checkpoint: Path, episodes: int, **env_kwargs: object) -> subprocess.Popen:
+    """`tdec eval` on tdec eval's seeds (TEST_SEED_BASE + j), started now, read with ``headless_result``."""
+    return subprocess.Popen([str(executable_path("tdec_policy", "tdec")), "eval", str(checkpoint), "--episodes",
+                             str(episodes), "--env-kwargs", json.dumps(env_kwargs)], stdout=subprocess.PIPE, text=True)
+
+
+def headless_result(run: subprocess.Popen) -> dict:
+    out, _ = run.communicate(timeout=300)
+    assert run.returncode == 0
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def deployed_episodes(processes, probe: Probe, checkpoint: Path, robots: int, episodes: int, namespace: str = "",
+                      drive: str = "holonomic", scenario: str = "navigation"
+                      ) -> tuple[list[EpisodeStats], list[subprocess.Popen]]:
+    """tdec eval's episodes (seeds TEST_SEED_BASE + j) of a realtime world driven by one deploy node per robot.
+
+    The world and the deploy nodes live in fleet ``namespace`` (its own /clock); 50 steps/s of 0.1 s:
+    simulated time runs 5x wall time. Returns the episodes and the deploy nodes' processes.
+    """
+    ns = f"/{namespace}" if namespace else ""
+    stats = probe.collect(EpisodeStats, f"{ns}/world/episode_stats", STATS_QOS)
+    twists = {rid: probe.collect(Twist, f"{ns}/robot{rid}/cmd_vel", QoSProfile(depth=10))
+              for rid in range(1, robots + 1)}
+    remaps = fleet_remaps(namespace)
+    deploys = [processes.ros2_run("tdec_policy", "deploy", "--id", str(rid), "--ros-args", "-p",
+                                  f"checkpoint:={checkpoint}", "-p", "use_sim_time:=true", "-p", f"drive:={drive}",
+                                  *remaps, name=f"{namespace or 'root'}-deploy{rid}")
+               for rid in range(1, robots + 1)]
+    world = processes.ros2_run("tdec_sim", "world", *world_args(  # -p: the YAML's `world:` misses a namespaced world
+        "navigation_realtime.yaml", scenario=scenario, mode="realtime", num_agents=robots, rate=50.0,
+        seed=TEST_SEED_BASE, seed_each_episode=True, max_episodes=episodes, marker_period=0.0, drive=drive), *remaps,
+        name=f"{namespace or 'root'}-world")
+    probe.spin_until(lambda: all(any(t.linear.x or t.linear.y or t.angular.z for t in ts) for ts in twists.values()),
+                     90, f"every deploy node to drive its robot ({drive})")
     # The deploy nodes are up: restart from tdec eval's first episode (episode counter, time and seed).
-    reset = probe.node.create_client(ResetSimulation, "/world/reset")
+    reset = probe.node.create_client(ResetSimulation, f"{ns}/world/reset")
     probe.spin_until(reset.service_is_ready, 10, "the reset service")
     before = len(stats)
     future = reset.call_async(ResetSimulation.Request(scope=ResetSimulation.Request.SCOPE_ALL, seed=TEST_SEED_BASE))
     probe.spin_until(future.done, 10, "the reset")
-    probe.spin_until(lambda: world.poll() is not None, 180, f"the world to run {EPISODES} episodes")
+    probe.spin_until(lambda: world.poll() is not None, 60 + 4 * episodes, f"the world to run {episodes} episodes")
     assert world.returncode == 0
-    deployed = stats[-EPISODES:]
-    assert len(stats) - before >= EPISODES and [e.episode for e in deployed] == list(range(EPISODES))
+    deployed = stats[-episodes:]
+    assert len(stats) - before >= episodes and [e.episode for e in deployed] == list(range(episodes))
+    return deployed, deploys
 
+
+def summary(episodes: list[EpisodeStats]) -> str:
+    returns = np.array([e.holistic_return for e in episodes])
+    return (f"{sum(e.success for e in episodes)}/{len(episodes)} successes, mean return {returns.mean():.1f} "
+            f"(sd {returns.std():.1f})")
+
+
+def test_deployed_checkpoint_on_twist_scores_what_tdec_eval_scores_on_either_drive(processes, probe, checkpoint):
+    """Holonomic robots, then unicycles steered by the law (both worlds on tdec eval's seeds).
+
+    The hand-set policy succeeds often enough (95 % over these 20 episodes) for a success ratio to mean
+    something: the differential robots must keep 85 % of the holonomic successes.
+    """
+    headless = {drive: headless_eval(checkpoint, EPISODES, drive=drive) for drive in DRIVES}
+    holonomic, _ = deployed_episodes(processes, probe, checkpoint, ROBOTS, EPISODES)
     nodes = [(n, ns) for n, ns in probe.node.get_node_names_and_namespaces() if n == "deploy"]
     assert sorted(nodes) == [("deploy", f"/robot{rid}") for rid in range(1, ROBOTS + 1)]
     for name, ns in nodes:  # no tdec message on this path
         endpoints = (probe.node.get_subscriber_names_and_types_by_node(name, ns)
                      + probe.node.get_publisher_names_and_types_by_node(name, ns))
         assert {t for _, types in endpoints for t in types} <= STANDARD_TYPES, endpoints
+    differential, _ = deployed_episodes(processes, probe, checkpoint, ROBOTS, EPISODES, namespace="differential",
+                                        drive="differential")
 
-    headless_out, _ = headless.communicate(timeout=120)
-    reference = json.loads(headless_out.strip().splitlines()[-1])["mean_return"]
-    returns = np.array([e.holistic_return for e in deployed])
-    print(f"\ndeploy over Twist: mean return {returns.mean():.1f} over {EPISODES} episodes "
-          f"({sum(e.success for e in deployed)} successes, {sum(e.missing_actions for e in deployed)} of "
-          f"{EPISODES * 50 * ROBOTS} robot-steps with no command); headless tdec eval {reference:.1f}")
-    assert abs(returns.mean() - reference) <= 0.15 * abs(reference)
+    for drive, deployed in (("holonomic", holonomic), ("differential", differential)):
+        reference = headless_result(headless[drive])["mean_return"]
+        returns = np.array([e.holistic_return for e in deployed])
+        print(f"\ndeploy over Twist, {drive}: {summary(deployed)} ({sum(e.missing_actions for e in deployed)} of "
+              f"{EPISODES * 50 * ROBOTS} robot-steps with no command); headless tdec eval {reference:.1f}")
+        assert abs(returns.mean() - reference) <= 0.15 * abs(reference)
+    assert sum(e.success for e in differential) >= 0.85 * sum(e.success for e in holonomic)
 
 
 class RobotStack:
@@ -187,3 +229,48 @@ def test_deploy_converts_frames_and_stops_its_robot_on_stale_or_inconsistent_inp
     log = processes.log_of(deploy)
     for reason in ("robot2/odom is", "the targets are", "must share one frame"):
         assert reason in log, f"the deploy node should say why it stopped: {reason!r}"
+
+
+def published_pick(sim: str) -> Path:
+    """The best model the results of simulation ``sim`` publish for madpg_tdec (what `tdec reproduce` picked)."""
+    folder = Path(__file__).resolve().parents[1] / "results" / sim
+    return folder / json.loads((folder / "results.json").read_text())["algorithms"]["madpg_tdec"]["best_model"]["file"]
+
+
+def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_its_headless_return(processes, probe):
+    """C's policy observes the targets' velocities: deploy estimates them from the PoseArrays' stamps."""
+    pick = published_pick("C")
+    headless = headless_eval(pick, C_EPISODES)
+    deployed, deploys = deployed_episodes(processes, probe, pick, 4, C_EPISODES, scenario="dynamic_targets")
+    reference = headless_result(headless)["mean_return"]
+    returns = np.array([e.holistic_return for e in deployed])
+    print(f"\nC pick deployed (target velocities by finite differences): {summary(deployed)}; "
+          f"headless tdec eval {reference:.1f} over the same {C_EPISODES} seeds")
+    assert abs(returns.mean() - reference) <= 0.15 * abs(reference)
+    for deploy in deploys:
+        processes.stop(deploy)
+        log = processes.log_of(deploy)
+        assert "'jump'" in log.split("target arrays (estimator)")[-1], \
+            "the last status line counts the new episodes' target jumps"
+
+
+def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_ones(processes, probe):
+    """The B pick (7.6 % success over 1,000 trials) on three unicycles and on the holonomic world, same seeds.
+
+    Its few successes (1 and 3 of these 40 episodes headless) make a success ratio noise at any
+    budget a test can afford, so this test asserts returns: each deployed drive scores its headless
+    return on the same seeds (the law is the one the scenario applies), and unicycles lose at most
+    15 % of the holonomic return. The success ratio is measured headless over 5,000 episodes
+    (docs/issue25_robots.md) and asserted on the hand-set policy above.
+    """
+    pick = published_pick("B")
+    headless = {drive: headless_eval(pick, B_EPISODES, drive=drive) for drive in DRIVES}
+    deployed = {drive: deployed_episodes(processes, probe, pick, ROBOTS, B_EPISODES, namespace=drive, drive=drive)[0]
+                for drive in DRIVES}
+    means = {drive: np.mean([e.holistic_return for e in episodes]) for drive, episodes in deployed.items()}
+    for drive in DRIVES:
+        reference = headless_result(headless[drive])
+        print(f"\nB pick deployed, {drive}: {summary(deployed[drive])}; headless on the same seeds: "
+              f"{reference['success_rate']:.1%} success, mean return {reference['mean_return']:.1f}")
+        assert abs(means[drive] - reference["mean_return"]) <= 0.15 * abs(reference["mean_return"])
+    assert means["differential"] >= means["holonomic"] - 0.15 * abs(means["holonomic"])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -102,3 +103,42 @@ def test_the_dynamics_the_world_tracks_are_the_scenarios():
     dyn = make_env("navigation").dynamics
     assert (dyn.force_gain, dyn.damping, dyn.dt, dyn.substeps) == (5.0, 0.25, 0.1, 4)
     assert math.isclose(dyn.top_speed, 1.801, abs_tol=1e-3)
+
+
+def yaw(msg: Odometry) -> float:
+    q = msg.pose.pose.orientation
+    assert q.x == 0.0 and q.y == 0.0, "a planar robot's orientation is a yaw"
+    return 2.0 * math.atan2(q.z, q.w)
+
+
+def stamp(msg: Odometry) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def test_a_differential_world_reads_linear_x_and_angular_z_and_publishes_the_heading(processes, probe):
+    odom = probe.collect(Odometry, "/robot1/odom", STATE_QOS)
+    cmd = probe.node.create_publisher(Twist, "/robot1/cmd_vel", QoSProfile(depth=10))
+    processes.ros2_run("tdec_sim", "world", *world_args(  # seed 0: robot 1 starts at (0.23, -0.39), clear of walls
+        "navigation_realtime.yaml", num_agents=1, rate=50.0, watchdog_timeout=0.3, episode_length=100_000,
+        drive="differential", max_angular_speed=2.0))
+    probe.spin_until(lambda: cmd.get_subscription_count() > 0 and len(odom) > 2, 30, "the world's cmd_vel and odom")
+    assert abs(yaw(odom[-1])) > 0.0, "unicycles start at a random heading"
+
+    # 0.2 m/s ahead, 3 rad/s (over the 2 rad/s limit) and a linear.y a unicycle cannot follow.
+    command = Twist(linear=type(Twist().linear)(x=0.2, y=0.5), angular=type(Twist().angular)(z=3.0))
+    start = len(odom)
+    probe.spin_until(lambda: cmd.publish(command) or len(odom) > start + 30, 30, "30 steps of a turning unicycle")
+    driven = odom[start + 5:]  # the command holds from the step after it arrived
+    for msg in driven:
+        assert msg.twist.twist.linear.x == pytest.approx(0.2, abs=1e-9)
+        assert msg.twist.twist.linear.y == pytest.approx(0.0, abs=1e-9), "linear.y is ignored: no sideways motion"
+        assert msg.twist.twist.angular.z == pytest.approx(2.0), "angular.z is clipped to max_angular_speed"
+    steps = 0
+    for before, after in itertools.pairwise(driven):
+        if stamp(after) - stamp(before) != 100_000_000:  # consecutive steps only (0.1 s of simulated time)
+            continue
+        steps += 1
+        assert math.remainder(yaw(after) - yaw(before) - 2.0 * 0.1, 2 * math.pi) == pytest.approx(0.0, abs=1e-6)
+        chord = 2 * 0.1 * math.sin(0.1)  # a 0.02 m arc of radius v / omega = 0.1 m turning 0.2 rad
+        assert np.linalg.norm(position(after) - position(before)) == pytest.approx(chord, rel=0.01)
+    assert steps >= 10

@@ -237,13 +237,14 @@ class DeployNode(Node):
         self.cmd_pub.publish(Twist())
         if reason == "shutting down":
             self.cmd_pub.wait_for_all_acked(Duration(seconds=1.0))
+            self._log_status()
         self.counts["stops"] += 1
         if kind != self.last_stop[0]:  # once per cause, then at most every 2 s
             self.log.warn(f"stop-{kind}", f"stopping robot {self.robot_id}: {reason}")
         self.last_stop = (kind, reason)
 
     def _log_status(self) -> None:
-        self.get_logger().info(f"{self.counts}, target arrays not used for velocities: {self._target_counts()}"
+        self.get_logger().info(f"{self.counts}, target arrays (estimator): {self._target_counts()}"
                                + (f", stopped: {self.last_stop[1]}" if self.last_stop[0] else ""))
 
 
