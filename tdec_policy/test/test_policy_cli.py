@@ -103,3 +103,16 @@ def test_plot_keeps_the_success_rate_band_within_0_and_1(tmp_path: Path, monkeyp
     assert min(float(low.min()) for low, _ in bands[:2]) < -102.0  # return bands are not clipped
     low, high = bands[2]
     assert low.min() == 0.0 and high.max() == 1.0
+
+
+def test_eval_env_kwargs_drive_the_policy_on_another_world(capsys: pytest.CaptureFixture[str]) -> None:
+    """`--env-kwargs '{"drive": "differential"}'` evaluates a holonomic policy on unicycles (other returns)."""
+    pick = Path(__file__).resolve().parents[2] / "results" / "B" / "madpg_tdec" / "seed_3" / "best.pt"
+    returns = {}
+    for kwargs in ("", '{"drive": "holonomic"}', '{"drive": "differential"}'):
+        assert main(["eval", str(pick), "--episodes", "3", "--env-kwargs", kwargs]) == 0
+        returns[kwargs] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["mean_return"]
+    assert returns[""] == pytest.approx(returns['{"drive": "holonomic"}'], abs=1e-9)
+    assert abs(returns[""] - returns['{"drive": "differential"}']) > 1e-3
+    with pytest.raises(ValueError, match="drive must be one of"):
+        main(["eval", str(pick), "--episodes", "1", "--env-kwargs", '{"drive": "mecanum"}'])
