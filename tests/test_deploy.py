@@ -19,7 +19,9 @@ import pytest
 import torch
 from geometry_msgs.msg import Pose, PoseArray, Twist
 from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
 from rclpy.qos import QoSProfile
+from rclpy.time import Time
 from test_world_node import world_args
 
 from harness import Probe
@@ -185,12 +187,17 @@ class RobotStack:
                 msg.twist.twist.linear.x, msg.twist.twist.linear.y = self.body_velocity
             pub.publish(msg)
         if "targets" not in self.silent:
-            msg = PoseArray()
-            msg.header.stamp, msg.header.frame_id = stamp, self.targets_frame
-            msg.poses = [Pose() for _ in self.targets]
-            for pose, (x, y) in zip(msg.poses, self.targets, strict=True):
-                pose.position.x, pose.position.y = x, y
-            self.targets_pub.publish(msg)
+            self.publish_targets(stamp)
+
+    def publish_targets(self, stamp, injected: bool = False) -> None:
+        msg = PoseArray()
+        msg.header.stamp, msg.header.frame_id = stamp, self.targets_frame
+        msg.poses = [Pose() for _ in self.targets]
+        for pose, (x, y) in zip(msg.poses, self.targets, strict=True):
+            pose.position.x, pose.position.y = x, y
+        self.targets_pub.publish(msg)
+        if not injected:
+            self.last_targets_stamp = stamp
 
     def expected_command(self) -> np.ndarray:
         """Robot 1's cmd_vel in its base_link axes, computed independently of the deploy node."""
@@ -229,6 +236,18 @@ def test_deploy_converts_frames_and_stops_its_robot_on_stale_or_inconsistent_inp
     log = processes.log_of(deploy)
     for reason in ("robot2/odom is", "the targets are", "must share one frame"):
         assert reason in log, f"the deploy node should say why it stopped: {reason!r}"
+
+    # A PoseArray stamped as the last one, or older, is a logged, counted rejection (sent until the log shows it).
+    stack.targets_frame = "world"
+
+    def rejected(kind: str, age: float) -> bool:
+        stamp = (Time.from_msg(stack.last_targets_stamp) - Duration(seconds=age)).to_msg()
+        stack.publish_targets(stamp, injected=True)
+        return f"rejected a {kind} PoseArray" in processes.log_of(deploy)
+
+    for kind, age in (("duplicate", 0.0), ("reordered", 0.2)):
+        probe.spin_until(lambda kind=kind, age=age: rejected(kind, age), 20, f"the deploy to reject a {kind} PoseArray")
+    wait_for("robot 1 to drive on the fresh targets", moving=True)
 
 
 def published_pick(sim: str) -> Path:

@@ -80,7 +80,7 @@ from tdec_sim.ros.plumbing import (
 
 PARAMETERS: dict[str, Param | tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
-    "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation policy; required"),
+    "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation or dynamic_targets policy; required"),
     "rate": (0.0, "actions per second on the node's clock; 0: one per step of the trained world (10 Hz)"),
     "odom_timeout": (0.5, "seconds after which this robot's or a peer's odometry is too old: the robot stops"),
     "targets_timeout": (1.0, "seconds after which the targets are too old (0: never, for latched targets)"),
@@ -172,7 +172,7 @@ class DeployNode(Node):
         verdict = self.target_stream.update(stamp, positions, self.get_clock().now().nanoseconds * 1e-9)
         if verdict in REJECTIONS:
             self.log.warn(f"targets-{verdict}", f"rejected a {verdict} PoseArray (stamp {stamp:.3f} s, last accepted "
-                          f"{self.target_stream.stamp} s): keeping the last targets and velocity estimate; "
+                          f"{self.target_stream.stamp:.3f} s): keeping the last targets and velocity estimate; "
                           f"{self._target_counts()}")
             return
         self.targets = msg
