@@ -171,9 +171,10 @@ class DeployNode(Node):
         stamp = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
         verdict = self.target_stream.update(stamp, positions, self.get_clock().now().nanoseconds * 1e-9)
         if verdict in REJECTIONS:
+            last = self.target_stream.stamp
             self.log.warn(f"targets-{verdict}", f"rejected a {verdict} PoseArray (stamp {stamp:.3f} s, last accepted "
-                          f"{self.target_stream.stamp:.3f} s): keeping the last targets and velocity estimate; "
-                          f"{self._target_counts()}")
+                          f"{'none' if last is None else f'{last:.3f} s'}): keeping the last targets and velocity "
+                          f"estimate; {self._target_counts()}")
             return
         self.targets = msg
 
