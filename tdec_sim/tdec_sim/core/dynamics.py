@@ -18,6 +18,10 @@ Both directions are used:
 * ``action_for`` -- the world tracks a cmd_vel with the force that reaches it in one step (deadbeat
   velocity control), clipped to the force limit: ``a = clip((v_cmd - (1 - damping) * v) / B, -1, 1)``,
   i.e. ``force = force_gain * a``. Applied to ``velocity_after``'s output it gives back the action.
+
+Differential-drive robots (unicycles) cannot follow a planar velocity directly: ``unicycle_command``
+is the one law that turns the velocity a holonomic policy asks for into a forward speed and a turn
+rate, used by the differential scenarios headless and by the deploy node alike.
 """
 
 from __future__ import annotations
