@@ -11,12 +11,13 @@ from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile
 from test_world_node import world_args
+from visualization_msgs.msg import MarkerArray
 
 from harness import Probe
 from tdec_msgs.msg import EpisodeStats
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.ros.frames import EXACT_VARIANCE
-from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TARGETS_QOS
+from tdec_sim.ros.plumbing import MARKER_QOS, STATE_QOS, STATS_QOS, TARGETS_QOS
 
 
 @pytest.fixture
@@ -117,6 +118,7 @@ def stamp(msg: Odometry) -> int:
 
 def test_a_differential_world_reads_linear_x_and_angular_z_and_publishes_the_heading(processes, probe):
     odom = probe.collect(Odometry, "/robot1/odom", STATE_QOS)
+    markers = probe.collect(MarkerArray, "/world/markers", MARKER_QOS)
     cmd = probe.node.create_publisher(Twist, "/robot1/cmd_vel", QoSProfile(depth=10))
     processes.ros2_run("tdec_sim", "world", *world_args(  # seed 0: robot 1 starts at (0.23, -0.39), clear of walls
         "navigation_realtime.yaml", num_agents=1, rate=50.0, watchdog_timeout=0.3, episode_length=100_000,
@@ -142,3 +144,6 @@ def test_a_differential_world_reads_linear_x_and_angular_z_and_publishes_the_hea
         chord = 2 * 0.1 * math.sin(0.1)  # a 0.02 m arc of radius v / omega = 0.1 m turning 0.2 rad
         assert np.linalg.norm(position(after) - position(before)) == pytest.approx(chord, rel=0.01)
     assert steps >= 10
+    probe.spin_until(lambda: bool(markers), 10, "the markers")
+    arrows = [m for m in markers[-1].markers if m.ns == "headings"]
+    assert len(arrows) == 1 and arrows[0].type == arrows[0].ARROW, "RViz shows each unicycle's heading"

@@ -51,7 +51,7 @@ from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.dynamics import DRIVES, UnicycleLimits
 from tdec_sim.core.scenarios import SCENARIOS, make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
-from tdec_sim.ros.frames import TfBroadcaster, odometry
+from tdec_sim.ros.frames import TfBroadcaster, odometry, yaw_quaternion
 from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
     CLOCK,
@@ -634,7 +634,7 @@ class WorldNode(ManagedNode):
         self.guard.publish(self.clock_pub, Clock(clock=stamp))
         if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
             self.last_marker_wall = time.monotonic()
-            self.guard.publish(self.marker_pub, self._markers(snap, stamp))
+            self.guard.publish(self.marker_pub, self._markers(snap, stamp, self.differential))
 
     def _publish_rewards(self, step: int, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
         stamp = _stamp(self.sim_time)
@@ -683,8 +683,9 @@ class WorldNode(ManagedNode):
 
         self.add_on_set_parameters_callback(refuse)
 
-    def _markers(self, snap: WorldSnapshot, stamp: Time) -> MarkerArray:
-        """Robots (blue discs), targets (green discs) and the walls (grey line strip), frame `world`."""
+    def _markers(self, snap: WorldSnapshot, stamp: Time, headings: bool = False) -> MarkerArray:
+        """Robots (blue discs), targets (green discs), the walls (grey line strip), frame `world`; with
+        ``headings`` (differential drive) an arrow per robot along its heading."""
         markers = []
         for ns, positions, radius, rgb in (("robots", snap.robot_positions, snap.robot_radius, (0.2, 0.4, 1.0)),
                                            ("targets", snap.target_positions, snap.target_radius, (0.1, 0.8, 0.2))):
@@ -709,6 +710,17 @@ class WorldNode(ManagedNode):
         walls.color.a = 1.0
         walls.points = [Point(x=x, y=y) for x, y in ((-h, -h), (h, -h), (h, h), (-h, h), (-h, -h))]
         markers.append(walls)
+        if headings:
+            for k, ((x, y), yaw) in enumerate(zip(np.asarray(snap.robot_positions, dtype=float), snap.robot_headings,
+                                                  strict=True)):
+                arrow = Marker(ns="headings", id=k + 1, type=Marker.ARROW, action=Marker.ADD)
+                arrow.header.frame_id = WORLD_FRAME
+                arrow.header.stamp = stamp
+                arrow.pose.position.x, arrow.pose.position.y, arrow.pose.position.z = float(x), float(y), 0.06
+                arrow.pose.orientation = yaw_quaternion(float(yaw))
+                arrow.scale.x, arrow.scale.y, arrow.scale.z = 1.5 * snap.robot_radius, 0.04, 0.04
+                arrow.color.r = arrow.color.g = arrow.color.b = arrow.color.a = 1.0
+                markers.append(arrow)
         return MarkerArray(markers=markers)
 
     def flush(self, timeout: float = 2.0) -> None:
