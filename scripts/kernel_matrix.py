@@ -50,6 +50,8 @@ VARIANTS = [
     Variant("SkylakeX", {"OPENBLAS_CORETYPE": "SkylakeX"}, ("avx512f", "avx512bw", "avx512vl")),
     Variant("Cooperlake", {"OPENBLAS_CORETYPE": "Cooperlake"}, ("avx512_bf16",)),
     Variant("aten-default", {"ATEN_CPU_CAPABILITY": "default"}),
+    # Not asked for by name, but torch's BLAS: MKL's code path of a CPU without AVX (training only).
+    Variant("mkl-compatible", {"MKL_CBWR": "COMPATIBLE"}),
 ]
 
 FINGERPRINT = """
@@ -57,7 +59,8 @@ import hashlib, numpy as np, torch
 rng = np.random.default_rng(0)
 a, b = rng.standard_normal((64, 257)).astype(np.float32), rng.standard_normal((257, 64)).astype(np.float32)
 x = torch.from_numpy(rng.standard_normal(4099).astype(np.float32) * 3)
-print(hashlib.md5((a @ b).tobytes()).hexdigest()[:6] + "/" + hashlib.md5(torch.tanh(x).numpy().tobytes()).hexdigest()[:6])
+blas, aten = hashlib.md5((a @ b).tobytes()), hashlib.md5(torch.tanh(x).numpy().tobytes())
+print(blas.hexdigest()[:6] + "/" + aten.hexdigest()[:6])
 """
 
 
@@ -100,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=2, help="variants run at once (default 2, one per core)")
     parser.add_argument("--variants", default="", help="comma-separated names (default: all)")
-    parser.add_argument("--out", type=Path, default=None, help="where the logs and junit files go (default: a temp dir)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="where the logs and junit files go (default: a temp dir)")
     parser.add_argument("pytest_args", nargs="*", help="more pytest arguments, after --")
     args = parser.parse_args(argv)
     chosen = [v for v in VARIANTS if not args.variants or v.name in args.variants.split(",")]
@@ -120,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         env = " ".join(f"{k}={x}" for k, x in v.env.items()) or "(none)"
         if v.name not in outcomes:
             missing = ", ".join(sorted(set(v.needs) - flags))
-            print(f"{v.name:<13} {env:<30} {'-':<13} {'':>6} {'':>6} {'':>7} {'':>5}  skipped: this CPU lacks {missing}")
+            print(f"{v.name:<13} {env:<30} {'-':<13} {'':>6} {'':>6} {'':>7} {'':>5}  "
+                  f"skipped: this CPU lacks {missing}")
             continue
         o = outcomes[v.name]
         print(f"{v.name:<13} {env:<30} {o['fingerprint']:<13} {o['passed']:>6} {o['failed']:>6} {o['skipped']:>7} "

@@ -26,6 +26,8 @@ rate, used by the differential scenarios headless and by the deploy node alike.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,6 +93,17 @@ class UnicycleLimits:
             raise ValueError(f"unicycle limits and heading gain must be positive, got {self}")
 
 
+def libm(fn: Callable[..., float], *arrays: np.ndarray) -> np.ndarray:
+    """``fn`` of the C library (``math.cos``, ``math.atan2``, ...) element by element, as float64.
+
+    numpy's own loops for cos, sin and arctan2 on AVX-512 machines (SVML) may differ from libm in
+    the last bit, and a robot's heading steers its whole episode; tdec's rollouts give the same bits
+    on every CPU, so the few angles per step go through libm.
+    """
+    flat = [np.asarray(a, np.float64).ravel() for a in arrays]
+    return np.array([fn(*v) for v in zip(*flat, strict=True)], np.float64).reshape(np.shape(arrays[0]))
+
+
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
     """Angles in [-pi, pi)."""
     return (np.asarray(angle, np.float64) + np.pi) % (2.0 * np.pi) - np.pi
@@ -112,7 +125,7 @@ def unicycle_command(desired_velocity: np.ndarray, heading: np.ndarray,
     """
     desired = np.asarray(desired_velocity, np.float64).reshape(-1, 2)
     speed = np.hypot(desired[:, 0], desired[:, 1])
-    error = np.where(speed > 0.0, wrap_angle(np.arctan2(desired[:, 1], desired[:, 0]) - heading), 0.0)
-    linear = np.minimum(speed * np.maximum(np.cos(error), 0.0), limits.max_linear_speed)
+    error = np.where(speed > 0.0, wrap_angle(libm(math.atan2, desired[:, 1], desired[:, 0]) - heading), 0.0)
+    linear = np.minimum(speed * np.maximum(libm(math.cos, error), 0.0), limits.max_linear_speed)
     angular = np.clip(limits.heading_gain * error, -limits.max_angular_speed, limits.max_angular_speed)
     return linear, angular

@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tdec_sim.core.dynamics import libm
 from tdec_sim.core.scenarios.navigation import (
     BodyBatch,
     NavigationEnv,
@@ -68,9 +69,7 @@ class DynamicTargetsEnv(NavigationEnv):
         velocities = option_array(options, "target_velocities", m, math.inf)
         if velocities is None:
             heading = self._rng.uniform(0.0, 2.0 * math.pi, m)
-            # libm's cos and sin, not numpy's: numpy's AVX-512 loops (SVML) may differ from libm in the
-            # last bit, and a target's velocity steers the whole episode (tdec reproduces across CPUs).
-            velocities = self.target_speed * np.array([[math.cos(t), math.sin(t)] for t in heading])
+            velocities = self.target_speed * np.stack([libm(math.cos, heading), libm(math.sin, heading)], axis=1)
         self._target_space = room_space(self.half_extent, 1.0, 0.01 * r)
         shapes = add_discs(self._target_space, positions, velocities, r, 1.0, 1.0, TARGET_COLLISION_TYPE)
         self._targets.bind(self._target_space, [s.body for s in shapes])

@@ -28,7 +28,7 @@ import pymunk
 import pymunk.batch as pmb
 from gymnasium import spaces
 
-from tdec_sim.core.dynamics import DRIVES, HolonomicDynamics, UnicycleLimits, unicycle_command, wrap_angle
+from tdec_sim.core.dynamics import DRIVES, HolonomicDynamics, UnicycleLimits, libm, unicycle_command, wrap_angle
 from tdec_sim.core.scenarios.base import (
     TASK_NAMES_KEY,
     StepResult,
@@ -503,7 +503,7 @@ class NavigationEnv(TaskDecomposedEnv):
         velocity = self._robot_vel
         for _ in range(self.substeps):
             heading = heading + angular * h
-            target = linear[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+            target = linear[:, None] * np.stack([libm(math.cos, heading), libm(math.sin, heading)], axis=1)
             robots.set_forces(self.robot_mass * (target - keep * velocity) / h)
             robots.apply_forces()
             self._advance(h)
