@@ -45,7 +45,7 @@ class Variant:
 
 VARIANTS = [
     Variant("default"),
-    Variant("Prescott", {"OPENBLAS_CORETYPE": "Prescott"}, ("sse3",)),
+    Variant("Prescott", {"OPENBLAS_CORETYPE": "Prescott"}, ("pni",)),  # SSE3 is "pni" in /proc/cpuinfo
     Variant("Nehalem", {"OPENBLAS_CORETYPE": "Nehalem"}, ("sse4_2",)),
     Variant("Sandybridge", {"OPENBLAS_CORETYPE": "Sandybridge"}, ("avx",)),
     Variant("Haswell", {"OPENBLAS_CORETYPE": "Haswell"}, ("avx2", "fma")),
