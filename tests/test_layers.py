@@ -1,11 +1,16 @@
-"""The layers hold: every ROS-free module imports with rclpy and the ROS messages made unimportable."""
+"""The layers hold: every ROS-free module imports with rclpy and the ROS messages made unimportable, and
+no core module names a ``ros`` module in any import (top level, inside a function, or an importlib string).
+"""
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import pkgutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import tdec_policy.core
 import tdec_sim.core
@@ -42,3 +47,66 @@ def test_the_check_would_catch_a_core_module_that_imports_rclpy():
     script = "import sys; sys.modules['rclpy'] = None; import tdec_sim.ros.plumbing"
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert result.returncode != 0 and "import of rclpy halted" in result.stderr
+
+
+_IMPORT_CALLS = {"import_module", "__import__", "find_spec"}  # importlib.import_module("x"), __import__("x"), ...
+
+
+def imported_names(source: str, module: str, is_package: bool = False) -> list[tuple[int, str]]:
+    """(line, absolute module name) of every import in ``source``: statements anywhere, relative ones resolved,
+    and the constant first argument of ``import_module`` / ``__import__`` / ``find_spec`` calls."""
+    package = module if is_package else module.rpartition(".")[0]
+    names = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level \
+                else node.module or ""
+            names.append((node.lineno, base))
+            names += [(node.lineno, f"{base}.{alias.name}") for alias in node.names]  # from pkg import ros
+        elif isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant) \
+                and isinstance(node.args[0].value, str):
+            func = node.func
+            called = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            if called in _IMPORT_CALLS:
+                names.append((node.lineno, node.args[0].value))
+    return names
+
+
+def ros_imports(source: str, module: str, is_package: bool = False) -> list[str]:
+    return [f"{module}:{line} imports {name}" for line, name in imported_names(source, module, is_package)
+            if "ros" in name.split(".")]
+
+
+def test_no_core_module_names_a_ros_module_in_any_import():
+    checked, offences = 0, []
+    for package in CORE_PACKAGES:
+        spec = importlib.util.find_spec(package.__name__)
+        offences += ros_imports(Path(spec.origin).read_text(), package.__name__, is_package=True)
+        for info in pkgutil.walk_packages(package.__path__, prefix=f"{package.__name__}."):
+            spec = importlib.util.find_spec(info.name)
+            offences += ros_imports(Path(spec.origin).read_text(), info.name, info.ispkg)
+            checked += 1
+    assert checked > 20
+    assert offences == []
+
+
+def test_the_import_check_sees_lazy_relative_and_importlib_imports_of_ros():
+    source = textwrap.dedent("""
+        import numpy
+        from tdec_policy.core import nets
+        def later():
+            from tdec_policy.ros.bench import soak
+        def relative():
+            from ..ros import graph
+        def by_name():
+            import importlib
+            return importlib.import_module("tdec_sim.ros.plumbing")
+        def from_package():
+            from tdec_policy import ros
+    """)
+    found = ros_imports(source, "tdec_policy.core.example")
+    assert sorted(found) == sorted(f"tdec_policy.core.example:{line} imports {name}" for line, name in [
+        (5, "tdec_policy.ros.bench"), (5, "tdec_policy.ros.bench.soak"), (7, "tdec_policy.ros"),
+        (7, "tdec_policy.ros.graph"), (10, "tdec_sim.ros.plumbing"), (12, "tdec_policy.ros")])

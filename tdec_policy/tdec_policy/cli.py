@@ -182,14 +182,21 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from tdec_policy.core.bench import BENCHMARKS, format_results
+    """Compose the ROS-free figures (core.bench) and the graph's (ros.bench); ROS loads only if asked for."""
+    from tdec_policy.core import bench as core_bench
 
-    names = args.only or list(BENCHMARKS)
-    unknown = [n for n in names if n not in BENCHMARKS]
+    layers = [core_bench]
+    if not args.only or not set(args.only) <= core_bench.BENCHMARKS.keys():
+        from tdec_policy.ros import bench as ros_bench
+
+        layers.append(ros_bench)
+    benchmarks = {name: run for layer in layers for name, run in layer.BENCHMARKS.items()}
+    names = args.only or list(benchmarks)
+    unknown = [n for n in names if n not in benchmarks]
     if unknown:
-        raise SystemExit(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
-    results = {name: BENCHMARKS[name]() for name in names}
-    print(format_results(results))
+        raise SystemExit(f"unknown benchmark(s) {unknown}; choose from {list(benchmarks)}")
+    results = {name: benchmarks[name]() for name in names}
+    print("\n".join(text for layer in layers if (text := layer.format_results(results))))
     if args.json:
         print(json.dumps(results))
     return 0

@@ -77,6 +77,11 @@ def test_bench_functions_return_numbers() -> None:
     assert "projected" in bench.format_results({"updates": updates, "training": training})
 
 
+def test_bench_command_offers_the_ros_free_and_the_graph_benchmarks_together() -> None:
+    with pytest.raises(SystemExit, match=r"unknown benchmark\(s\) \['nope'\]; choose from .*'updates'.*'soak'"):
+        main(["bench", "--only", "nope"])
+
+
 def test_plot_keeps_the_success_rate_band_within_0_and_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Two runs at 0 and 1 success: the 95 % band of the mean (0.5 +- 1.39) is drawn clipped to [0, 1]."""
     import matplotlib.axes

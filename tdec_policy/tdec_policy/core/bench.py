@@ -5,14 +5,10 @@
 * :func:`training_throughput` -- headless training (env step + acting + update at UTD 1) on
   navigation, and the projected wall time of a paper-budget run of simulation B.
 
-* :func:`ros_graph` -- the ROS 2 graph's lockstep steps/s and action round trip
-  (:mod:`tdec_policy.ros.bench`).
-* :func:`ros_training` -- the graph's training throughput (world + 3 agents + trainer, UTD 1)
-  beside headless training, and :func:`ros_soak` -- 100,000 lockstep steps with a bystander reader
-  suspended for 30 s in the middle (``tdec bench --only soak``).
-
-More benchmarks plug in by adding a function that returns a dict and listing it in
-:data:`BENCHMARKS`.
+The ROS graph's figures live in the ros layer (``tdec_policy.ros.bench``, its own
+``BENCHMARKS`` and ``format_results``); the ``tdec bench`` command composes both, so this module
+never reaches up into ROS. More benchmarks plug in by adding a function that returns a dict and
+listing it in :data:`BENCHMARKS`.
 """
 
 from __future__ import annotations
@@ -122,39 +118,15 @@ def training_throughput(num_agents: int = 3, episodes: int = 12, algo: str = "ma
     }
 
 
-def ros_graph() -> dict[str, Any]:
-    """Lockstep steps/s of the ROS graph (N = 3, 8) beside the headless core, and the action round trip."""
-    from tdec_policy.ros.bench import ros_figures
-
-    return ros_figures()
-
-
-def ros_training() -> dict[str, Any]:
-    """Transitions learned per second by the ROS graph beside headless training (the same run)."""
-    from tdec_policy.ros.bench import training_figures
-
-    return training_figures()
-
-
-def ros_soak() -> dict[str, Any]:
-    """100,000 lockstep steps of the training graph with a bystander stopped for 30 s mid-run."""
-    from tdec_policy.ros.bench import soak
-
-    return soak()
-
-
 BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
     "updates": update_times,
     "threads": thread_comparison,
     "training": training_throughput,
-    "ros_graph": ros_graph,
-    "ros_training": ros_training,
-    "soak": ros_soak,
 }
 
 
 def format_results(results: dict[str, dict[str, Any]]) -> str:
-    """Human-readable lines for the results of :data:`BENCHMARKS`."""
+    """Human-readable lines for the results of :data:`BENCHMARKS` (names it does not know are skipped)."""
     lines = []
     if "updates" in results:
         u = results["updates"]
@@ -170,16 +142,4 @@ def format_results(results: dict[str, dict[str, Any]]) -> str:
         lines.append(f"training {t['algo']} on navigation N={t['num_agents']} (UTD 1): {t['steps_per_s']:.0f} steps/s"
                      f" ({t['ms_per_step']:.3f} ms/step)")
         lines.append(f"projected paper-budget simulation B run (20,000 x 50 steps): {t['paper_b_minutes']:.1f} min")
-    if "ros_graph" in results:
-        from tdec_policy.ros.bench import format_ros_figures
-
-        lines += format_ros_figures(results["ros_graph"])
-    if "ros_training" in results:
-        from tdec_policy.ros.bench import format_training_figures
-
-        lines += format_training_figures(results["ros_training"])
-    if "soak" in results:
-        from tdec_policy.ros.bench import format_soak
-
-        lines += format_soak(results["soak"])
     return "\n".join(lines)

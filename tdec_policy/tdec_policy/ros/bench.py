@@ -15,6 +15,9 @@ Measured beside the headless core in the same run, so the ratio is meaningful on
   topic is SIGSTOPped for 30 s in the middle: transitions missing at the trainer, steps/s before,
   during and after the stall.
 
+:data:`BENCHMARKS` and :func:`format_results` mirror ``tdec_policy.core.bench``'s; the ``tdec bench``
+command composes the two.
+
 ``python -m tdec_policy.ros.bench bystander TOPIC`` is the soak's bystander: a plain subscriber
 (reliable, depth 10, as `ros2 topic echo` reads) that counts.
 """
@@ -27,11 +30,13 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from tdec_policy.core.bench import training_throughput
 from tdec_policy.core.nets import Actor
 from tdec_policy.ros.launching import ProcessGroup, acquire_domain
 from tdec_policy.ros.weights_msg import pack_actor
@@ -317,8 +322,6 @@ def ros_figures(agent_counts: tuple[int, ...] = (3, 8)) -> dict:
 
 def training_figures() -> dict:
     """The graph's training throughput beside headless `tdec train`, measured back to back in one run."""
-    from tdec_policy.core.bench import training_throughput
-
     before = training_throughput()["steps_per_s"]  # headless before and after: the machine's load drifts
     graph = graph_training()
     after = training_throughput()["steps_per_s"]
@@ -354,6 +357,21 @@ def format_soak(s: dict) -> list[str]:
             f"mid-run: trainer {s['transitions']} transitions, {s['missing']} missing, {s['misaligned']} misaligned; "
             f"steps/s before {s['before_steps_per_s']:.0f}, during {s['during_steps_per_s']:.0f}, "
             f"after {s['after_steps_per_s']:.0f}; bystander alive {s['bystander_alive']}"]
+
+
+
+BENCHMARKS: dict[str, Callable[[], dict]] = {
+    "ros_graph": ros_figures,  # lockstep steps/s (N = 3, 8) beside the headless core, and the action round trip
+    "ros_training": training_figures,  # transitions learned/s by the graph beside headless training
+    "soak": soak,  # 100,000 lockstep steps with a bystander stopped for 30 s mid-run (`--only soak`)
+}
+
+
+def format_results(results: dict[str, dict]) -> str:
+    """Human-readable lines for the results of :data:`BENCHMARKS` (names it does not know are skipped)."""
+    formatters = {"ros_graph": format_ros_figures, "ros_training": format_training_figures, "soak": format_soak}
+    return "\n".join(line for name, format_one in formatters.items() if name in results
+                     for line in format_one(results[name]))
 
 
 if __name__ == "__main__" and sys.argv[1:2] == ["bystander"]:
