@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
 
+from tdec_policy.core.checkpoint import CheckpointError
 from tdec_policy.core.config import (
     AlgoConfig,
     TrainConfig,
@@ -253,7 +254,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``tdec`` console script."""
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except CheckpointError as exc:  # a user's path or file: one line, exit 2 like argparse's usage errors
+        print(f"tdec {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

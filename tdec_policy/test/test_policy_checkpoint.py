@@ -49,9 +49,9 @@ def test_resume_continues_counters_and_matches_an_uninterrupted_run(tmp_path: Pa
     resumed = train(t, a, tmp_path / "split", resume=True)
     assert resumed["episode"] == 6 and resumed["env_steps"] == full["env_steps"] == 6 * 50
     end_full, end_split = load_checkpoint(tmp_path / "full"), load_checkpoint(tmp_path / "split")
-    assert end_split["learner"]["counters"] == end_full["learner"]["counters"]
-    torch.testing.assert_close(end_split["learner"]["modules"]["theta"], end_full["learner"]["modules"]["theta"],
-                               rtol=0, atol=0)
+    assert end_split["counters"] == end_full["counters"]
+    for name, weights in end_full["model"]["networks"].items():
+        torch.testing.assert_close(end_split["model"]["networks"][name], weights, rtol=0, atol=0)
     assert resumed["mean_return"] == full["mean_return"]
     rows = (tmp_path / "split" / "train.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
@@ -135,3 +135,45 @@ def test_resume_drops_log_rows_written_after_the_last_checkpoint(tmp_path: Path)
     train(t, a, tmp_path, resume=True)
     rows = (tmp_path / "train.csv").read_text().strip().splitlines()
     assert [int(r.split(",")[0]) for r in rows[1:]] == [1, 2, 3, 4, 5, 6]
+
+
+@pytest.mark.parametrize(("algo", "scenario"), [("madpg_tdec", "navigation"), ("qmix_tdec", "navigation"),
+                                                ("distillation", "treasure_hunt")])
+def test_a_published_run_acts_and_evaluates_like_its_training_checkpoints(tmp_path: Path, algo: str,
+                                                                           scenario: str) -> None:
+    import shutil
+
+    from tdec_policy.core.checkpoint import is_model
+    from tdec_policy.core.evaluate import evaluate_checkpoint
+    from tdec_policy.core.train import publish
+
+    t, a = _cfg(algo, episodes=6, scenario=scenario)
+    train(t, a, tmp_path / "full", stop_after=4)  # unfinished: training checkpoints that resume
+    shutil.copytree(tmp_path / "full", tmp_path / "published")
+    assert publish(tmp_path / "published") and not publish(tmp_path / "published")  # idempotent
+    for name in ("checkpoint.pt", "best.pt"):
+        full, published = tmp_path / "full" / name, tmp_path / "published" / name
+        assert not is_model(load_checkpoint(full)) and is_model(load_checkpoint(published))
+        assert published.stat().st_size < 0.4 * full.stat().st_size
+        before, after = load_run(full)[0], load_run(published)[0]
+        obs = np.random.default_rng(1).normal(size=(200, before.spec.num_agents, before.spec.obs_dim))
+        for o in obs.astype(np.float32):
+            np.testing.assert_array_equal(before.learner.act(o, explore=False), after.learner.act(o, explore=False))
+        assert evaluate_checkpoint(published, 5)["mean_return"] == pytest.approx(
+            evaluate_checkpoint(full, 5)["mean_return"], rel=1e-9, abs=1e-9)
+    assert not (tmp_path / "published" / "replay.pt").exists()
+
+
+def test_a_finished_run_is_published_and_refuses_to_resume_in_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tdec_policy.cli import main
+    from tdec_policy.core.checkpoint import is_model
+
+    t, a = _cfg("madpg_tdec", episodes=4)
+    train(t, a, tmp_path)
+    assert is_model(load_checkpoint(tmp_path)) and is_model(load_checkpoint(tmp_path / "best.pt"))
+    assert not (tmp_path / "replay.pt").exists()
+    assert main(["train", "--scenario", "navigation", "--num-agents", "2", "--episodes", "8", "--out",
+                 str(tmp_path), "--resume", "--progress", "false", "--tensorboard", "false"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "published model" in err and "cannot resume training" in err

@@ -16,6 +16,12 @@ Files of a run directory:
 :func:`save_learner` writes both and :func:`restore_learner` reads them back; ``tdec train`` and
 the ROS trainer node both use them, so ``tdec eval``, ``--resume`` and the agent node's
 ``checkpoint`` parameter read either's files.
+
+A finished run publishes *models* instead (``kind: "model"``, :func:`save_model`): metadata, the
+online weights (:meth:`~tdec_policy.core.algos.base.Learner.model_state`; an actor-critic's actors
+once, as the robots' ``actors``), the progress, without optimiser state, target networks, RNG
+streams or replay: a fifth to a quarter of a training checkpoint. ``tdec eval``/``render``, the agent and deploy nodes load either kind
+(:func:`load_weights`); only a training checkpoint resumes.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ CHECKPOINT_NAME = "checkpoint.pt"
 REPLAY_NAME = "replay.pt"
 BEST_NAME = "best.pt"
 BEST_RECORD = "best.json"
+MODEL_KIND = "model"  # a finished run's published model: weights only, it cannot resume
 
 
 class CheckpointError(ValueError):
@@ -152,13 +159,47 @@ def save_learner(out_dir: Path, train_cfg: TrainConfig, algo_cfg: AlgoConfig, sp
         )
 
 
+def save_model(path: str | Path, meta: dict[str, Any], learner: Learner, progress: dict[str, Any],
+               acting_only: bool) -> Path:
+    """Write a published model: ``meta``, the online weights (only the acting ones with ``acting_only``),
+    the learner's counters, the robots' actors and ``progress``, atomically."""
+    counters = {"updates": learner.updates, "env_steps": learner.env_steps, "progress": learner.progress}
+    return save_atomic(path, {"kind": MODEL_KIND, "meta": meta, "model": learner.model_state(acting_only),
+                              "counters": counters, "actors": learner.export_actors() or [], "progress": progress})
+
+
+def is_model(checkpoint: dict[str, Any]) -> bool:
+    """Whether ``checkpoint`` is a published model (:func:`save_model`) rather than a training checkpoint."""
+    return checkpoint.get("kind") == MODEL_KIND
+
+
+def check_resumable(checkpoint: dict[str, Any], where: str | Path) -> None:
+    """Refuse, in one line, to continue training from a published model."""
+    if is_model(checkpoint):
+        raise CheckpointError(
+            f"{where} holds a finished run's published model (weights only, no optimiser state or replay): it "
+            "evaluates, renders and deploys but cannot resume training; train a new run")
+
+
+def load_weights(learner: Learner, checkpoint: dict[str, Any]) -> None:
+    """Load either kind's weights and counters into ``learner`` for acting (evaluation, rendering, analysis)."""
+    if not is_model(checkpoint):
+        restore_learner(learner, checkpoint)
+        return
+    learner.load_model_state(checkpoint["model"], checkpoint["actors"])
+    counters = checkpoint["counters"]
+    learner.updates, learner.env_steps = int(counters["updates"]), int(counters["env_steps"])
+    learner.progress = float(counters["progress"])
+
+
 def restore_learner(learner: Learner, checkpoint: dict[str, Any], run_dir: str | Path | None = None) -> bool:
     """Load ``checkpoint``'s learner state (and torch's RNG) into ``learner``; the replay too if it matches.
 
     The replay in ``run_dir/replay.pt`` is restored only when it was written at the same episode as
     the checkpoint (a crash between the two writes must not pair a learner with another replay).
-    Returns whether it was.
+    Returns whether it was. A published model is refused: it holds no optimiser state to continue.
     """
+    check_resumable(checkpoint, run_dir or "this checkpoint")
     learner.load_state_dict(checkpoint["learner"])
     torch.set_rng_state(checkpoint["torch_rng"])
     replay_file = None

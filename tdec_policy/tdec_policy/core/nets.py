@@ -203,6 +203,17 @@ def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tens
     return out
 
 
+def load_actor_member(ensemble: EnsembleMLP, member: int, state: dict[str, torch.Tensor]) -> None:
+    """Inverse of :func:`actor_state_dict`: write an :class:`Actor` state dict into member ``member``."""
+    with torch.no_grad():
+        for j, layer in enumerate(ensemble.layers):
+            weight, bias = state[f"layers.{2 * j}.weight"], state[f"layers.{2 * j}.bias"]
+            if weight.t().shape != layer.weight[member].shape or bias.shape != layer.bias[member, 0].shape:
+                raise ValueError(f"actor layer {j} of shape {tuple(weight.shape)} does not fit this ensemble")
+            layer.weight[member].copy_(weight.t())
+            layer.bias[member, 0].copy_(bias)
+
+
 def actor_from_state_dict(state: dict[str, torch.Tensor]) -> Actor:
     """Build an :class:`Actor` whose architecture is read off the tensor shapes, and load it."""
     weights = sorted(

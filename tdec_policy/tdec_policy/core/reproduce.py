@@ -637,6 +637,7 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
                 continue
             write_json(run_dir / SUMMARY, run_summary(sweep, state))
             state.finished = True
+            (run_dir / "replay.pt").unlink(missing_ok=True)  # the last slice published the run: no resume
             if _selection_needed(sweep, state):  # short tasks first: their results arrive as runs finish
                 ready.appendleft(("select", key))
             elif _test_needed(sweep, key[0], states):

@@ -10,6 +10,9 @@ Output directory of a run::
     best.pt          the same at the best evaluation so far (no replay; ordering: checkpoint.is_better)
     best.json        that evaluation: episode, success_rate, mean_return
 
+Once the run has trained its ``episodes``, :func:`publish` rewrites checkpoint.pt and best.pt as
+published models (weights only) and deletes replay.pt: a finished run keeps what a user loads.
+
 Every random stream is derived from ``TrainConfig.seed``: network initialisation and
 exploration (the learner's), replay sampling (the buffer's), and each training episode's env
 seed (:func:`~tdec_policy.core.rollout.episode_seed`, a function of seed and episode index). A
@@ -35,12 +38,17 @@ from tdec_policy.core.algos.base import Learner
 from tdec_policy.core.checkpoint import (
     BEST_NAME,
     CHECKPOINT_NAME,
+    REPLAY_NAME,
     CheckpointError,
+    check_resumable,
     is_better,
+    is_model,
     load_checkpoint,
+    load_weights,
     read_best,
     restore_learner,
     save_learner,
+    save_model,
     write_best,
 )
 from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict
@@ -114,10 +122,33 @@ def load_run(path: str | Path, overrides: TrainConfig | None = None,
     saved_spec = EnvSpec.from_dict(meta["spec"])
     if saved_spec != run.spec:
         raise CheckpointError(f"{path}: the environment changed since the checkpoint ({saved_spec} vs {run.spec})")
-    restore_learner(run.learner, ckpt, path if with_replay else None)
+    if with_replay:
+        restore_learner(run.learner, ckpt, path)
+    else:
+        load_weights(run.learner, ckpt)
     run.episode = int(ckpt["progress"]["episode"])
     run.wall_time = float(ckpt["progress"]["wall_time"])
     return run, ckpt
+
+
+def publish(run_dir: str | Path) -> bool:
+    """Rewrite a finished run's files as published models: checkpoint.pt (the final model) keeps every online
+    network, for analyses of the critics or teachers; best.pt only the acting ones; replay.pt goes.
+
+    Idempotent: a file that already is a model is left alone. Returns whether anything changed.
+    """
+    run_dir, changed = Path(run_dir), False
+    for name, acting_only in ((CHECKPOINT_NAME, False), (BEST_NAME, True)):
+        file = run_dir / name
+        if not file.is_file() or is_model(ckpt := load_checkpoint(file)):
+            continue
+        run, _ = load_run(file)
+        save_model(file, ckpt["meta"], run.learner, ckpt["progress"], acting_only)
+        changed = True
+    if (run_dir / REPLAY_NAME).is_file():
+        (run_dir / REPLAY_NAME).unlink()
+        changed = True
+    return changed
 
 
 def train(
@@ -134,14 +165,17 @@ def train(
     total budget) and the logging switches from ``train_cfg``. ``stop_after`` ends this
     invocation after that many episodes (checkpointed; the schedule still spans ``episodes``),
     so a long run can be trained in slices that a later ``resume`` continues exactly. After every
-    evaluation the best one so far is kept as best.pt (:func:`keep_best`).
+    evaluation the best one so far is kept as best.pt (:func:`keep_best`); a run that reaches
+    ``episodes`` is published (:func:`publish`) and cannot be resumed any more.
     """
     out = Path(out_dir)
     torch.set_num_threads(max(1, train_cfg.num_threads))
     if (out / CHECKPOINT_NAME).exists() and not resume:
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     if resume and (out / CHECKPOINT_NAME).exists():
-        saved = from_dict(TrainConfig, load_checkpoint(out)["meta"]["train_config"])
+        checkpoint = load_checkpoint(out)
+        check_resumable(checkpoint, out)
+        saved = from_dict(TrainConfig, checkpoint["meta"]["train_config"])
         saved.episodes = train_cfg.episodes
         saved.progress, saved.tensorboard = train_cfg.progress, train_cfg.tensorboard
         run, _ = load_run(out, overrides=saved, with_replay=True)
@@ -202,4 +236,6 @@ def train(
     finally:
         bar.close()
         logger.close()
+    if run.episode >= train_cfg.episodes:
+        publish(out)
     return {**stats, "episode": run.episode, "env_steps": learner.env_steps, "wall_time": run.wall_time, "best": best}

@@ -51,6 +51,7 @@ from tdec_policy.core.nets import (
     actor_state_dict,
     backward,
     forward_cached,
+    load_actor_member,
     numpy_views,
 )
 from tdec_policy.core.optim import (
@@ -72,6 +73,7 @@ class ActorCritic(Learner):
     """Multi-agent DPG with M sub-critics per agent (M = 1 for the holistic baseline)."""
 
     discrete = False
+    acting_networks = ("actor",)
     reads = Learner.reads | {"gamma", "lr_actor", "lr_critic", "tau", "hidden_sizes", "sigma_init", "sigma_final",
                              "max_grad_norm", "update_impl", "peer_next_actions", "actor_preact_penalty",
                              "holistic_critics"}
@@ -295,6 +297,20 @@ class ActorCritic(Learner):
 
     def export_actors(self) -> list[dict[str, torch.Tensor]]:
         return [actor_state_dict(self.actor, i) for i in range(self.num_agents)]
+
+    def model_state(self, acting_only: bool = False) -> dict:
+        """The critics (none with ``acting_only``): the actors are in the file once, as :meth:`export_actors`."""
+        return {"networks": {} if acting_only else {"critic": self._theta[self._critic_slice].clone()}}
+
+    def load_model_state(self, state: dict, actors: list[dict[str, torch.Tensor]]) -> None:
+        if len(actors) != self.num_agents:
+            raise ValueError(f"the model has {len(actors)} actors, this {self.name} {self.num_agents} robots")
+        for i, actor in enumerate(actors):
+            load_actor_member(self.actor, i, actor)
+        super().load_model_state(state, actors)
+
+    def _network_slices(self) -> dict[str, slice]:
+        return {"actor": self._actor_slice, "critic": self._critic_slice}
 
     def _modules_state(self) -> dict:
         return {

@@ -47,6 +47,7 @@ class Learner(ABC):
     name: str = ""  # set from the registry key by make_algo
     discrete: bool = True  # chooses action indices (value-based) or vectors (actor-critic)
     uses_state_index: bool = False  # observations are replaced by state_index(agent) (tabular)
+    acting_networks: ClassVar[tuple[str, ...]] = ()  # the online networks act() reads; the others only train
     # AlgoConfig fields this learner reads (the registry refuses overrides of any other).
     reads: ClassVar[frozenset[str]] = frozenset(
         {"batch_size", "buffer_size", "explore_decay_fraction", "learning_starts", "utd", "bootstrap_truncation"})
@@ -171,6 +172,28 @@ class Learner(ABC):
     @abstractmethod
     def _load_modules_state(self, state: dict) -> None:
         """Inverse of :meth:`_modules_state`."""
+
+    def _network_slices(self) -> dict[str, slice]:
+        """Each online network's slice of the flat parameter tensor ``_theta`` (flat-parameter learners)."""
+        raise NotImplementedError(f"{type(self).__name__} keeps no flat parameters")
+
+    def model_state(self, acting_only: bool = False) -> dict:
+        """The online weights (with ``acting_only`` those :meth:`act` reads): no optimiser state, target
+        networks, RNG or replay; a finished run's published model (:func:`~tdec_policy.core.checkpoint.save_model`)."""
+        return {"networks": {name: self._theta[sl].clone() for name, sl in self._network_slices().items()
+                             if not acting_only or name in self.acting_networks}}
+
+    def load_model_state(self, state: dict, actors: list[dict[str, torch.Tensor]]) -> None:
+        """Inverse of :meth:`model_state` (``actors``: the file's :meth:`export_actors`); the target networks
+        start equal to the online ones."""
+        slices = self._network_slices()
+        with torch.no_grad():
+            for name, weights in state["networks"].items():
+                if name not in slices or weights.shape != self._theta[slices[name]].shape:
+                    raise ValueError(f"the model's {name!r} network ({weights.numel()} parameters) does not fit "
+                                     f"this {self.name} (different agent count, tasks or hidden sizes?)")
+                self._theta[slices[name]].copy_(weights)
+            self._theta_target.copy_(self._theta)
 
     def state_dict(self, include_replay: bool = False) -> dict:
         """Everything needed to continue learning, as tensors and primitives only."""

@@ -45,6 +45,7 @@ DISTILL_MATCH = ("mean", "driver", "max")
 class Distillation(ValueLearner):
     """Task-specific teachers (phase 1), then KL distillation into one student per agent."""
 
+    acting_networks = ("student",)  # the teachers only drive phase-1 exploration
     reads = ValueLearner.reads | {"distill_fraction", "distill_temperature", "distill_teachers", "distill_match"}
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int) -> None:

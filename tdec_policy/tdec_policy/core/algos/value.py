@@ -53,6 +53,7 @@ class ValueLearner(Learner):
     """DQN-style base: Q ensemble (+ optional mixer), target copies, epsilon-greedy acting."""
 
     discrete = True
+    acting_networks = ("q",)
     reads = Learner.reads | {"gamma", "lr", "hidden_sizes", "epsilon_init", "epsilon_final",
                              "target_update_interval", "max_grad_norm", "clip_targets"}
 
@@ -169,6 +170,9 @@ class ValueLearner(Learner):
         return {"task_losses": self._last_task_losses.tolist()}
 
     # ---- state --------------------------------------------------------------------------
+
+    def _network_slices(self) -> dict[str, slice]:
+        return {name: sl for name, _, sl in self._groups}
 
     def _modules_state(self) -> dict:
         return {
@@ -406,6 +410,12 @@ class TabularMAQ(Learner):
         n = len(self.rows)
         keys = sorted(self.rows, key=self.rows.__getitem__)
         return {"table": torch.from_numpy(self.table[:, :, :n].copy()), "keys": keys}
+
+    def model_state(self, acting_only: bool = False) -> dict:
+        return self._modules_state()  # the table is the policy, and it has no optimiser or target copy
+
+    def load_model_state(self, state: dict, actors: list[dict[str, torch.Tensor]]) -> None:
+        self._load_modules_state(state)
 
     def _load_modules_state(self, state: dict) -> None:
         table = state["table"].numpy()
