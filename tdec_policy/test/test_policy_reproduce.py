@@ -121,17 +121,17 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
         (run_dir / reproduce.INCOMING / "eval.csv").write_bytes(files["eval.csv"])
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(reproduce, "finish_commit", dies_on_second_commit)
+    monkeypatch.setattr(reproduce.folder, "finish_commit", dies_on_second_commit)
     with pytest.raises(KeyboardInterrupt):
         main(["reproduce", *TINY, "--out", str(again)])
-    monkeypatch.setattr(reproduce, "finish_commit", real_finish)
+    monkeypatch.setattr(reproduce.folder, "finish_commit", real_finish)
     run1, run2 = again / "maq_tdec" / "seed_1", again / "maq_tdec" / "seed_2"
     assert (run1 / reproduce.INCOMING / "COMPLETE").is_file() and not (run1 / "summary.json").exists()
     assert not run2.exists()  # run 1 went to its end before run 2 began
-    monkeypatch.setattr(reproduce, "commit", dies_while_staging_the_second)
+    monkeypatch.setattr(reproduce.driver, "commit", dies_while_staging_the_second)
     with pytest.raises(KeyboardInterrupt):
         main(["reproduce", *TINY, "--out", str(again)])
-    monkeypatch.setattr(reproduce, "commit", real_commit)
+    monkeypatch.setattr(reproduce.driver, "commit", real_commit)
     assert (run1 / "summary.json").is_file()  # its last slice was committed: finished without another task
     assert len(json.loads((run2 / "slices.json").read_text())) == 1  # continues from its first slice
     first_summary = (run1 / "summary.json").read_text()
