@@ -18,6 +18,8 @@ from tdec_msgs.msg import Action, EpisodeStats, Observation
 from tdec_policy.ros.launching import executable_path
 from tdec_sim.ros.plumbing import STATS_QOS, TRAINING_QOS
 
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+
 
 def command(package: str, executable: str, *args: str) -> list[str]:
     return [str(executable_path(package, executable)), *args]
@@ -41,6 +43,12 @@ BAD = [  # (command, what the one line must name)
     (command("tdec_policy", "trainer", *p("num_agents:=abc")), "parameter num_agents:='abc' is not allowed"),
     (command("tdec_policy", "trainer", *p("epsilon_init:=0.5")), "madpg_tdec does not read epsilon_init"),
     (command("tdec_policy", "record", *p("topics:=5")), "parameter topics:=5 is not allowed (expects a list"),
+    # a checkpoint of the wrong kind: a value-based model has no actor, a simulation C policy needs target velocities
+    (command("tdec_policy", "deploy", "--id", "1", *p(f"checkpoint:={RESULTS}/B/vdn_tdec/seed_2/best.pt")),
+     "algorithm 'vdn_tdec' has no actor networks"),
+    (command("tdec_policy", "deploy", "--id", "1", *p(f"checkpoint:={RESULTS}/C/madpg_tdec/seed_2/best.pt")),
+     "deploy rebuilds"),
+    (command("tdec_policy", "deploy", "--id", "1"), "deploy: parameter checkpoint is required"),
 ]
 
 
@@ -146,3 +154,15 @@ def test_an_agent_for_a_robot_the_world_does_not_have_says_so_and_so_does_the_wo
     probe.spin_until(lambda: "/robot7/action has a publisher, but this world serves robots 1..3"
                      in processes.log_of(world), 30, "the world to warn about robot 7's action publisher")
     assert world.poll() is None and agent.poll() is None
+
+
+def test_a_parameter_a_node_does_not_declare_is_warned_about_with_the_closest_declared_name(processes, probe):
+    world = processes.ros2_run("tdec_sim", "world", *p("rat:=20", "drive:=differential", "max_episodes:=1"))
+    agent = processes.ros2_run("tdec_policy", "agent", "--id", "1", *p("explor:=false"))
+    probe.spin_until(lambda: "rat is not a parameter" in processes.log_of(world)
+                     and "explor is not a parameter" in processes.log_of(agent), 60, "the nodes' warnings")
+    world_log, agent_log = processes.log_of(world), processes.log_of(agent)
+    assert "parameter rat is not a parameter of /world and is ignored; did you mean rate?" in world_log
+    assert "parameter drive is not a parameter of /world and is ignored; it declares" in world_log
+    assert "parameter explor is not a parameter of /robot1/agent and is ignored; did you mean explore?" in agent_log
+    assert "max_episodes is not a parameter" not in world_log, "a declared parameter is not warned about"

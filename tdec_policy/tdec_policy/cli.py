@@ -19,7 +19,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
 
-from tdec_policy.core.checkpoint import CheckpointError
 from tdec_policy.core.config import (
     AlgoConfig,
     TrainConfig,
@@ -28,6 +27,7 @@ from tdec_policy.core.config import (
     paper_defaults,
     parse_assignments,
 )
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.reference import add_parser as _add_reference
 from tdec_policy.core.reproduce import add_parser as _add_reproduce
 
@@ -256,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except CheckpointError as exc:  # a user's path or file: one line, exit 2 like argparse's usage errors
+    except UserError as exc:  # a user's path, file or module: one line, exit 2 like argparse's usage errors
         print(f"tdec {args.command}: {exc}", file=sys.stderr)
         return 2
 

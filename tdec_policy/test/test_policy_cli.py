@@ -108,3 +108,48 @@ def test_plot_keeps_the_success_rate_band_within_0_and_1(tmp_path: Path, monkeyp
     assert min(float(low.min()) for low, _ in bands[:2]) < -102.0  # return bands are not clipped
     low, high = bands[2]
     assert low.min() == 0.0 and high.max() == 1.0
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_eval_and_render_of_a_path_that_holds_no_run_exit_2_in_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["eval", str(tmp_path / "nowhere")]) == 2
+    assert "nowhere holds no checkpoint.pt and no seed_*/checkpoint.pt" in _one_line_error(capsys)
+    assert main(["render", str(tmp_path), "--out", str(tmp_path / "a.gif")]) == 2
+    assert "no checkpoint at" in _one_line_error(capsys)
+
+
+def test_a_run_whose_environment_module_cannot_be_imported_names_it_and_pythonpath(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "envs"
+    folder.mkdir()
+    (folder / "tdec_user_env_here.py").write_text("from policy_tiny_env import make  # noqa: F401\n")
+    sys.path.insert(0, str(folder))
+    try:
+        assert main(["train", "--env", "tdec_user_env_here:make", "--algo", "madpg_tdec", "--episodes", "2",
+                     "--out", str(tmp_path / "run"), *FAST]) == 0
+        capsys.readouterr()
+        assert main(["train", "--env", "tdec_user_env_here:no_such_factory", "--out", str(tmp_path / "b"), *FAST]) == 2
+        assert "the environment module 'tdec_user_env_here'" in _one_line_error(capsys)
+    finally:
+        sys.path.remove(str(folder))
+        sys.modules.pop("tdec_user_env_here", None)
+    assert main(["eval", str(tmp_path / "run"), "--episodes", "1"]) == 2  # the folder is off the path now
+    err = _one_line_error(capsys)
+    assert "cannot import the environment module 'tdec_user_env_here'" in err and "on PYTHONPATH" in err
+
+
+def test_a_checkpoint_of_the_wrong_kind_for_the_command_exits_2_in_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["train", "--scenario", "navigation", "--num-agents", "2", "--algo", "madpg_tdec", "--episodes", "4",
+                 "--stop-after", "2", "--out", str(tmp_path), "--max-steps", "20", *FAST]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "replay.pt"), "--episodes", "1"]) == 2  # an unfinished run keeps its replay
+    assert "replay.pt is a replay buffer, not a trained model" in _one_line_error(capsys)
+    assert main(["render", str(tmp_path / "replay.pt"), "--out", str(tmp_path / "a.gif")]) == 2
+    assert "replay.pt is a replay buffer" in _one_line_error(capsys)

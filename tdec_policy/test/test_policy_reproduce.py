@@ -241,3 +241,16 @@ def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_
     write(2, worse, [("best.pt", evals[2], selected[2])])
     write(1, tied, [("best.pt", evals[1], selected[1]), ("checkpoint.pt", {k: tied[k] for k in evals[1]}, 1.0)])
     assert reproduce.best_run(sweep, "maq_tdec") == (1, {k: tied[k] for k in evals[1]}, "checkpoint.pt")
+
+
+def test_a_sweep_folder_of_another_simulation_exits_2_in_one_line_before_any_work(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sweep"
+    out.mkdir()
+    reproduce.write_json(out / "sweep.json", reproduce.Sweep("A", ["maq_tdec"], 2, 0.004, out).identity())
+    assert main(["reproduce", "--sim", "B", "--algos", "madpg_tdec", "--runs", "1", "--budget", "0.001",
+                 "--workers", "0", "--out", str(out), "--dry-run"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"tdec reproduce: {out} holds another sweep ({{'sim': 'A'")
+    assert "Choose another --out." in err and captured.out == "", "refused before estimating anything"

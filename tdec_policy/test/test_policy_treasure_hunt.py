@@ -14,21 +14,35 @@ from tdec_policy.core.train import VALUE_RATIO_ALARM, train
 
 
 def test_tabular_maq_tdec_reaches_95_percent_success(tmp_path: Path) -> None:
-    t, a = paper_defaults("treasure_hunt")
-    t.algo, t.episodes, t.seed = "maq_tdec", 6000, 1
-    t.eval_interval, t.progress, t.tensorboard, t.save_replay = 0, False, False, False
-    # The scenario's default: no stop at success, so holding both targets (+8 per step for the
-    # team) is the optimum, and success is judged at the final step.
-    # Exact tables with the shared cooperative reward of Remark 1: every agent's sub-Qs are the
-    # same function, so the agents' joint argmaxes agree. alpha = 1 suits the deterministic grid;
-    # mildly optimistic tables and a steady epsilon keep exploring the 1296 x 25 entries per task
-    # (zero tables are pessimistic here, rewards reach +4 per step and task).
-    a.tabular, a.tabular_lr, a.tabular_init = True, 1.0, 40.0
+    """`tdec train --tabular true` alone: the tabular form brings its own settings (config.TABULAR_DEFAULTS).
+
+    The scenario's default: no stop at success, so holding both targets (+8 per step for the team) is the
+    optimum, and success is judged at the final step. Exact tables with the shared cooperative reward of
+    Remark 1: every agent's sub-Qs are the same function, so the agents' joint argmaxes agree. alpha = 1
+    suits the deterministic grid; mildly optimistic tables and a steady epsilon keep exploring the
+    1296 x 25 entries per task (zero tables are pessimistic here, rewards reach +4 per step and task).
+    """
+    from tdec_policy.cli import build_configs, build_parser, main
+
+    argv = ["train", "--scenario", "treasure_hunt", "--algo", "maq_tdec", "--tabular", "true", "--episodes", "6000",
+            "--out", str(tmp_path), "--eval-interval", "0", "--progress", "false", "--tensorboard", "false",
+            "--save-replay", "false"]
+    _, a = build_configs(build_parser().parse_args(argv))
+    assert (a.tabular, a.tabular_lr, a.tabular_init, a.gamma, a.epsilon_init, a.epsilon_final) == (
+        True, 1.0, 40.0, 0.95, 0.3, 0.3)
     assert a.team_reward, "simulation A's defaults use Remark 1's shared cooperative reward"
-    a.gamma, a.epsilon_init, a.epsilon_final = 0.95, 0.3, 0.3
-    train(t, a, tmp_path)
+    assert main(argv) == 0
     result = evaluate_checkpoint(tmp_path, episodes=200)
     assert result["success_rate"] >= 0.95, result
+
+
+def test_the_tabular_defaults_yield_to_values_the_user_sets() -> None:
+    from tdec_policy.core.config import apply_overrides
+
+    _, a = apply_overrides(*paper_defaults("treasure_hunt"), {"tabular": "true", "gamma": "0.9"})
+    assert (a.gamma, a.epsilon_init, a.epsilon_final) == (0.9, 0.3, 0.3)
+    _, neural = apply_overrides(*paper_defaults("treasure_hunt"), {"tabular": "false"})
+    assert (neural.gamma, neural.epsilon_init) == (0.99, 0.1), "the neural form keeps Table I"
 
 
 def _value_ratios(run: Path) -> list[float]:

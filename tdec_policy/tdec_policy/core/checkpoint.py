@@ -20,8 +20,8 @@ the ROS trainer node both use them, so ``tdec eval``, ``--resume`` and the agent
 A finished run publishes *models* instead (``kind: "model"``, :func:`save_model`): metadata, the
 online weights (:meth:`~tdec_policy.core.algos.base.Learner.model_state`; an actor-critic's actors
 once, as the robots' ``actors``), the progress, without optimiser state, target networks, RNG
-streams or replay: a fifth to a quarter of a training checkpoint. ``tdec eval``/``render``, the agent and deploy nodes load either kind
-(:func:`load_weights`); only a training checkpoint resumes.
+streams or replay: a fifth to a quarter of a training checkpoint. ``tdec eval``/``render``, the
+agent and deploy nodes load either kind (:func:`load_weights`); only a training checkpoint resumes.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from tdec_policy.core.config import AlgoConfig, TrainConfig, to_dict
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.spec import EnvSpec
 
 if TYPE_CHECKING:
@@ -50,8 +51,8 @@ BEST_RECORD = "best.json"
 MODEL_KIND = "model"  # a finished run's published model: weights only, it cannot resume
 
 
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, unsafe to load, or not a tdec checkpoint."""
+class CheckpointError(UserError, ValueError):
+    """A checkpoint that is missing, unsafe to load, not a tdec checkpoint, or of the wrong kind."""
 
 
 def save_atomic(path: str | Path, payload: dict[str, Any]) -> Path:
@@ -124,6 +125,14 @@ def load_checkpoint(path: str | Path, name: str = CHECKPOINT_NAME) -> dict[str, 
     if int(data.get("version", 0)) > VERSION:
         raise CheckpointError(f"{file} has checkpoint version {data['version']}, this tdec reads <= {VERSION}")
     return data
+
+
+def check_run_file(checkpoint: dict[str, Any], file: str | Path) -> None:
+    """Refuse a tdec file that is not a run's model or checkpoint (a replay buffer given to `tdec eval`)."""
+    if "meta" not in checkpoint:
+        what = "a replay buffer" if "replay" in checkpoint else "a tdec file without a run's metadata"
+        raise CheckpointError(f"{file} is {what}, not a trained model: give a run directory, its checkpoint.pt "
+                              "or its best.pt")
 
 
 def run_metadata(train_cfg: TrainConfig, algo_cfg: AlgoConfig, spec: EnvSpec) -> dict[str, Any]:

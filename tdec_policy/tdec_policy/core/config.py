@@ -117,10 +117,11 @@ class AlgoConfig:
     team_reward: bool = False
     """maq/maq_tdec: learn every agent's sub-Q on the team task reward sum_j r_k^j (Remark 1's shared
     cooperative reward) instead of the agent's own r_k^i"""
-    tabular_lr: float = 0.1
-    """step size alpha of the tabular update (eqs. 9 and 12; ours)"""
-    tabular_init: float = 0.0
-    """initial value of every tabular sub-Q entry; optimistic values drive systematic exploration (ours)"""
+    tabular_lr: float = 1.0
+    """step size alpha of the tabular update (eqs. 9 and 12; ours: 1 suits simulation A's deterministic grid)"""
+    tabular_init: float = 40.0
+    """initial value of every tabular sub-Q entry; optimistic values drive systematic exploration (ours: 40 on
+    A, where zero tables are pessimistic, rewards reaching +4 per step and task)"""
     mixer_embed: int = 32
     """hidden width of the QMIX mixing network (Rashid et al.)"""
     distill_fraction: float = 0.5
@@ -287,10 +288,17 @@ def typed_overrides(cls: type, overrides: dict[str, str]) -> dict[str, object]:
     return {name: parse_value(cls, name, text) for name, text in overrides.items()}
 
 
+# The exact tabular form (tabular=true, simulation A) learns with settings of its own where the overrides set
+# none (ours, measured: 100 % over 1,000 trials in 6,000 episodes; test_policy_treasure_hunt.py runs them).
+# With the neural learners' gamma 0.99 and epsilon 0.1 (and alpha 0.1, zero tables) it scored 0 % (issue 24).
+TABULAR_DEFAULTS = {"gamma": "0.95", "epsilon_init": "0.3", "epsilon_final": "0.3"}
+
+
 def apply_overrides(
     train: TrainConfig, algo: AlgoConfig, overrides: dict[str, str]
 ) -> tuple[TrainConfig, AlgoConfig]:
-    """Return copies with ``overrides`` (field name -> CLI text) applied to whichever config owns the field."""
+    """Return copies with ``overrides`` (field name -> CLI text) applied to whichever config owns the field;
+    ``tabular=true`` brings :data:`TABULAR_DEFAULTS` for the fields the overrides leave alone."""
     train_fields = {f.name for f in fields(TrainConfig)}
     algo_fields = {f.name for f in fields(AlgoConfig)}
     unknown = sorted({k.replace("-", "_") for k in overrides} - train_fields - algo_fields)
@@ -298,6 +306,8 @@ def apply_overrides(
         known = ", ".join(sorted(train_fields | algo_fields))
         raise KeyError(f"unknown hyper-parameter(s) {', '.join(unknown)}; known: {known}")
     named = {k.replace("-", "_"): v for k, v in overrides.items()}
+    if "tabular" in named and parse_value(AlgoConfig, "tabular", named["tabular"]):
+        named = {**TABULAR_DEFAULTS, **named}
     t_changes = typed_overrides(TrainConfig, {k: v for k, v in named.items() if k in train_fields})
     a_changes = typed_overrides(AlgoConfig, {k: v for k, v in named.items() if k in algo_fields})
     return replace(train, **t_changes), replace(algo, **a_changes)

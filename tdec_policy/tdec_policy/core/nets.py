@@ -235,9 +235,10 @@ def load_actor(checkpoint: str | Path, robot_id: int) -> Actor:
     ``checkpoint`` is a checkpoint file or a run directory holding ``checkpoint.pt``; only
     actor-critic checkpoints (madpg, madpg_tdec) carry actors.
     """
-    from tdec_policy.core.checkpoint import load_checkpoint
+    from tdec_policy.core.checkpoint import check_run_file, load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
+    check_run_file(ckpt, checkpoint)
     actors = ckpt.get("actors")
     if not actors:
         raise ValueError(f"{checkpoint}: algorithm {ckpt['meta'].get('algo')!r} has no actor networks")

@@ -20,10 +20,29 @@ from typing import Any
 import numpy as np
 
 from tdec_policy.core.algos.base import Learner
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.spec import REWARD_VECTOR_KEY, ActionAdapter, EnvSpec
 from tdec_sim.core.scenarios.base import SUCCESS_KEY
 
 EVAL_SEED_BASE = 10_000_000  # evaluation episodes use seeds EVAL_SEED_BASE + j in every run
+
+
+class EnvImportError(UserError, ImportError):
+    """A user environment ("module:callable") whose module cannot be imported or lacks the callable."""
+
+
+def import_env(module_name: str, attr: str) -> Callable[..., Any]:
+    """The callable ``attr`` of ``module_name``, or an :class:`EnvImportError` saying what to do."""
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        missing = exc.name or module_name
+        needed = "" if missing == module_name else f" (imported by the environment module {module_name!r})"
+        raise EnvImportError(f"cannot import the environment module {missing!r}{needed}: put the folder that "
+                             f"holds it on PYTHONPATH (e.g. PYTHONPATH=/path/to/dir tdec ...)") from None
+    if not hasattr(module, attr):
+        raise EnvImportError(f"the environment module {module_name!r} ({module.__file__}) has no {attr!r}")
+    return getattr(module, attr)
 
 
 def env_factory(
@@ -43,7 +62,7 @@ def env_factory(
         module_name, _, attr = env.partition(":")
         if not module_name or not attr:
             raise ValueError(f"--env must look like 'package.module:callable', got {env!r}")
-        factory = getattr(importlib.import_module(module_name), attr)
+        factory = import_env(module_name, attr)
         user_kwargs = {"num_agents": num_agents, **extra} if num_agents > 0 else extra
         return lambda: factory(**user_kwargs)
 

@@ -41,6 +41,7 @@ from tdec_policy.core.checkpoint import (
     REPLAY_NAME,
     CheckpointError,
     check_resumable,
+    check_run_file,
     is_better,
     is_model,
     load_checkpoint,
@@ -115,6 +116,7 @@ def load_run(path: str | Path, overrides: TrainConfig | None = None,
              with_replay: bool = False) -> tuple[Run, dict[str, Any]]:
     """Rebuild a run from its checkpoint (``overrides`` replaces the saved TrainConfig), its replay if asked."""
     ckpt = load_checkpoint(path)
+    check_run_file(ckpt, path)
     meta = ckpt["meta"]
     train_cfg = overrides or from_dict(TrainConfig, meta["train_config"])
     algo_cfg = from_dict(AlgoConfig, meta["algo_config"])

@@ -48,6 +48,8 @@ from tdec_sim.ros.plumbing import (
     INPUT_QOS,
     TARGETS,
     RateLimitedLog,
+    StartupError,
+    create_node_or_exit,
     declare_parameters,
     fleet_topic,
     init,
@@ -88,20 +90,23 @@ class DeployNode(Node):
         p = declare_parameters(self, PARAMETERS)
         self.robot_id: int = p["robot_id"]
         if not p["checkpoint"]:
-            raise ValueError("parameter checkpoint is required: a tdec run directory or checkpoint.pt")
-        meta = load_checkpoint(p["checkpoint"])["meta"]
-        cfg = meta["train_config"]
-        env = env_factory(cfg["scenario"], cfg.get("env", ""), cfg.get("num_agents", 0), cfg.get("max_steps", 0),
-                          cfg.get("env_kwargs", ""))()
-        layout = [name for name, _ in env.observation_layout()]
-        if layout != DEPLOYABLE_LAYOUT or getattr(env, "dynamics", None) is None:
-            raise ValueError(f"{p['checkpoint']}: a {meta['scenario']} policy observes {layout}; deploy rebuilds "
-                             f"{DEPLOYABLE_LAYOUT} from Odometry and a PoseArray (navigation policies)")
+            raise StartupError("deploy: parameter checkpoint is required: a tdec run directory or checkpoint.pt")
+        try:  # a checkpoint deploy cannot drive a robot with: one line, exit 2 (create_node_or_exit)
+            meta = load_checkpoint(p["checkpoint"])["meta"]
+            cfg = meta["train_config"]
+            env = env_factory(cfg["scenario"], cfg.get("env", ""), cfg.get("num_agents", 0), cfg.get("max_steps", 0),
+                              cfg.get("env_kwargs", ""))()
+            layout = [name for name, _ in env.observation_layout()]
+            if layout != DEPLOYABLE_LAYOUT or getattr(env, "dynamics", None) is None:
+                raise ValueError(f"a {meta['scenario']} policy observes {layout}; deploy rebuilds "
+                                 f"{DEPLOYABLE_LAYOUT} from Odometry and a PoseArray (navigation policies)")
+            if not 1 <= self.robot_id <= env.num_robots:
+                raise ValueError(f"robot_id {self.robot_id} out of range 1..{env.num_robots} of the checkpoint")
+            self.actor = load_actor(p["checkpoint"], self.robot_id)
+        except (OSError, ValueError, KeyError, ImportError) as err:
+            raise StartupError(f"deploy: parameter checkpoint:={p['checkpoint']!r}: {err}") from None
         self.dynamics = env.dynamics
         self.num_robots, self.num_targets = env.num_robots, env.num_targets
-        if not 1 <= self.robot_id <= self.num_robots:
-            raise ValueError(f"robot_id {self.robot_id} out of range 1..{self.num_robots} of the checkpoint")
-        self.actor = load_actor(p["checkpoint"], self.robot_id)
         self.rate: float = p["rate"] or 1.0 / self.dynamics.dt
         self.odom_timeout: float = p["odom_timeout"]
         self.targets_timeout: float = p["targets_timeout"]
@@ -186,7 +191,7 @@ def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
     robot_id = parse_robot_id(argv)
     init(robot_node_args(argv, robot_id or 1))
-    node = DeployNode(robot_id)
+    node = create_node_or_exit(lambda: DeployNode(robot_id))
     run_node(node, before_exit=node.stop)
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import array
 import dataclasses
+import difflib
 import re
 import signal
 import sys
@@ -359,15 +360,37 @@ def _accept_runtime_changes(node: Node, rows: dict[str, Param], on_change: Calla
     node.add_post_set_parameters_callback(apply)
 
 
+def warn_undeclared_parameters(node: Node) -> list[str]:
+    """Warn, with the closest declared name, about every parameter given to ``node`` that it does not declare.
+
+    ROS keeps such a value without a word (``-p rat:=20`` for ``rate``, ``-p drive:=differential`` on a
+    world without that parameter); called once the node has declared all of its own. Returns the warnings.
+    """
+    declared = set(node._parameters)
+    warnings = []
+    for name in sorted(set(node._parameter_overrides) - declared):
+        if name.startswith("qos_overrides."):  # rclpy declares these when a publisher allows them
+            continue
+        close = difflib.get_close_matches(name, declared, n=1)
+        hint = f"did you mean {close[0]}?" if close else f"it declares {', '.join(sorted(declared))}"
+        warnings.append(f"parameter {name} is not a parameter of {node.get_fully_qualified_name()} and is "
+                        f"ignored; {hint}")
+        node.get_logger().warning(warnings[-1])
+    return warnings
+
+
 def create_node_or_exit(factory: Callable[[], Node]) -> Node:
-    """Construct a node; a :class:`StartupError` ends the process with its one line and exit code 2."""
+    """Construct a node; a :class:`StartupError` ends the process with its one line and exit code 2, and a
+    parameter the node does not declare is warned about (:func:`warn_undeclared_parameters`)."""
     try:
-        return factory()
+        node = factory()
     except StartupError as err:
         sys.stderr.write(f"{err}\n")
         sys.stderr.flush()
         rclpy.try_shutdown()
         sys.exit(2)
+    warn_undeclared_parameters(node)
+    return node
 
 
 # -- logs and publishing ------------------------------------------------------------------------

@@ -12,7 +12,7 @@ from pathlib import Path
 from tdec_policy.core.config import AlgoConfig, parse_assignments
 from tdec_policy.core.reproduce.cost import estimate, format_cost, format_estimate
 from tdec_policy.core.reproduce.driver import run_sweep
-from tdec_policy.core.reproduce.folder import Sweep, check_identity, run_states
+from tdec_policy.core.reproduce.folder import Sweep, check_identity, record_identity, run_states
 from tdec_policy.core.reproduce.paper import PAPER_RUNS, SELECT_TRIALS, SIMS, TEST_TRIALS
 from tdec_policy.core.reproduce.pools import RayPool, SerialPool
 from tdec_policy.core.reproduce.report import write_outputs
@@ -80,6 +80,7 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     sweep = sweep_from_args(args)
+    check_identity(sweep)  # before anything is calibrated, estimated or written
     states = run_states(sweep)
     est = estimate(sweep, states, refresh=args.recalibrate)
     serial = args.workers == 0
@@ -87,7 +88,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     print(format_estimate(sweep, states, est, planned_workers), flush=True)
     if args.dry_run:
         return 0
-    check_identity(sweep)
+    record_identity(sweep)
     if args.report_only:
         write_outputs(sweep, None)
         print((sweep.out / "results.md").read_text())

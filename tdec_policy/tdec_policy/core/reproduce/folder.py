@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from tdec_policy.core.config import AlgoConfig, TrainConfig, apply_overrides, paper_defaults
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.reproduce.paper import SELECT_TRIALS, SIMS, TEST_TRIALS
 
 
@@ -121,11 +122,15 @@ def eval_rows(run_dir: Path, name: str = "eval.csv") -> list[dict[str, str]]:
 
 def check_identity(sweep: Sweep) -> None:
     """A sweep directory holds one sweep: the same simulation, budget and overrides on every resume."""
-    sweep.out.mkdir(parents=True, exist_ok=True)
     saved = read_json(sweep.out / "sweep.json")
     if saved is not None and saved != sweep.identity():
-        raise SystemExit(f"tdec reproduce: {sweep.out} holds another sweep ({saved}); this one is "
-                         f"{sweep.identity()}. Choose another --out.")
+        raise UserError(f"{sweep.out} holds another sweep ({saved}); this one is {sweep.identity()}. "
+                        "Choose another --out.")
+
+
+def record_identity(sweep: Sweep) -> None:
+    """Write sweep.json, which :func:`check_identity` compares every later invocation with."""
+    sweep.out.mkdir(parents=True, exist_ok=True)
     write_json(sweep.out / "sweep.json", sweep.identity())
 
 
