@@ -27,6 +27,7 @@ from tdec_policy.core.config import (
     paper_defaults,
     parse_assignments,
 )
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.reference import add_parser as _add_reference
 from tdec_policy.core.reproduce import add_parser as _add_reproduce
 
@@ -184,14 +185,21 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from tdec_policy.core.bench import BENCHMARKS, format_results
+    """Compose the ROS-free figures (core.bench) and the graph's (ros.bench); ROS loads only if asked for."""
+    from tdec_policy.core import bench as core_bench
 
-    names = args.only or list(BENCHMARKS)
-    unknown = [n for n in names if n not in BENCHMARKS]
+    layers = [core_bench]
+    if not args.only or not set(args.only) <= core_bench.BENCHMARKS.keys():
+        from tdec_policy.ros import bench as ros_bench
+
+        layers.append(ros_bench)
+    benchmarks = {name: run for layer in layers for name, run in layer.BENCHMARKS.items()}
+    names = args.only or list(benchmarks)
+    unknown = [n for n in names if n not in benchmarks]
     if unknown:
-        raise SystemExit(f"unknown benchmark(s) {unknown}; choose from {list(BENCHMARKS)}")
-    results = {name: BENCHMARKS[name]() for name in names}
-    print(format_results(results))
+        raise SystemExit(f"unknown benchmark(s) {unknown}; choose from {list(benchmarks)}")
+    results = {name: benchmarks[name]() for name in names}
+    print("\n".join(text for layer in layers if (text := layer.format_results(results))))
     if args.json:
         print(json.dumps(results))
     return 0
@@ -248,7 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``tdec`` console script."""
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:  # a user's path, file or module: one line, exit 2 like argparse's usage errors
+        print(f"tdec {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

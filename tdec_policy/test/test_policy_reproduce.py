@@ -122,17 +122,17 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
         (run_dir / reproduce.INCOMING / "eval.csv").write_bytes(files["eval.csv"])
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(reproduce, "finish_commit", dies_on_second_commit)
+    monkeypatch.setattr(reproduce.folder, "finish_commit", dies_on_second_commit)
     with pytest.raises(KeyboardInterrupt):
         main(["reproduce", *TINY, "--out", str(again)])
-    monkeypatch.setattr(reproduce, "finish_commit", real_finish)
+    monkeypatch.setattr(reproduce.folder, "finish_commit", real_finish)
     run1, run2 = again / "maq_tdec" / "seed_1", again / "maq_tdec" / "seed_2"
     assert (run1 / reproduce.INCOMING / "COMPLETE").is_file() and not (run1 / "summary.json").exists()
     assert not run2.exists()  # run 1 went to its end before run 2 began
-    monkeypatch.setattr(reproduce, "commit", dies_while_staging_the_second)
+    monkeypatch.setattr(reproduce.driver, "commit", dies_while_staging_the_second)
     with pytest.raises(KeyboardInterrupt):
         main(["reproduce", *TINY, "--out", str(again)])
-    monkeypatch.setattr(reproduce, "commit", real_commit)
+    monkeypatch.setattr(reproduce.driver, "commit", real_commit)
     assert (run1 / "summary.json").is_file()  # its last slice was committed: finished without another task
     assert len(json.loads((run2 / "slices.json").read_text())) == 1  # continues from its first slice
     first_summary = (run1 / "summary.json").read_text()
@@ -242,3 +242,16 @@ def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_
     write(2, worse, [("best.pt", evals[2], selected[2])])
     write(1, tied, [("best.pt", evals[1], selected[1]), ("checkpoint.pt", {k: tied[k] for k in evals[1]}, 1.0)])
     assert reproduce.best_run(sweep, "maq_tdec") == (1, {k: tied[k] for k in evals[1]}, "checkpoint.pt")
+
+
+def test_a_sweep_folder_of_another_simulation_exits_2_in_one_line_before_any_work(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sweep"
+    out.mkdir()
+    reproduce.write_json(out / "sweep.json", reproduce.Sweep("A", ["maq_tdec"], 2, 0.004, out).identity())
+    assert main(["reproduce", "--sim", "B", "--algos", "madpg_tdec", "--runs", "1", "--budget", "0.001",
+                 "--workers", "0", "--out", str(out), "--dry-run"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"tdec reproduce: {out} holds another sweep ({{'sim': 'A'")
+    assert "Choose another --out." in err and captured.out == "", "refused before estimating anything"
