@@ -18,6 +18,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
+from typing import NoReturn
 
 from tdec_policy.core.config import (
     AlgoConfig,
@@ -76,12 +77,18 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_train)
 
 
+def refuse(message: str) -> NoReturn:
+    """A bad setting: one line on stderr and exit status 2 (a usage error, as argparse's)."""
+    print(message, file=sys.stderr)
+    raise SystemExit(2)
+
+
 def build_configs(args: argparse.Namespace) -> tuple[TrainConfig, AlgoConfig]:
     """Paper defaults for the scenario, then --set, then per-field flags, then dedicated flags.
 
     A learner hyper-parameter that the chosen algorithm does not read is refused, not ignored.
     """
-    from tdec_policy.core.algos import check_reads
+    from tdec_policy.core.algos import check_config, check_reads
 
     train_cfg, algo_cfg = paper_defaults(args.scenario if not args.env else "")
     try:
@@ -91,8 +98,9 @@ def build_configs(args: argparse.Namespace) -> tuple[TrainConfig, AlgoConfig]:
         train_cfg, algo_cfg = apply_overrides(train_cfg, algo_cfg, overrides)
         algo = args.algo or train_cfg.algo
         check_reads(algo, set(overrides) & {f.name for f in fields(AlgoConfig)})
+        check_config(algo, algo_cfg)
     except (KeyError, ValueError) as exc:
-        raise SystemExit(f"tdec train: {exc.args[0] if exc.args else exc}") from None
+        refuse(f"tdec train: {exc.args[0] if exc.args else exc}")
     train_cfg.scenario = args.scenario
     train_cfg.env = args.env
     train_cfg.num_agents = args.num_agents

@@ -95,7 +95,8 @@ class AlgoConfig:
     """C of Algorithm 1: updates between hard target-network copies (value-based; ours)"""
     update_impl: str = "fused"
     """madpg/madpg_tdec update code: "fused" (hand-written backward into flat buffers, FlatAdam; the fast
-    one) or "reference" (eqs. 30-33 written plainly with autograd and torch.optim.Adam; slower, same numbers)"""
+    one) or "reference" (eqs. 30-33 written plainly with autograd and torch.optim.Adam; slower, same numbers);
+    mappo/mappo_tdec: "fused" (GAE of every robot and task at once) or "reference" (loops, same numbers)"""
     peer_next_actions: str = "policy"
     """madpg/madpg_tdec: the peers' next actions a'_-i in the critic targets (eq. 33): "policy" = each peer's
     target actor on its own next observation, pi_j'(s'_j) (the paper's "calculated by their own actors", as
@@ -143,6 +144,37 @@ class AlgoConfig:
     of value functions for "solve any one sub-task" (Van Niekerk et al., 2019), which an agent's
     reward on A is: A's default (pick 97.8 % against 70.2 % for "mean", 5 runs each;
     docs/experiments/sim_a_distillation.md)"""
+
+    # ---- mappo / mappo_tdec (not in the paper; core/algos/ppo.py). Their own fields, so that the paper's
+    # presets above stay the paper's and a mappo run's defaults are mappo's on every scenario.
+    gae_lambda: float = 0.95
+    """mappo: lambda of the generalised advantage estimate, per robot and sub-task (Schulman et al.)"""
+    ppo_lr: float = 5e-4
+    """mappo: Adam step size of the shared policy and value networks"""
+    ppo_rollout_steps: int = 4000
+    """mappo: joint env steps per update (the update waits for the episode that crosses it to end)"""
+    ppo_epochs: int = 10
+    """mappo: passes over each rollout"""
+    ppo_minibatches: int = 4
+    """mappo: mini-batches per pass (over the rollout's steps x robots samples)"""
+    ppo_clip: float = 0.2
+    """mappo: PPO's probability-ratio clip epsilon"""
+    ppo_entropy: float = 0.0
+    """mappo: weight of the policy-entropy bonus"""
+    ppo_max_grad_norm: float = 0.5
+    """mappo: clip each mini-batch's gradient norm to this (0: no clipping)"""
+    ppo_hidden_sizes: tuple[int, ...] = (64, 64)
+    """mappo: hidden widths of the policy and of the value network"""
+    ppo_log_std_init: float = -0.5
+    """mappo: initial log std of the Gaussian policy (learned, state-independent)"""
+    ppo_agent_id: bool = True
+    """mappo: the shared networks also see a one-hot of the robot id (folded into the exported actors)"""
+    ppo_central_value: bool = False
+    """mappo: the value network sees every robot's observation (centralised critic) instead of its own"""
+    ppo_obs_norm: bool = True
+    """mappo: normalise observations by running mean and std (folded into the exported actors)"""
+    ppo_value_norm: bool = True
+    """mappo: each value head regresses returns normalised by its own running mean and std"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

@@ -369,6 +369,7 @@ def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, act_steps: int = 400
     torch.set_num_threads(1)
     algo_cfg = from_dict(AlgoConfig, to_dict(algo_cfg))
     algo_cfg.learning_starts = algo_cfg.batch_size
+    learn_steps = max(learn_steps, on_policy_cycle(train_cfg, algo_cfg))
     run = build_run(train_cfg, algo_cfg)
     episodes = math.ceil(act_steps / run.runner.max_steps)
     start = time.process_time()
@@ -394,6 +395,19 @@ def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, act_steps: int = 400
         load_run(tmp, with_replay=True)
         slice_s = time.process_time() - start
     return {"act_s": act_s, "learn_s": elapsed / steps, "slice_s": slice_s}
+
+
+def on_policy_cycle(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> int:
+    """Env steps that hold two updates of an on-policy learner (0 for the others, which update every step).
+
+    An on-policy learner (mappo) updates once per rollout, so its cost per step is only measured over
+    whole rollouts: each of :func:`calibrate`'s two halves must contain one.
+    """
+    from tdec_policy.core.algos import algo_info
+
+    if not algo_info(train_cfg.algo).on_policy:
+        return 0
+    return 2 * (algo_cfg.ppo_rollout_steps + max(train_cfg.max_steps, 1))
 
 
 def calibration(sweep: Sweep, algo: str, refresh: bool = False) -> dict[str, float]:
@@ -1022,7 +1036,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def sweep_from_args(args: argparse.Namespace) -> Sweep:
-    from tdec_policy.core.algos import ALGORITHMS
+    from tdec_policy.core.algos import ALGORITHMS, check_config
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     unknown = [a for a in algos if a not in ALGORITHMS]
@@ -1045,7 +1059,8 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
     sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices,
                   args.select_trials)
     try:
-        sweep.configs(algos[0], 1)
+        for algo in algos:  # a setting an algorithm cannot run with is refused before anything runs
+            check_config(algo, sweep.configs(algo, 1)[1])
     except (KeyError, ValueError) as exc:
         raise SystemExit(f"tdec reproduce: {exc}") from None
     return sweep

@@ -11,17 +11,23 @@
 | qmix_tdec    | monotonic mixing (QMIX)        | M utilities, M mixers      | team sum_i r_k^i     |
 | qmix         | monotonic mixing               | 1 utility, 1 mixer         | team holistic        |
 | distillation | task teachers -> student (KL)  | M teachers, 1 student      | r_k, then KL         |
+| mappo_tdec   | on-policy PPO, shared networks | M value heads              | r_k per task         |
+| mappo        | on-policy PPO, shared networks | 1 value head               | holistic R = sum r_k |
 
-``maq``/``maq_tdec`` use exact Q-tables when ``config.tabular`` is set (simulation A).
+``maq``/``maq_tdec`` use exact Q-tables when ``config.tabular`` is set (simulation A). ``mappo(_tdec)`` are not
+in the paper (core/algos/ppo.py); the others are its algorithms and baselines.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from tdec_policy.core.algos.actor_critic import ActorCritic
 from tdec_policy.core.algos.base import Learner, LearnerFactory
 from tdec_policy.core.algos.distillation import Distillation
+from tdec_policy.core.algos.ppo import MAPPO
+from tdec_policy.core.algos.ppo import check_config as check_mappo
 from tdec_policy.core.algos.value import AgentwiseQ, JointActionQ, TabularMAQ, ValueLearner
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.spec import EnvSpec
@@ -36,10 +42,16 @@ class AlgoInfo:
     exports_actors: bool  # has per-robot actors that the ROS agent nodes run (so the ROS trainer can train it)
     tabular: bool  # offers the exact tabular form (``tabular=true``, simulation A)
     reads: frozenset[str]  # the AlgoConfig fields it uses; `--set` refuses the others
+    on_policy: bool = False  # learns only from its current policy's transitions (the ROS trainer cannot yet)
+    check: Callable[[AlgoConfig], None] | None = None  # raises ValueError on a setting it cannot run with
 
 
 def _actor_critic(holistic: bool) -> LearnerFactory:
     return lambda spec, cfg, seed: ActorCritic(spec, cfg, seed, holistic)
+
+
+def _mappo(holistic: bool) -> LearnerFactory:
+    return lambda spec, cfg, seed: MAPPO(spec, cfg, seed, holistic)
 
 
 def _maq(holistic: bool) -> LearnerFactory:
@@ -62,8 +74,12 @@ ALGORITHMS: dict[str, AlgoInfo] = {
     "qmix_tdec": AlgoInfo(_agentwise(False, True), False, False, False, _QMIX_READS),
     "qmix": AlgoInfo(_agentwise(True, True), False, False, False, _QMIX_READS),
     "distillation": AlgoInfo(Distillation, False, False, False, Distillation.reads),
+    "mappo_tdec": AlgoInfo(_mappo(False), True, True, False, MAPPO.reads, on_policy=True, check=check_mappo),
+    "mappo": AlgoInfo(_mappo(True), True, True, False, MAPPO.reads, on_policy=True, check=check_mappo),
 }
-ROS_TRAINABLE = tuple(name for name, info in ALGORITHMS.items() if info.exports_actors)
+# The ROS trainer learns off-policy from the agents' messages; on-policy learners need the weights version
+# and log-probability in them first (issue 23, point 4), so they train headless only for now.
+ROS_TRAINABLE = tuple(name for name, info in ALGORITHMS.items() if info.exports_actors and not info.on_policy)
 
 
 def algo_info(name: str) -> AlgoInfo:
@@ -82,6 +98,13 @@ def check_reads(name: str, fields: set[str] | frozenset[str]) -> None:
         raise ValueError(f"{name} does not read {', '.join(ignored)}; it reads {', '.join(sorted(reads))}")
 
 
+def check_config(name: str, config: AlgoConfig) -> None:
+    """Refuse a setting that algorithm ``name`` cannot run with (ValueError), before anything is built."""
+    check = algo_info(name).check
+    if check is not None:
+        check(config)
+
+
 def make_algo(name: str, spec: EnvSpec, config: AlgoConfig, seed: int = 0) -> Learner:
     """Build the learner registered as ``name`` for an environment described by ``spec``."""
     learner = algo_info(name).build(spec, config, seed)
@@ -91,6 +114,7 @@ def make_algo(name: str, spec: EnvSpec, config: AlgoConfig, seed: int = 0) -> Le
 
 __all__ = [
     "ALGORITHMS",
+    "MAPPO",
     "ROS_TRAINABLE",
     "ActorCritic",
     "AgentwiseQ",
@@ -101,6 +125,7 @@ __all__ = [
     "TabularMAQ",
     "ValueLearner",
     "algo_info",
+    "check_config",
     "check_reads",
     "make_algo",
 ]

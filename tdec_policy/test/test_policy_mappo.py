@@ -1,0 +1,196 @@
+"""MAPPO(-TDec): the update equals its readable reference, the exported actors are the policy's mean,
+rollouts stay on-policy, a short run learns, and bad settings are refused in one line.
+
+The reference comparison runs K consecutive updates on the same rollouts: one update shows little
+(Adam's first step is lr * sign(g)), several must agree in networks, optimiser moments and the
+running normalisers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tdec_policy.cli import main
+from tdec_policy.core.algos import MAPPO, ROS_TRAINABLE, make_algo
+from tdec_policy.core.config import AlgoConfig, paper_defaults
+from tdec_policy.core.nets import actor_from_state_dict
+from tdec_policy.core.rollout import EnvRunner, evaluate
+from tdec_policy.core.spec import EnvSpec
+from tdec_policy.core.train import build_run, train
+
+N, M, D, ROLLOUT, EPISODE = 3, 2, 5, 40, 10
+K = 3  # consecutive updates compared
+
+
+def _spec() -> EnvSpec:
+    return EnvSpec(agents=tuple(f"robot{i + 1}" for i in range(N)), obs_dim=D, num_tasks=M,
+                   task_names=tuple(f"t{k}" for k in range(M)), continuous=True, act_dim=2, num_actions=0,
+                   act_low=(-1.0, -1.0), act_high=(1.0, 1.0))
+
+
+def _learner(algo: str = "mappo_tdec", **overrides: object) -> MAPPO:
+    torch.set_num_threads(1)
+    cfg = AlgoConfig(ppo_rollout_steps=ROLLOUT, ppo_hidden_sizes=(8, 8), ppo_epochs=2, ppo_minibatches=3,
+                     ppo_entropy=0.01, gamma=0.9, **overrides)  # type: ignore[arg-type]
+    learner = make_algo(algo, _spec(), cfg, seed=0)
+    assert isinstance(learner, MAPPO)
+    return learner
+
+
+def _feed_rollout(learner: MAPPO, seed: int) -> None:
+    """ROLLOUT random transitions in episodes of EPISODE steps (cut by the time limit), one termination."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(N, D))
+    for t in range(ROLLOUT):
+        act = learner.act(obs, explore=True)
+        next_obs = rng.normal(size=(N, D))
+        terminated = np.full(N, float(t == 15), np.float32)
+        if (t + 1) % EPISODE == 0 and not terminated.all():
+            _, terminated = learner.cut_transition(next_obs, terminated)
+        learner.add_transition(obs, act, rng.normal(size=(N, M)), next_obs, act, terminated)
+        obs = next_obs
+
+
+def _assert_same_state(a: MAPPO, b: MAPPO) -> None:
+    sa, sb = a.state_dict()["modules"], b.state_dict()["modules"]
+    for net in ("actor", "critic"):
+        for key in sa[net]:
+            torch.testing.assert_close(sa[net][key], sb[net][key], rtol=1e-5, atol=1e-6, msg=f"{net} {key}")
+    torch.testing.assert_close(sa["log_std"], sb["log_std"], rtol=1e-5, atol=1e-6)
+    assert sa["opt"]["steps"] == sb["opt"]["steps"]
+    torch.testing.assert_close(sa["opt"]["exp_avg"], sb["opt"]["exp_avg"], rtol=1e-4, atol=1e-7)
+    torch.testing.assert_close(sa["opt"]["exp_avg_sq"], sb["opt"]["exp_avg_sq"], rtol=1e-4, atol=1e-9)
+    for norm in ("obs_norm", "value_norm"):
+        torch.testing.assert_close(sa[norm]["mean"], sb[norm]["mean"], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(sa[norm]["var"], sb[norm]["var"], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("central", [False, True])
+@pytest.mark.parametrize("algo", ["mappo_tdec", "mappo"])
+def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, central: bool) -> None:
+    fused, reference = _learner(algo, ppo_central_value=central), _learner(algo, ppo_central_value=central,
+                                                                          update_impl="reference")
+    for k in range(K):
+        _feed_rollout(fused, k)
+        _feed_rollout(reference, k)
+        got, want = fused.update(), reference.update()
+        assert got == pytest.approx(want, rel=1e-4, abs=1e-6)
+    assert fused.updates == 0 and fused.state_dict()["modules"]["opt"]["steps"] == K * 2 * 3
+    _assert_same_state(fused, reference)
+
+
+def test_tdec_form_has_one_value_head_per_task_and_the_twin_one() -> None:
+    assert _learner("mappo_tdec").critic[-1].out_features == M
+    assert _learner("mappo").critic[-1].out_features == 1
+
+
+def test_exported_actor_is_the_deterministic_policy_with_normaliser_and_id_folded_in() -> None:
+    learner = _learner()
+    for k in range(2):  # the observation statistics move away from (0, 1)
+        _feed_rollout(learner, k)
+        learner.update()
+    assert np.abs(learner.obs_norm.mean).max() > 0.01
+    obs = np.random.default_rng(7).normal(size=(N, D)).astype(np.float32)
+    x, _ = learner._inputs(torch.from_numpy(obs)[None])
+    with torch.no_grad():
+        mean = torch.tanh(learner.actor(x[0])).numpy()
+    np.testing.assert_allclose(learner.act(obs, explore=False), mean, rtol=1e-4, atol=1e-5)
+    for i, state in enumerate(learner.export_actors()):
+        np.testing.assert_allclose(actor_from_state_dict(state).act(obs[i]), mean[i], rtol=1e-4, atol=1e-5)
+
+
+def test_update_waits_for_a_full_rollout_and_its_episode_end_then_drops_the_rollout() -> None:
+    learner = _learner()
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(N, D))
+    for t in range(ROLLOUT + 5):  # one episode longer than the rollout
+        act = learner.act(obs, explore=True)
+        terminated = np.zeros(N, np.float32)
+        if t == ROLLOUT + 4:
+            _, terminated = learner.cut_transition(obs, terminated)
+        learner.add_transition(obs, act, rng.normal(size=(N, M)), obs, act, terminated)
+        assert learner.train_step() == {} or t == ROLLOUT + 4
+    assert learner.updates == 1 and len(learner.buffer) == 0 and learner.env_steps == ROLLOUT + 5
+
+
+def test_checkpoint_restores_the_policy_normalisers_and_the_unfinished_rollout() -> None:
+    learner = _learner()
+    _feed_rollout(learner, 0)
+    learner.update()
+    for t in range(7):
+        learner.add_transition(np.full((N, D), t), np.zeros((N, 2)), np.ones((N, M)), np.zeros((N, D)),
+                               np.zeros((N, 2)), np.zeros(N))
+    copy = _learner()
+    copy.load_state_dict(learner.state_dict(include_replay=True))
+    obs = np.ones((N, D), np.float32)
+    np.testing.assert_array_equal(copy.act(obs, explore=False), learner.act(obs, explore=False))
+    assert len(copy.buffer) == 7
+    _feed_rollout(learner, 1)
+    _feed_rollout(copy, 1)
+    assert copy.update() == learner.update()
+
+
+class RandomPolicy:
+    discrete, uses_state_index = False, False
+
+    def __init__(self) -> None:
+        self.rng = np.random.default_rng(0)
+
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, (obs.shape[0], 2)).astype(np.float32)
+
+
+def test_mappo_tdec_beats_random_on_two_robot_navigation(tmp_path: Path) -> None:
+    returns = []
+    for seed in (1, 2, 3):
+        t, a = paper_defaults("navigation")
+        t.algo, t.num_agents, t.episodes, t.seed = "mappo_tdec", 2, 200, seed
+        t.eval_interval, t.eval_episodes, t.progress, t.tensorboard = 0, 20, False, False
+        a.ppo_rollout_steps = 1000  # 10 updates in 200 episodes
+        returns.append(train(t, a, tmp_path / f"seed_{seed}")["mean_return"])
+    run = build_run(t, a)
+    random_return = evaluate(EnvRunner(run.eval_runner.env, run.spec, RandomPolicy(), 50), 20)["mean_return"]
+    margin = abs(random_return)
+    assert all(r > random_return + 0.1 * margin for r in returns), (returns, random_return)
+    assert np.mean(returns) > random_return + 0.3 * margin, (returns, random_return)
+
+
+@pytest.mark.parametrize(("setting", "named"), [("ppo_clip=1.5", "ppo_clip"), ("ppo_rollout_steps=0",
+                                                 "ppo_rollout_steps"), ("update_impl=fast", "update_impl"),
+                                                ("lr_actor=0.1", "lr_actor")])
+def test_a_bad_setting_exits_2_with_one_line(setting: str, named: str, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--algo", "mappo_tdec", "--episodes", "1", "--out", str(tmp_path), "--set", setting])
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 2 and len(err.splitlines()) == 1 and named in err, err
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_the_ros_trainer_does_not_offer_the_on_policy_learners_yet() -> None:
+    assert "madpg_tdec" in ROS_TRAINABLE and not {"mappo", "mappo_tdec"} & set(ROS_TRAINABLE)
+
+
+def test_reproduce_dry_run_estimates_mappo_over_whole_rollouts(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from tdec_policy.core import reproduce
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    calibrated: list[int] = []
+    real = reproduce.calibrate
+    monkeypatch.setattr(reproduce, "calibrate", lambda t, a, **kw: calibrated.append(a.ppo_rollout_steps) or real(t, a))
+    assert reproduce.on_policy_cycle(*paper_defaults("navigation")) == 0  # madpg_tdec updates every step
+    args = ["reproduce", "--sim", "B", "--algos", "mappo_tdec", "--runs", "1", "--budget", "0.005", "--test-trials",
+            "10", "--select-trials", "0", "--workers", "0", "--set", "ppo_rollout_steps=200", "--dry-run"]
+    assert main([*args, "--out", str(tmp_path / "sweep")]) == 0
+    text = capsys.readouterr().out
+    # 100 episodes x 50 steps, 1 evaluation x 10 trials x 50 steps, 10 test trials x 50 steps
+    assert "total: 6,000 environment steps, estimated" in text and calibrated == [200]
+    row = next(line for line in text.splitlines() if line.startswith("mappo_tdec"))
+    act_ms, learn_ms = (float(x) for x in row.split()[-3:-1])
+    assert learn_ms > act_ms > 0  # the updates are in the learning cost
+    assert not (tmp_path / "sweep" / "mappo_tdec").exists()
