@@ -11,7 +11,7 @@ from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.rollout import EnvRunner, env_factory, episode_seed
 from tdec_policy.core.spec import spec_from_env
 
-CONTINUOUS_ONLY = {"madpg", "madpg_tdec"}
+CONTINUOUS_ONLY = {name for name, info in ALGORITHMS.items() if info.continuous_actions}
 SCENARIOS = {"treasure_hunt": {}, "navigation": {"num_agents": 2}, "dynamic_targets": {"num_agents": 2}}
 CASES = [(algo, scenario) for algo in ALGORITHMS for scenario in SCENARIOS
          if not (algo in CONTINUOUS_ONLY and scenario == "treasure_hunt")]
@@ -25,9 +25,10 @@ def test_few_hundred_updates_with_finite_losses(algo: str, scenario: str) -> Non
     _, cfg = paper_defaults(scenario)
     cfg.batch_size, cfg.learning_starts, cfg.hidden_sizes, cfg.target_update_interval = 16, 32, (16, 16), 50
     cfg.distill_fraction = 0.5
+    cfg.ppo_rollout_steps = 25  # on-policy learners: one update per episode
     learner = make_algo(algo, spec, cfg, seed=3)
     assert learner.name == algo
-    assert learner.num_tasks == (1 if algo in {"madpg", "maq", "vdn", "qmix"} else spec.num_tasks)
+    assert learner.num_tasks == (1 if algo in {"madpg", "maq", "vdn", "qmix", "mappo"} else spec.num_tasks)
     runner = EnvRunner(env, spec, learner, 25)
     losses: list[float] = []
     episodes = 14
@@ -36,7 +37,7 @@ def test_few_hundred_updates_with_finite_losses(algo: str, scenario: str) -> Non
         learner.set_progress(e / episodes)
         runner.run_episode(episode_seed(3, e), explore=True, train=True)
         losses += list(learner.last_metrics.values())
-    assert learner.updates >= 250
+    assert learner.updates >= (episodes if ALGORITHMS[algo].on_policy else 250)
     assert losses and np.all(np.isfinite(losses))
     breakdown = learner.loss_breakdown()
     assert all(np.isfinite(v).all() for v in breakdown.values())

@@ -136,6 +136,7 @@ class MAPPO(Learner):
         self._cut = np.zeros(self.buffer.capacity, bool)  # episode cut after this transition (not terminated)
         self._cut_next = False
         self._episode_ended = False
+        self._last_losses: tuple[list[float], float] = ([0.0] * self.num_tasks, 0.0)
         self._fold_actors()
 
     def _make_buffer(self, seed: int) -> ReplayBuffer:
@@ -290,7 +291,7 @@ class MAPPO(Learner):
         target = torch.from_numpy(self._targets(returns)).float().reshape(t * n, -1)
         x_actor, x_critic = x_actor.reshape(t * n, -1), x_critic.reshape(t * n, -1)
         act, old_logp = data["act"].reshape(t * n, -1), old_logp.reshape(-1)
-        totals = np.zeros(5)
+        totals, heads = np.zeros(5), np.zeros(self.num_tasks)
         batches = self._minibatches(t * n)
         for idx in batches:
             logp = self._log_prob(x_actor[idx], act[idx])
@@ -298,16 +299,27 @@ class MAPPO(Learner):
             ratio = log_ratio.exp()
             a = adv[idx]
             policy_loss = -torch.minimum(ratio * a, ratio.clamp(1 - cfg.ppo_clip, 1 + cfg.ppo_clip) * a).mean()
-            value_loss = (self.critic(x_critic[idx]) - target[idx]).square().mean(0).sum()
+            head_losses = (self.critic(x_critic[idx]) - target[idx]).square().mean(0)  # [M]
+            value_loss = head_losses.sum()
             entropy = (self.log_std + 0.5 * (1.0 + _LOG_2PI)).sum()
             self._step(policy_loss + 0.5 * value_loss - cfg.ppo_entropy * entropy)
             with torch.no_grad():
                 kl = ((ratio - 1) - log_ratio).mean()
                 clipped = ((ratio - 1).abs() > cfg.ppo_clip).float().mean()
             totals += [policy_loss.item(), value_loss.item(), entropy.item(), kl.item(), clipped.item()]
-        totals /= len(batches)
+            heads += head_losses.detach().numpy()
+        return self._record(totals / len(batches), heads / len(batches))
+
+    def _record(self, totals: np.ndarray, heads: np.ndarray) -> dict[str, float]:
+        """Keep an update's mean losses (per value head too) and return them for logging."""
+        self._last_losses = (heads.tolist(), float(totals[0]))
         return dict(zip(("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"), totals.tolist(),
                         strict=True))
+
+    def loss_breakdown(self) -> dict[str, list[float]]:
+        """Last update's value loss per head (sub-task) and its policy loss."""
+        heads, policy = self._last_losses
+        return {"value_losses": heads, "policy_loss": [policy]}
 
     def _log_prob(self, x_actor: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """log pi(a | x) of the Gaussian around tanh(mlp(x)), summed over action dims."""
@@ -347,7 +359,7 @@ class MAPPO(Learner):
         target = torch.from_numpy(self._targets(returns)).float().reshape(t * n, m)
         x_actor, x_critic = x_actor.reshape(t * n, -1), x_critic.reshape(t * n, -1)
         act, old_logp = data["act"].reshape(t * n, -1), old_logp.reshape(-1)
-        totals = np.zeros(5)
+        totals, heads = np.zeros(5), np.zeros(self.num_tasks)
         batches = self._minibatches(t * n)
         for idx in batches:
             dist = torch.distributions.Normal(torch.tanh(self.actor(x_actor[idx])), self.log_std.exp())
@@ -355,16 +367,16 @@ class MAPPO(Learner):
             surrogate = torch.minimum(ratio * adv[idx], ratio.clamp(1 - cfg.ppo_clip, 1 + cfg.ppo_clip) * adv[idx])
             policy_loss = -surrogate.mean()
             values = self.critic(x_critic[idx])
-            value_loss = sum(((values[:, k] - target[idx, k]) ** 2).mean() for k in range(m))
+            head_losses = torch.stack([((values[:, k] - target[idx, k]) ** 2).mean() for k in range(m)])
+            value_loss = head_losses.sum()
             entropy = dist.entropy()[0].sum()
             self._step(policy_loss + 0.5 * value_loss - cfg.ppo_entropy * entropy)
             with torch.no_grad():
                 kl = ((ratio - 1) - ratio.log()).mean()
                 clipped = ((ratio - 1).abs() > cfg.ppo_clip).float().mean()
             totals += [policy_loss.item(), value_loss.item(), entropy.item(), kl.item(), clipped.item()]
-        totals /= len(batches)
-        return dict(zip(("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"), totals.tolist(),
-                        strict=True))
+            heads += head_losses.detach().numpy()
+        return self._record(totals / len(batches), heads / len(batches))
 
     # ---- export and state ---------------------------------------------------------------
 
