@@ -27,9 +27,23 @@ from tdec_policy.core.evaluate import TEST_SEED_BASE, evaluate_checkpoint
 from tdec_policy.core.train import train
 
 
+def table(out: Path) -> str:
+    """The screens' table (markdown) from every summary in ``out``, also written as ``out/screens.csv``."""
+    rows = [json.loads(f.read_text()) for f in sorted(out.glob("*.json"))]
+    head = ["name", "algo", "overrides", "cpu_min", "env_steps", "final_success", "final_return", "best_success",
+            "best_return", "best_episode"]
+    lines = [[r["name"], r["algo"], " ".join(r["overrides"]) or "defaults", f"{r['cpu_min']:.2f}",
+              f"{r['env_steps']:,}", f"{100 * r['final']['success_rate']:.1f}", f"{r['final']['mean_return']:.1f}",
+              f"{100 * r['best']['success_rate']:.1f}", f"{r['best']['mean_return']:.1f}", str(r["best_episode"])]
+             for r in rows]
+    with (out / "screens.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([head, *lines])
+    return "\n".join("| " + " | ".join(cells) + " |" for cells in [head, ["---"] * len(head), *lines])
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("name")
+    p.add_argument("name", help="the screen's name, or 'table' to print the table of the finished screens")
     p.add_argument("--algo", default="mappo_tdec")
     p.add_argument("--scenario", default="navigation")
     p.add_argument("--seed", type=int, default=1)
@@ -41,6 +55,9 @@ def main() -> None:
     p.add_argument("--runs", type=Path, default=Path("/work/screens23"))
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "screens_issue23")
     args = p.parse_args()
+    if args.name == "table":
+        print(table(args.out))
+        return
     torch.set_num_threads(1)
     run_dir = args.runs / args.name
     run_dir.mkdir(parents=True, exist_ok=True)
