@@ -54,7 +54,14 @@ The package in stages, one module each (a module imports only those above it):
 """
 
 from tdec_policy.core.reproduce.cli import add_parser, cmd_reproduce, sweep_from_args
-from tdec_policy.core.reproduce.cost import calibrate, calibration, estimate, format_cost, format_estimate
+from tdec_policy.core.reproduce.cost import (
+    calibrate,
+    calibration,
+    estimate,
+    format_cost,
+    format_estimate,
+    on_policy_cycle,
+)
 from tdec_policy.core.reproduce.driver import run_sweep
 from tdec_policy.core.reproduce.folder import (
     INCOMING,
@@ -116,7 +123,8 @@ __all__ = [
     "RayPool", "RunState", "SerialPool", "Sweep", "add_parser", "best_run", "bootstrap_ci", "calibrate",
     "calibration", "candidates", "check_identity", "cmd_reproduce", "commit", "compare", "current_selection",
     "estimate", "eval_rows", "finish_commit", "finished_algorithms", "finished_runs", "format_cost",
-    "format_estimate", "late_score", "pick_of_run", "read_files", "read_json", "record_identity", "results",
+    "format_estimate", "late_score", "on_policy_cycle", "pick_of_run", "read_files", "read_json",
+    "record_identity", "results",
     "results_markdown", "run_slice", "run_states", "run_summary", "run_sweep", "score_key", "score_model",
     "score_models", "selection_needed", "selection_score", "stall", "sweep_from_args", "test_is_current",
     "test_needed", "window_mean", "write_json", "write_outputs",

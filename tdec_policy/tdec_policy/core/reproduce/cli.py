@@ -49,7 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def sweep_from_args(args: argparse.Namespace) -> Sweep:
-    from tdec_policy.core.algos import ALGORITHMS
+    from tdec_policy.core.algos import ALGORITHMS, check_config
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     unknown = [a for a in algos if a not in ALGORITHMS]
@@ -72,7 +72,8 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
     sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices,
                   args.select_trials)
     try:
-        sweep.configs(algos[0], 1)
+        for algo in algos:  # a setting an algorithm cannot run with is refused before anything runs
+            check_config(algo, sweep.configs(algo, 1)[1])
     except (KeyError, ValueError) as exc:
         raise SystemExit(f"tdec reproduce: {exc}") from None
     return sweep
