@@ -172,8 +172,9 @@ def test_reproduce_dry_run_estimates_mappo_over_whole_rollouts(tmp_path: Path, c
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     calibrated: list[int] = []
-    real = reproduce.calibrate
-    monkeypatch.setattr(reproduce, "calibrate", lambda t, a, **kw: calibrated.append(a.ppo_rollout_steps) or real(t, a))
+    real = reproduce.cost.calibrate
+    monkeypatch.setattr(reproduce.cost, "calibrate",
+                        lambda t, a, **kw: calibrated.append(a.ppo_rollout_steps) or real(t, a))
     assert reproduce.on_policy_cycle(*paper_defaults("navigation")) == 0  # madpg_tdec updates every step
     args = ["reproduce", "--sim", "B", "--algos", "mappo_tdec", "--runs", "1", "--budget", "0.005", "--test-trials",
             "10", "--select-trials", "0", "--workers", "0", "--set", "ppo_rollout_steps=200", "--dry-run"]

@@ -170,8 +170,8 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     assert test["select_trials"] == 0 and test["seed"] == by_eval
     assert json.loads((literal / "results.json").read_text())["algorithms"]["maq_tdec"]["best_model"]["current"]
 
-    with pytest.raises(SystemExit, match="holds another sweep"):
-        main(["reproduce", *TINY[:-2], "--budget", "0.008", "--workers", "0", "--out", str(again)])
+    assert main(["reproduce", *TINY[:-2], "--budget", "0.008", "--workers", "0", "--out", str(again)]) == 2
+    assert "holds another sweep" in capsys.readouterr().err  # one line, exit 2 (UserError)
 
 
 def test_claim_verdicts_follow_the_rank_test_over_runs() -> None:

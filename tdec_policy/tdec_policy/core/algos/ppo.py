@@ -408,6 +408,31 @@ class MAPPO(Learner):
         self.value_norm.load_state_dict(state["value_norm"])
         self._fold_actors()
 
+    def model_state(self, acting_only: bool = False) -> dict:
+        """The policy with its observation normaliser and, unless ``acting_only``, the value heads with
+        theirs: a finished run's published model, without the optimiser or the rollout."""
+        state = {"actor": {k: v.clone() for k, v in self.actor.state_dict().items()},
+                 "log_std": self.log_std.detach().clone(), "obs_norm": self.obs_norm.state_dict()}
+        if not acting_only:
+            state |= {"critic": {k: v.clone() for k, v in self.critic.state_dict().items()},
+                      "value_norm": self.value_norm.state_dict()}
+        return state
+
+    def load_model_state(self, state: dict, actors: list[dict[str, torch.Tensor]]) -> None:
+        """Inverse of :meth:`model_state`; the deployed actors are folded again from the policy."""
+        try:
+            self.actor.load_state_dict(state["actor"])
+            if "critic" in state:
+                self.critic.load_state_dict(state["critic"])
+        except RuntimeError as exc:
+            raise ValueError(f"the model does not fit this {self.name} (agents, tasks or widths): {exc}") from None
+        with torch.no_grad():
+            self.log_std.copy_(state["log_std"])
+        self.obs_norm.load_state_dict(state["obs_norm"])
+        if "value_norm" in state:
+            self.value_norm.load_state_dict(state["value_norm"])
+        self._fold_actors()
+
     def replay_state(self) -> dict:
         """The unfinished rollout, its cut marks and the stager (``replay.pt``'s content)."""
         return {**super().replay_state(), "cut": torch.from_numpy(self._cut.copy()),
