@@ -15,9 +15,9 @@ from tdec_policy.ros import trainer_node
 
 
 def slowed(callback):
-    def wrapper(self, msg) -> None:
+    def wrapper(self, *fleet_and_msg) -> None:
         time.sleep(delay)
-        callback(self, msg)
+        callback(self, *fleet_and_msg)
     return wrapper
 
 

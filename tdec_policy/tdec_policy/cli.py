@@ -218,11 +218,17 @@ def _add_graph(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--namespace", default="", metavar="NS",
                    help="run the fleet in namespace NS (/NS/world, /NS/robot<i>/agent, ...; /clock, /tf and "
                         "/tf_static become /NS/clock, ...)")
+    p.add_argument("--fleets", type=int, default=1, metavar="K",
+                   help="K fleets (world + agents each, in NS/fleet1..K, seeds SEED..SEED+K-1, each running "
+                        "--episodes) and one trainer learning from all of them")
     p.set_defaults(func=_run_graph)
 
 
 def _run_graph(args: argparse.Namespace) -> int:
     from tdec_policy.ros.graph import run_graph
+
+    if args.fleets < 1:
+        raise SystemExit("tdec graph: --fleets must be 1 or more")
 
     try:
         return run_graph(args)

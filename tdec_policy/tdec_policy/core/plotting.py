@@ -56,7 +56,9 @@ def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str)
     """Per-task and holistic return per training episode (sum over robots), raw and smoothed.
 
     ``csv_path`` has columns episode, steps, holistic_return, one per task, then success (the
-    ``episodes.csv`` of ``tdec graph``). Returns the PNG, or None when there is no episode yet.
+    ``episodes.csv`` of ``tdec graph``). Returns the PNG, or None when there is no episode yet. With a
+    ``fleet`` column (several fleets, each numbering its own episodes) episodes are plotted in the
+    order they arrived.
     """
     import matplotlib
 
@@ -69,7 +71,8 @@ def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str)
         return None
     columns = list(rows[0])
     tasks = columns[3:columns.index("success")]
-    episodes = np.array([int(r["episode"]) for r in rows])
+    several = "fleet" in columns
+    episodes = np.arange(len(rows)) if several else np.array([int(r["episode"]) for r in rows])
     window = max(1, len(rows) // 20)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, names in ((axes[0], ["holistic_return"]), (axes[1], tasks)):
@@ -78,7 +81,7 @@ def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str)
             smooth = np.convolve(values, np.ones(window) / window, mode="valid")
             ax.plot(episodes, values, alpha=0.2)
             ax.plot(episodes[window - 1:], smooth, label=name, color=ax.lines[-1].get_color())
-        ax.set_xlabel("episode")
+        ax.set_xlabel("episode (every fleet's, in order of arrival)" if several else "episode")
         ax.set_ylabel("return (sum over robots)")
         ax.legend()
         ax.grid(alpha=0.3)

@@ -8,6 +8,10 @@ recorder closes its bag); Ctrl-C or SIGTERM take the same path, and children die
 process even if it is killed. DIR receives ``params.yaml`` (every node's parameters, reusable with
 ``--params-file``), ``logs/``, ``checkpoints/checkpoint.pt``, ``bag/``, ``episodes.csv``,
 ``training.csv`` and ``learning_curve.png``.
+
+``--fleets K`` starts K fleets (world + agents, each in ``fleet<k>`` on seed ``seed + k - 1``) and one
+trainer that learns from all of them (its ``fleets`` parameter); the run ends when every world has
+run its episodes.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from tqdm import tqdm
 
 from tdec_policy.core.evaluate import evaluate_checkpoint
 from tdec_policy.core.plotting import plot_episode_returns
-from tdec_policy.ros.graph_params import graph_parameters
+from tdec_policy.ros.graph_params import fleet_names, fleet_namespace, graph_parameters
 from tdec_policy.ros.launching import ProcessGroup, acquire_domain
 from tdec_policy.ros.monitor_node import Monitor
 from tdec_sim.ros.plumbing import fleet_remaps
@@ -44,7 +48,10 @@ def run_graph(args: argparse.Namespace) -> int:
     env = {**os.environ, "ROS_DOMAIN_ID": str(lease.domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"], ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     group = ProcessGroup(out / "logs", env=env)
+    fleets = fleet_names(args.fleets)
     ros_args = ["--ros-args", "--params-file", str(params_file), *fleet_remaps(args.namespace)]
+    fleet_args = {fleet: ["--ros-args", "--params-file", str(params_file),
+                          *fleet_remaps(fleet_namespace(args.namespace, fleet))] for fleet in fleets}
     stop_requested = False
 
     def request_stop(signum: int, _frame: object) -> None:
@@ -52,19 +59,24 @@ def run_graph(args: argparse.Namespace) -> int:
         stop_requested = True
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    monitor = Monitor(out, args.namespace)
+    monitor = Monitor(out, args.namespace, fleets)
     where = f" in namespace /{args.namespace.strip('/')}" if args.namespace.strip("/") else ""
-    print(f"tdec graph: {args.scenario}, {args.agents} robots{where}, {args.algo}, {args.episodes} episodes, "
-          f"ROS_DOMAIN_ID={lease.domain}, output in {out}")
+    several = f" in each of {args.fleets} fleets" if args.fleets > 1 else ""
+    print(f"tdec graph: {args.scenario}, {args.agents} robots{several}{where}, {args.algo}, {args.episodes} episodes"
+          f"{' per fleet' if several else ''}, ROS_DOMAIN_ID={lease.domain}, output in {out}")
     try:
         if not args.no_record:
             group.ros2_run("tdec_policy", "record", *ros_args, "-r", "__node:=recorder", name="recorder")
         trainer = group.ros2_run("tdec_policy", "trainer", *ros_args, name="trainer")
-        for rid in range(1, args.agents + 1):
-            group.ros2_run("tdec_policy", "agent", "--id", str(rid), *ros_args, name=f"agent{rid}")
-        world = group.ros2_run("tdec_sim", "world", *ros_args, name="world")
-        bar = tqdm(total=args.episodes, unit="ep", desc="episodes", dynamic_ncols=True, mininterval=1.0)
-        while not stop_requested and world.poll() is None:
+        for fleet in fleets:
+            prefix = f"{fleet}-" if fleet else ""
+            for rid in range(1, args.agents + 1):
+                group.ros2_run("tdec_policy", "agent", "--id", str(rid), *fleet_args[fleet], name=f"{prefix}agent{rid}")
+        worlds = [group.ros2_run("tdec_sim", "world", *fleet_args[fleet], name=f"{fleet}-world" if fleet else "world")
+                  for fleet in fleets]
+        bar = tqdm(total=args.episodes * len(fleets), unit="ep", desc="episodes", dynamic_ncols=True,
+                   mininterval=1.0)
+        while not stop_requested and any(world.poll() is None for world in worlds):
             monitor.spin(0.2)
             if len(monitor.episodes) > bar.n:
                 bar.update(len(monitor.episodes) - bar.n)
@@ -76,8 +88,9 @@ def run_graph(args: argparse.Namespace) -> int:
             if crashed:
                 raise RuntimeError(f"{', '.join(crashed)} exited with an error; see {out / 'logs'}")
         bar.close()
-        if world.poll() not in (None, 0):
-            raise RuntimeError(f"the world exited with code {world.returncode}; see {out / 'logs'}")
+        for world in worlds:
+            if world.poll() not in (None, 0):
+                raise RuntimeError(f"a world exited with code {world.returncode}; see {out / 'logs'}")
         steps = sum(e.steps for e in monitor.episodes)
         deadline = time.monotonic() + 120
         while not stop_requested and time.monotonic() < deadline and (
@@ -112,6 +125,9 @@ def summarize(out: Path, monitor: Monitor, args: argparse.Namespace) -> int:
     if t is not None:
         print(f"trainer: {t.updates} updates on {t.transitions} transitions (update-to-data {t.update_to_data:.2f}), "
               f"{t.missing_transitions} missing, {t.misaligned_messages} misaligned, weights v{t.weights_version}")
+    for fleet, f in monitor.fleet_training.items():
+        print(f"  {fleet}: {f.transitions} transitions, {f.missing_transitions} missing, "
+              f"{f.misaligned_messages} misaligned, weights v{f.weights_version}")
     checkpoint = out / "checkpoints" / "checkpoint.pt"
     if checkpoint.exists():
         greedy = evaluate_checkpoint(checkpoint.parent, episodes=20)

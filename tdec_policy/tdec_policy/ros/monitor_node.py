@@ -2,7 +2,9 @@
 
 It runs inside the `tdec graph` process, in a ROS context of its own (so that process's signal
 handling stays its own), and writes ``episodes.csv`` (one row per episode) and ``training.csv``
-(one row per TrainingStats message).
+(one row per TrainingStats message). With several fleets it follows each fleet's
+``<fleet>/world/episode_stats`` (``episodes.csv`` then ends in a ``fleet`` column, rows in order of
+arrival), the trainer's sums on ``trainer/stats`` and each fleet's ``<fleet>/trainer/stats``.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from tdec_sim.ros.plumbing import EPISODE_STATS, STATS_QOS, TRAINER_STATS
 class Monitor:
     """Follows /world/episode_stats and /trainer/stats from this process, into CSV files."""
 
-    def __init__(self, out: Path, namespace: str = "") -> None:
+    def __init__(self, out: Path, namespace: str = "", fleets: list[str] = ("",)) -> None:
         self.context = Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node("graph_monitor", namespace="/" + namespace.strip("/"), context=self.context)
@@ -30,6 +32,8 @@ class Monitor:
         self.executor.add_node(self.node)
         self.episodes: list = []
         self.training = None
+        self.fleet_training: dict[str, object] = {}  # with several fleets: each fleet's latest TrainingStats
+        self.several = list(fleets) != [""]
         self._episodes_csv = open(out / "episodes.csv", "w", newline="")  # noqa: SIM115
         self._training_csv = open(out / "training.csv", "w", newline="")  # noqa: SIM115
         self._episode_writer: csv.writer | None = None
@@ -38,16 +42,23 @@ class Monitor:
                                         "missing_transitions", "misaligned_messages", "actor_loss",
                                         "weights_version"])
         self.started = time.monotonic()
-        self.node.create_subscription(EpisodeStats, EPISODE_STATS, self._on_episode, STATS_QOS)
+        for fleet in fleets:
+            self.node.create_subscription(EpisodeStats, f"{fleet}/{EPISODE_STATS}" if fleet else EPISODE_STATS,
+                                          lambda msg, f=fleet: self._on_episode(msg, f), STATS_QOS)
+            if self.several:
+                self.node.create_subscription(TrainingStats, f"{fleet}/{TRAINER_STATS}",
+                                              lambda msg, f=fleet: self.fleet_training.__setitem__(f, msg), STATS_QOS)
         self.node.create_subscription(TrainingStats, TRAINER_STATS, self._on_training, STATS_QOS)
 
-    def _on_episode(self, msg) -> None:
+    def _on_episode(self, msg, fleet: str = "") -> None:
+        fleet_column = ["fleet"] if self.several else []
         if self._episode_writer is None:
             self._episode_writer = csv.writer(self._episodes_csv)
             self._episode_writer.writerow(["episode", "steps", "holistic_return", *msg.task_names, "success",
-                                           "collisions", "missing_actions", "rejected_actions"])
+                                           "collisions", "missing_actions", "rejected_actions", *fleet_column])
         self._episode_writer.writerow([msg.episode, msg.steps, msg.holistic_return, *msg.task_returns,
-                                       int(msg.success), msg.collisions, msg.missing_actions, msg.rejected_actions])
+                                       int(msg.success), msg.collisions, msg.missing_actions, msg.rejected_actions,
+                                       *([fleet] if fleet_column else [])])
         self._episodes_csv.flush()
         self.episodes.append(msg)
 

@@ -7,6 +7,15 @@ learner the headless ``tdec train`` uses. Every ``weights_period`` seconds it se
 its actor (versioned, latched), publishes TrainingStats, and every ``checkpoint_period`` seconds
 (and at shutdown) writes a checkpoint it resumes from after a restart.
 
+Several fleets, one learner (``fleets:=[fleet1, fleet2]``): each fleet is a namespace relative to
+the trainer's own, holding one world and its agents. Each fleet's messages go to an assembler of
+its own (a fleet's episode and step numbers are its own, and a lost or foreign message is counted
+against that fleet only), every fleet's transitions go into the one replay, every fleet gets the
+same weights, and each fleet's world hears its own progress (``<fleet>/trainer/progress``), so a
+fleet that stalls or dies holds nobody but itself. Per fleet, ``<fleet>/trainer/stats`` reports
+its counts; ``trainer/stats`` reports the sums. The default ``[""]`` is the one fleet in the
+trainer's own namespace, as before.
+
 Updates follow the update-to-data ratio ``utd``: each assembled transition owes ``utd`` updates,
 done before the next message is taken, so the achieved ratio equals the parameter. A trainer
 slower than the world loses nothing: it reads with KEEP_ALL queues, and the world's flow control
@@ -18,10 +27,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
 from std_msgs.msg import UInt64
 
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
@@ -80,10 +92,57 @@ PARAMETERS: dict[str, Param] = {
     "num_threads": Param(1, "torch threads of the updates: 1, since world and agents need the other cores "
                             "(more threads spin-wait against them)", Range(1, 64),
                          fixed="torch's thread pool is sized once at start"),
-    "max_lag": Param(5000, "messages after which an incomplete step counts as missing", Range(1),
+    "max_lag": Param(5000, "messages after which an incomplete step counts as missing (per fleet)", Range(1),
                      fixed="the assembler is built with it"),
+    "fleets": Param([""], "namespaces of the fleets (world + agents) learned from, relative to the trainer's; "
+                          "[''] is the one fleet in its own namespace", fixed=SHAPES),
 }
 HYPER = "the learner (networks, optimisers, replay) is built from it at start"
+
+
+def check_fleets(fleets: list[str]) -> list[str]:
+    """The fleet namespaces without trailing slashes; refuses repeats, and "" beside other fleets.
+
+    A fleet in the trainer's own namespace would publish its counts on ``trainer/stats``, where
+    several fleets' sums go.
+    """
+    names = [f.rstrip("/") if f.strip("/") else "" for f in fleets]
+    if not names:
+        raise ValueError("names no fleet (the default [''] is the trainer's own namespace)")
+    if len(set(names)) != len(names):
+        raise ValueError("names a fleet twice")
+    if len(names) > 1 and "" in names:
+        raise ValueError("mixes the trainer's own namespace ('') with other fleets; give every fleet a namespace")
+    return names
+
+
+@dataclass
+class Fleet:
+    """One fleet's share of the trainer: its assembler, its counts and its topics.
+
+    ``name`` is relative to the trainer's namespace ("" is that namespace itself).
+    """
+
+    name: str
+    assembler: TransitionAssembler
+    last_returns: np.ndarray
+    episode_returns: dict[int, np.ndarray] = field(default_factory=dict)
+    learned: int = 0  # this fleet's transitions stored and learned from, as its trainer/progress reports them
+    progress_sent: int = 0
+    episodes_seen: int = 0
+    joined: bool = False
+    published_version: int | None = None
+    weight_pubs: dict[int, Publisher] = field(default_factory=dict)
+    stats_pub: Publisher | None = None
+    progress_pub: Publisher | None = None
+    subs: list[Subscription] = field(default_factory=list)
+
+    def topic(self, name: str) -> str:
+        return f"{self.name}/{name}" if self.name else name
+
+    @property
+    def label(self) -> str:
+        return f"fleet {self.name}" if self.name else "the fleet"
 
 
 class TrainerNode(ManagedNode):
@@ -106,6 +165,12 @@ class TrainerNode(ManagedNode):
             make_env(scenario, num_agents=p["num_agents"])
         except ValueError as err:
             raise StartupError(f"trainer: scenario {scenario} refuses these parameters: {err}") from None
+        try:
+            self.fleet_names = check_fleets(list(p["fleets"] or []))  # `fleets:=[]` comes as None
+            for name in self.fleet_names:
+                self.resolve_topic_name(f"{name}/{TRAINER_STATS}" if name else TRAINER_STATS)
+        except (ValueError, RuntimeError) as err:
+            raise StartupError(f"trainer: parameter fleets:={list(p['fleets'] or [])} is not allowed: {err}") from None
         torch.set_num_threads(p["num_threads"])
         self.algo: str = p["algo"]
         self.scenario: str = p["scenario"]
@@ -113,10 +178,9 @@ class TrainerNode(ManagedNode):
         self.cfg = self._declare_algo_config(online_defaults(p["scenario"])[1], algo_info(self.algo).reads)
         self.params = p
         self.working: list = []  # subscriptions and the timer, while active
-        self.experience_subs: list = []
         self.guard = PublishGuard(RateLimitedLog(self))
         self.periods: dict[str, float] = {}
-        self.joined = False
+        self.fleets: list[Fleet] = []
 
     def configure(self) -> None:
         """The learner (resumed from checkpoint_dir when asked) and the publishers."""
@@ -126,46 +190,52 @@ class TrainerNode(ManagedNode):
         self.learner = make_algo(self.algo, self.spec, self.cfg, p["seed"])
         self.robot_ids = tuple(range(1, self.spec.num_agents + 1))
         self.action_space = env.action_space(self.spec.agents[0])
-        self.assembler = TransitionAssembler(self.spec.num_agents, self.spec.obs_dim, self.spec.act_dim,
-                                             self.spec.num_tasks, max_lag=p["max_lag"])
+        self.fleets = [Fleet(name, TransitionAssembler(self.spec.num_agents, self.spec.obs_dim, self.spec.act_dim,
+                                                       self.spec.num_tasks, max_lag=p["max_lag"]),
+                             last_returns=np.zeros(self.spec.num_tasks)) for name in self.fleet_names]
         self.checkpoint_dir = Path(p["checkpoint_dir"]) if p["checkpoint_dir"] else None
         self.train_cfg = TrainConfig(scenario=p["scenario"], algo=self.algo, episodes=self.episodes_planned,
                                      max_steps=self.spec.max_steps or 50, num_agents=p["num_agents"], seed=p["seed"])
         self.started = time.monotonic()
-        self.episodes_seen = 0
-        self.episode_returns: dict[int, np.ndarray] = {}
-        self.last_returns = np.zeros(self.spec.num_tasks)
-        self.published_version: int | None = None
-        self.learned = 0  # transitions stored and learned from, as /trainer/progress reports them
-        self.progress_sent = 0
+        self.episodes_seen = 0  # over every fleet: the exploration schedule's progress
+        self.last_returns = np.zeros(self.spec.num_tasks)  # of the latest episode of any fleet
         if self.checkpoint_dir is not None and p["resume"] and (self.checkpoint_dir / CHECKPOINT_NAME).exists():
             self._resume()
-        self.weight_pubs = {rid: self.create_publisher(ActorWeights, robot_topic(rid, "actor_weights"), WEIGHTS_QOS)
-                            for rid in self.robot_ids}
-        self.stats_pub = self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS)
-        self.progress_pub = self.create_publisher(UInt64, TRAINER_PROGRESS, PROGRESS_QOS)
+        for fleet in self.fleets:
+            fleet.weight_pubs = {rid: self.create_publisher(
+                ActorWeights, fleet.topic(robot_topic(rid, "actor_weights")), WEIGHTS_QOS) for rid in self.robot_ids}
+            fleet.stats_pub = self.create_publisher(TrainingStats, fleet.topic(TRAINER_STATS), STATS_QOS)
+            fleet.progress_pub = self.create_publisher(UInt64, fleet.topic(TRAINER_PROGRESS), PROGRESS_QOS)
+        # Several fleets: trainer/stats carries the sums (one fleet in the trainer's namespace publishes there itself).
+        self.total_stats_pub = (None if self.fleet_names == [""]
+                                else self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS))
         # Periodic work runs from the learning path and from a timer, whichever comes first: under
         # a message backlog the executor may not get to timers for a long time.
         period = {name: self.get_parameter(f"{name}_period").value for name in ("weights", "stats", "checkpoint")}
         self.periods = {**period, "checkpoint": period["checkpoint"] if self.checkpoint_dir is not None else 0.0}
+        fleets = "" if self.fleet_names == [""] else f", from fleets {', '.join(self.fleet_names)}"
         self.get_logger().info(
             f"trainer: {self.algo} on {p['scenario']} with {self.spec.num_agents} robots and "
-            f"{self.learner.num_tasks} critic(s) per robot, utd {self.cfg.utd}")
+            f"{self.learner.num_tasks} critic(s) per robot, utd {self.cfg.utd}{fleets}")
 
     def activate(self) -> None:
-        """Subscribe every robot's topics, send the current actors (once joined), and run the periodic work."""
-        self.experience_subs = []
-        for rid in self.robot_ids:
-            self.experience_subs += [
-                self.create_subscription(Observation, robot_topic(rid, "observation"), self._on_observation,
-                                         TRAINER_QOS),
-                self.create_subscription(Action, robot_topic(rid, "action"), self._on_action, TRAINER_QOS),
-                self.create_subscription(RewardVector, robot_topic(rid, "reward"), self._on_reward, TRAINER_QOS)]
-        self.working += self.experience_subs
+        """Subscribe every fleet's robot topics, send the current actors (to each fleet once joined), run the
+        periodic work."""
+        for fleet in self.fleets:
+            fleet.subs = []
+            for rid in self.robot_ids:
+                fleet.subs += [
+                    self.create_subscription(Observation, fleet.topic(robot_topic(rid, "observation")),
+                                             lambda msg, f=fleet: self._on_observation(f, msg), TRAINER_QOS),
+                    self.create_subscription(Action, fleet.topic(robot_topic(rid, "action")),
+                                             lambda msg, f=fleet: self._on_action(f, msg), TRAINER_QOS),
+                    self.create_subscription(RewardVector, fleet.topic(robot_topic(rid, "reward")),
+                                             lambda msg, f=fleet: self._on_reward(f, msg), TRAINER_QOS)]
+            self.working += fleet.subs
+            fleet.joined = False
         self.last_done = dict.fromkeys(self.periods, time.monotonic())
         self.working.append(wall_timer(self, 0.1, self._periodic))
         self.activated = time.monotonic()
-        self.joined = False
         self._join()
 
     def deactivate(self) -> None:
@@ -211,68 +281,76 @@ class TrainerNode(ManagedNode):
 
     # -- experience ---------------------------------------------------------------------------
 
-    def _on_observation(self, msg: Observation) -> None:
-        self._learn(self.assembler.add_observation(msg.robot_id, msg.episode, msg.step, as_numpy(msg.data)))
+    def _on_observation(self, fleet: Fleet, msg: Observation) -> None:
+        self._learn(fleet, fleet.assembler.add_observation(msg.robot_id, msg.episode, msg.step, as_numpy(msg.data)))
 
-    def _on_action(self, msg: Action) -> None:
+    def _on_action(self, fleet: Fleet, msg: Action) -> None:
         action, _ = applied_action(as_numpy(msg.data), self.action_space)
         if action is None:  # the world refused it too; the robot's valid action may follow
-            self.assembler.misaligned += 1
+            fleet.assembler.misaligned += 1
             return
-        self._learn(self.assembler.add_action(msg.robot_id, msg.episode, msg.step, action))
+        self._learn(fleet, fleet.assembler.add_action(msg.robot_id, msg.episode, msg.step, action))
 
-    def _on_reward(self, msg: RewardVector) -> None:
+    def _on_reward(self, fleet: Fleet, msg: RewardVector) -> None:
         rewards = as_numpy(msg.rewards, np.float64)
         if rewards.shape == (self.spec.num_tasks,):
-            sums = self.episode_returns.setdefault(msg.episode, np.zeros(self.spec.num_tasks))
+            sums = fleet.episode_returns.setdefault(msg.episode, np.zeros(self.spec.num_tasks))
             sums += rewards
-        self._learn(self.assembler.add_reward(msg.robot_id, msg.episode, msg.step, rewards, msg.done,
-                                              msg.terminated, msg.action_missing))
+        self._learn(fleet, fleet.assembler.add_reward(msg.robot_id, msg.episode, msg.step, rewards, msg.done,
+                                                      msg.terminated, msg.action_missing))
 
-    def _learn(self, transitions: list[Transition]) -> None:
+    def _learn(self, fleet: Fleet, transitions: list[Transition]) -> None:
         for t in transitions:
             next_act, terminated = t.next_act, np.full(len(self.robot_ids), t.terminated, np.float32)
             if next_act is None:  # truncated: no a_{t+1} will be taken
                 next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
             self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
             self.learner.train_step()
-            self.learned += 1
-            if t.done or self.learned - self.progress_sent >= PROGRESS_EVERY:
-                self.guard.publish(self.progress_pub, UInt64(data=self.learned))
-                self.progress_sent = self.learned
+            fleet.learned += 1
+            if t.done or fleet.learned - fleet.progress_sent >= PROGRESS_EVERY:
+                self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
+                fleet.progress_sent = fleet.learned
             if t.done:
+                fleet.episodes_seen += 1
                 self.episodes_seen += 1
                 self.learner.set_progress(self.episodes_seen / self.episodes_planned)
-                self.last_returns = self.episode_returns.pop(t.episode, self.last_returns)
-                for old in [e for e in self.episode_returns if e < t.episode]:
-                    del self.episode_returns[old]
+                fleet.last_returns = fleet.episode_returns.pop(t.episode, fleet.last_returns)
+                self.last_returns = fleet.last_returns
+                for old in [e for e in fleet.episode_returns if e < t.episode]:
+                    del fleet.episode_returns[old]
         if transitions:
             self._periodic()
 
     def _join(self) -> None:
-        """Publish the first weights once every experience topic has its publisher and the world hears our progress.
+        """Publish a fleet's first weights once its experience topics have their publishers and its world hears
+        our progress.
 
         Agents act only once they have weights, so the world's steps wait for this: a trainer
         started after the world and the agents misses at most the first step (published before it
         subscribed), instead of the steps during which its subscriptions matched one by one. After
-        JOIN_TIMEOUT seconds it publishes anyway (an agent may never come), and says what is missing.
+        JOIN_TIMEOUT seconds it publishes anyway (an agent, a fleet may never come), and says what is
+        missing; the weights are latched, so a fleet that comes later gets them at once.
         """
-        unmatched = [sub.topic_name for sub in self.experience_subs if sub.get_publisher_count() < 1]
-        if self.progress_pub.get_subscription_count() < 1:
-            unmatched.append(f"{self.progress_pub.topic_name} (the world's flow control)")
         waited = time.monotonic() - self.activated
-        if unmatched and waited < JOIN_TIMEOUT:
-            return
-        if unmatched:
-            self.get_logger().warning(f"publishing weights after {waited:.0f} s without a peer on: "
-                                      f"{', '.join(unmatched)}")
-        self.joined = True
+        for fleet in self.fleets:
+            if fleet.joined:
+                continue
+            unmatched = [sub.topic_name for sub in fleet.subs if sub.get_publisher_count() < 1]
+            if fleet.progress_pub.get_subscription_count() < 1:
+                unmatched.append(f"{fleet.progress_pub.topic_name} (the world's flow control)")
+            if unmatched and waited < JOIN_TIMEOUT:
+                continue
+            if unmatched:
+                self.get_logger().warning(f"publishing weights to {fleet.label} after {waited:.0f} s without a peer "
+                                          f"on: {', '.join(unmatched)}")
+            fleet.joined = True
         self.publish_weights()
 
     def _periodic(self) -> None:
-        """Weights, statistics and checkpoints, each when its period has passed."""
-        if not self.joined:
+        """Weights, statistics and checkpoints, each when its period has passed (once a fleet has joined)."""
+        if not all(fleet.joined for fleet in self.fleets):
             self._join()
+        if not any(fleet.joined for fleet in self.fleets):
             return
         now = time.monotonic()
         for kind, action in (("weights", self.publish_weights), ("stats", self.publish_stats),
@@ -284,33 +362,48 @@ class TrainerNode(ManagedNode):
     # -- outputs ------------------------------------------------------------------------------
 
     def publish_weights(self) -> None:
-        """Send every agent its actor, when it changed since the last publication."""
+        """Send every joined fleet's agents their actors, when they changed since that fleet's last publication."""
         version = self.learner.updates
-        if version == self.published_version:
+        due = [fleet for fleet in self.fleets if fleet.joined and fleet.published_version != version]
+        if not due:
             return
         sigma = float(self.learner.sigma)
+        stamp = self.get_clock().now().to_msg()
         for rid, state in zip(self.robot_ids, self.learner.export_actors(), strict=True):
             msg = pack_actor(state, rid, version, self.algo, sigma)
-            msg.header.stamp = self.get_clock().now().to_msg()
-            self.guard.publish(self.weight_pubs[rid], msg)
-        self.published_version = version
+            msg.header.stamp = stamp
+            for fleet in due:
+                self.guard.publish(fleet.weight_pubs[rid], msg)
+        for fleet in due:
+            fleet.published_version = version
 
     def publish_stats(self) -> None:
-        msg = TrainingStats(algo=self.algo, updates=self.learner.updates, transitions=self.assembler.emitted,
-                            buffer_size=len(self.learner.buffer),
-                            missing_transitions=self.assembler.missing, skipped_at_join=self.assembler.skipped,
-                            misaligned_messages=self.assembler.misaligned,
-                            weights_version=self.published_version or 0)
+        """Each fleet's counts on its ``<fleet>/trainer/stats``; with several fleets, the sums on ``trainer/stats``."""
+        for fleet in self.fleets:
+            a = fleet.assembler
+            self.guard.publish(fleet.stats_pub, self._stats(a.emitted, a.missing, a.skipped, a.misaligned,
+                                                            fleet.last_returns, fleet.published_version or 0))
+        if self.total_stats_pub is not None:
+            self.guard.publish(self.total_stats_pub, self._stats(
+                *(sum(getattr(f.assembler, name) for f in self.fleets)
+                  for name in ("emitted", "missing", "skipped", "misaligned")),
+                self.last_returns, max(f.published_version or 0 for f in self.fleets)))
+
+    def _stats(self, transitions: int, missing: int, skipped: int, misaligned: int, returns: np.ndarray,
+               weights_version: int) -> TrainingStats:
+        msg = TrainingStats(algo=self.algo, updates=self.learner.updates, transitions=transitions,
+                            buffer_size=len(self.learner.buffer), missing_transitions=missing,
+                            skipped_at_join=skipped, misaligned_messages=misaligned, weights_version=weights_version)
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.update_to_data = self.learner.updates / max(self.learner.env_steps, 1)
         if self.learner.updates:
             losses = self.learner.loss_breakdown()
             msg.critic_losses = [float(v) for v in losses["critic_losses"]]
             msg.actor_loss = float(sum(losses["actor_losses"]) / len(losses["actor_losses"]))
-        msg.task_returns = [float(v) for v in self.last_returns]
+        msg.task_returns = [float(v) for v in returns]
         msg.task_names = list(self.spec.task_names)
         msg.publish_failure_topics, msg.publish_failures = self.guard.fields()
-        self.guard.publish(self.stats_pub, msg)
+        return msg
 
     def save(self) -> None:
         """The checkpoint format of `tdec train`, so `tdec eval`, agents and a restarted trainer read it."""
@@ -321,9 +414,19 @@ class TrainerNode(ManagedNode):
 
     def finish(self) -> None:
         """Report once the node stops (Ctrl-C, SIGTERM: the shutdown transition, whose cleanup checkpoints)."""
-        self.get_logger().info(f"stopped after {self.learner.updates} updates, {self.assembler.emitted} transitions, "
-                               f"{self.assembler.missing} missing, {self.assembler.misaligned} misaligned, "
-                               f"{self.assembler.skipped} skipped before its first complete transition")
+        def counts(a: TransitionAssembler) -> str:
+            return (f"{a.emitted} transitions, {a.missing} missing, {a.misaligned} misaligned, "
+                    f"{a.skipped} skipped before its first complete transition")
+
+        if self.fleet_names == [""]:
+            self.get_logger().info(f"stopped after {self.learner.updates} updates, {counts(self.fleets[0].assembler)}")
+            return
+        self.get_logger().info(f"stopped after {self.learner.updates} updates on "
+                               f"{sum(f.assembler.emitted for f in self.fleets)} transitions of "
+                               f"{len(self.fleets)} fleets")
+        for fleet in self.fleets:
+            self.get_logger().info(f"  {fleet.label}: {counts(fleet.assembler)}, {fleet.episodes_seen} episodes, "
+                                   f"weights v{fleet.published_version or 0}")
 
     def _resume(self) -> None:
         ckpt = load_checkpoint(self.checkpoint_dir)
