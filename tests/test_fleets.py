@@ -1,17 +1,23 @@
-"""Two fleets on one ROS domain, each in its namespace, started as `tdec graph --namespace` starts them."""
+"""Two fleets on one ROS domain, each in its namespace: each with its trainer, or one trainer learning from both."""
 
 from __future__ import annotations
 
+import csv
+import os
+import signal
+import subprocess
 from argparse import Namespace
 from pathlib import Path
 
 import yaml
+from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 
 from harness import Probe
-from tdec_msgs.msg import Action, EpisodeStats, TrainingStats
+from tdec_msgs.msg import Action, ActorWeights, EpisodeStats, TrainingStats
 from tdec_policy.ros.graph_params import graph_parameters, node_key
-from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TRAINING_QOS, fleet_remaps
+from tdec_policy.ros.launching import executable_path
+from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TRAINING_QOS, WEIGHTS_QOS, fleet_remaps
 
 ROBOTS = 2
 FLEETS = {"fleet1": {"seed": 1, "length": 20}, "fleet2": {"seed": 2, "length": 25}}  # lengths tell them apart
@@ -73,3 +79,153 @@ def test_two_fleets_share_a_domain_and_each_learns_from_its_own_world_only(proce
         assert clocks["/fleet1/clock"] and clocks["/fleet2/clock"]
     finally:
         probe.close()
+
+
+# -- several fleets, one trainer (`trainer -p fleets:=[fleet1, fleet2]`, `tdec graph --fleets 2`) ---------------
+
+SHARED = {"fleet1": {"length": 20}, "fleet2": {"length": 25}}  # lengths tell the fleets' data apart
+LEARNING_STARTS = 64
+
+
+def shared_trainer_params(tmp_path: Path, episodes: dict[str, int]) -> Path:
+    """The params file of `tdec graph --fleets 2 --no-record` (one trainer, fleet<k>'s world and agents), with
+    each fleet's episode count and length from ``episodes`` and SHARED."""
+    args = Namespace(scenario="navigation", agents=ROBOTS, episodes=1, episode_length=20, algo="madpg_tdec", seed=1,
+                     out=tmp_path, no_record=True, set=[f"learning_starts={LEARNING_STARTS}", "batch_size=32"],
+                     resume=False, namespace="", fleets=2)
+    params = graph_parameters(args)
+    trainer = params[node_key("", "trainer")]["ros__parameters"]
+    assert trainer["fleets"] == list(SHARED)
+    trainer.update(weights_period=0.2, stats_period=0.2, episodes=sum(episodes.values()))
+    for ns, count in episodes.items():
+        world = params[node_key(ns, "world")]["ros__parameters"]
+        world.update(max_episodes=count, episode_length=SHARED[ns]["length"], max_trainer_lag=20)
+    path = tmp_path / "fleets.yaml"
+    path.write_text(yaml.safe_dump(params))
+    return path
+
+
+class SharedTrainerGraph:
+    """One trainer in the root namespace, and in /fleet1 and /fleet2 a world with its agents, watched by a probe."""
+
+    def __init__(self, processes, tmp_path: Path, episodes: dict[str, int]) -> None:
+        self.probe = probe = Probe()
+        self.total = probe.collect(TrainingStats, "/trainer/stats", STATS_QOS)
+        self.stats = {ns: probe.collect(TrainingStats, f"/{ns}/trainer/stats", STATS_QOS) for ns in SHARED}
+        self.episodes = {ns: probe.collect(EpisodeStats, f"/{ns}/world/episode_stats", STATS_QOS) for ns in SHARED}
+        self.actions = {ns: probe.collect(Action, f"/{ns}/robot1/action", TRAINING_QOS) for ns in SHARED}
+        self.weights = {ns: probe.collect(ActorWeights, f"/{ns}/robot1/actor_weights", WEIGHTS_QOS) for ns in SHARED}
+        params = shared_trainer_params(tmp_path, episodes)
+        self.trainer = processes.ros2_run("tdec_policy", "trainer", "--ros-args", "--params-file", str(params))
+        for ns in SHARED:
+            for rid in range(1, ROBOTS + 1):
+                processes.ros2_run("tdec_policy", "agent", "--id", str(rid), "--ros-args", "--params-file",
+                                   str(params), *fleet_remaps(ns), name=f"{ns}-agent{rid}")
+        probe.spin_until(lambda: all(probe.publishers_matched(f"/{ns}/robot1/action") for ns in SHARED), 60,
+                         "this probe to see robot 1's actions in both fleets")
+        self.worlds = {ns: processes.ros2_run("tdec_sim", "world", "--ros-args", "--params-file", str(params),
+                                              *fleet_remaps(ns), name=f"{ns}-world") for ns in SHARED}
+
+    def learned(self, ns: str) -> int:
+        """Transitions of fleet ``ns`` the trainer has learned from, by its latest stats."""
+        return self.stats[ns][-1].transitions if self.stats[ns] else 0
+
+    def spin_until(self, condition, timeout: float, what: str) -> None:
+        self.probe.spin_until(condition, timeout, what)
+
+
+def test_one_trainer_learns_from_two_fleets_in_one_replay_and_sends_both_its_weights(processes, ros_domain,
+                                                                                      tmp_path: Path):
+    episodes = {"fleet1": 6, "fleet2": 6}
+    graph = SharedTrainerGraph(processes, tmp_path, episodes)
+    try:
+        steps = {ns: episodes[ns] * SHARED[ns]["length"] for ns in SHARED}
+        for ns, world in graph.worlds.items():
+            graph.spin_until(lambda w=world: w.poll() is not None, 240, f"the world of {ns} to finish")
+            assert world.returncode == 0, f"the world of {ns} failed"
+        graph.spin_until(lambda: all(graph.learned(ns) == steps[ns] for ns in SHARED), 120,
+                         f"the trainer to assemble each fleet's transitions {steps}")
+        total = sum(steps.values())
+        graph.spin_until(lambda: bool(graph.total) and graph.total[-1].transitions == total, 60,
+                         "the trainer's sums on /trainer/stats")
+        for ns in SHARED:
+            final = graph.stats[ns][-1]
+            assert (final.missing_transitions, final.misaligned_messages) == (0, 0), f"{ns}: lost or foreign data"
+            assert [e.steps for e in graph.episodes[ns]] == [SHARED[ns]["length"]] * episodes[ns]
+            assert max(a.policy_version for a in graph.actions[ns]) > 0, f"{ns}: agents act on the trainer's weights"
+        last = graph.total[-1]
+        assert (last.missing_transitions, last.misaligned_messages) == (0, 0)
+        assert last.buffer_size == total, "one replay holds both fleets' transitions"
+        assert last.updates == total - LEARNING_STARTS + 1, "every transition of either fleet was learned from"
+        graph.spin_until(lambda: all(graph.weights[ns] and graph.weights[ns][-1].version == last.weights_version
+                                     for ns in SHARED), 60, "both fleets to receive the newest weights")
+        one, two = (graph.weights[ns][-1] for ns in SHARED)
+        assert [bytes(t.data) for t in one.tensors] == [bytes(t.data) for t in two.tensors], "the same actor"
+        assert graph.trainer.poll() is None
+    finally:
+        graph.probe.close()
+
+
+def test_a_fleet_that_stalls_then_dies_costs_only_its_own_transitions(processes, ros_domain, tmp_path: Path):
+    """fleet1's world is SIGSTOPped, then SIGKILLed; fleet2 goes on being learned from, to its last step."""
+    episodes = {"fleet1": 1000, "fleet2": 40}
+    graph = SharedTrainerGraph(processes, tmp_path, episodes)
+    try:
+        length2 = SHARED["fleet2"]["length"]
+        graph.spin_until(lambda: graph.learned("fleet1") > 0 and graph.learned("fleet2") > 0, 120,
+                         "the trainer to learn from both fleets")
+        stalled = graph.worlds["fleet1"]
+        os.kill(stalled.pid, signal.SIGSTOP)
+        try:
+            at_stall = graph.learned("fleet2")
+            assert at_stall < episodes["fleet2"] * length2, "fleet2 finished before fleet1 could stall"
+            graph.spin_until(lambda: graph.learned("fleet2") >= at_stall + 2 * length2, 120,
+                             "fleet2 to be learned from while fleet1 is stalled")
+        finally:
+            os.kill(stalled.pid, signal.SIGKILL)
+        stalled.wait()
+        seen = len(graph.stats["fleet1"])
+        graph.spin_until(lambda: len(graph.stats["fleet1"]) >= seen + 2, 30, "stats from after fleet1's death")
+        at_death = graph.learned("fleet1")
+        world2 = graph.worlds["fleet2"]
+        graph.spin_until(lambda: world2.poll() is not None, 240, "fleet2's world to finish")
+        assert world2.returncode == 0
+        steps2 = episodes["fleet2"] * length2
+        graph.spin_until(lambda: graph.learned("fleet2") == steps2, 120, f"every one of fleet2's {steps2} steps")
+        fleet1, fleet2 = graph.stats["fleet1"][-1], graph.stats["fleet2"][-1]
+        assert (fleet2.missing_transitions, fleet2.misaligned_messages) == (0, 0), "fleet2 lost nothing"
+        assert fleet1.transitions > 0 and fleet1.misaligned_messages == 0, "fleet1 keeps what it gave"
+        assert fleet1.transitions == at_death, "nothing of fleet1 after its world died"
+        graph.spin_until(lambda: graph.total[-1].transitions == fleet1.transitions + steps2, 30,
+                         "the sums to be the two fleets' counts")
+        assert graph.trainer.poll() is None, "the trainer goes on"
+        assert processes.stop(graph.trainer) == 0
+        log = processes.log_of(graph.trainer)
+        assert f"fleet fleet2: {steps2} transitions, 0 missing, 0 misaligned" in log
+        assert f"fleet fleet1: {fleet1.transitions} transitions" in log
+    finally:
+        graph.probe.close()
+
+
+def test_tdec_graph_with_two_fleets_runs_one_trainer_and_records_both(tmp_path: Path):
+    out, episodes, length = tmp_path / "run", 3, 20
+    command = [str(executable_path("tdec_policy", "tdec")), "graph", "--agents", str(ROBOTS), "--episodes",
+               str(episodes), "--episode-length", str(length), "--fleets", "2", "--out", str(out),
+               "--set", f"learning_starts={LEARNING_STARTS}", "--set", "batch_size=32"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    steps = episodes * length
+    assert f"trainer: {2 * steps - LEARNING_STARTS + 1} updates on {2 * steps} transitions" in result.stdout
+    for ns in SHARED:
+        assert f"  {ns}: {steps} transitions, 0 missing, 0 misaligned" in result.stdout
+    params = yaml.safe_load((out / "params.yaml").read_text())
+    assert params["trainer"]["ros__parameters"]["fleets"] == list(SHARED)
+    assert [params[f"/{ns}/world"]["ros__parameters"]["seed"] for ns in SHARED] == [1, 2], "distinct seeds"
+    assert {f"/{ns}/robot{r}/agent" for ns in SHARED for r in (1, 2)} <= set(params)
+    with open(out / "episodes.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(r["fleet"] for r in rows) == ["fleet1"] * episodes + ["fleet2"] * episodes
+    with Reader(out / "bag") as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/fleet1/robot1/reward"] == counts["/fleet2/robot2/action"] == steps
+    assert (out / "checkpoints" / "checkpoint.pt").is_file()
