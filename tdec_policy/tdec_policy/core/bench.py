@@ -10,6 +10,8 @@
 * :func:`ros_training` -- the graph's training throughput (world + 3 agents + trainer, UTD 1)
   beside headless training, and :func:`ros_soak` -- 100,000 lockstep steps with a bystander reader
   suspended for 30 s in the middle (``tdec bench --only soak``).
+* :func:`ros_fleets` -- transitions learned per second by one trainer fed by 1 and by 2 fleets
+  (``tdec bench --only fleets``).
 
 More benchmarks plug in by adding a function that returns a dict and listing it in
 :data:`BENCHMARKS`.
@@ -136,6 +138,13 @@ def ros_training() -> dict[str, Any]:
     return training_figures()
 
 
+def ros_fleets() -> dict[str, Any]:
+    """Transitions learned per second by one trainer fed by 1 and by 2 fleets (world + 3 agents each)."""
+    from tdec_policy.ros.bench import fleet_training
+
+    return fleet_training()
+
+
 def ros_soak() -> dict[str, Any]:
     """100,000 lockstep steps of the training graph with a bystander stopped for 30 s mid-run."""
     from tdec_policy.ros.bench import soak
@@ -149,6 +158,7 @@ BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
     "training": training_throughput,
     "ros_graph": ros_graph,
     "ros_training": ros_training,
+    "fleets": ros_fleets,
     "soak": ros_soak,
 }
 
@@ -178,6 +188,10 @@ def format_results(results: dict[str, dict[str, Any]]) -> str:
         from tdec_policy.ros.bench import format_training_figures
 
         lines += format_training_figures(results["ros_training"])
+    if "fleets" in results:
+        from tdec_policy.ros.bench import format_fleet_training
+
+        lines += format_fleet_training(results["fleets"])
     if "soak" in results:
         from tdec_policy.ros.bench import format_soak
 

@@ -11,6 +11,9 @@ Measured beside the headless core in the same run, so the ratio is meaningful on
 * ``graph_training``: world + 3 agents + trainer (UTD 1), transitions learned per second once
   updates run, beside headless ``tdec train`` (``core.bench.training_throughput``) measured in the
   same run, with each process's CPU share over the window (where the time goes).
+* ``fleet_training``: the same with K fleets (world + 3 agents each, in ``fleet<k>``) feeding one
+  trainer (``fleets:=[...]``), for K = 1 and 2: transitions learned per second over all fleets, each
+  world's steps/s and each process's CPU share.
 * ``soak``: 100,000 lockstep steps of the training graph while one bystander reader of a training
   topic is SIGSTOPped for 30 s in the middle: transitions missing at the trainer, steps/s before,
   during and after the stall.
@@ -181,32 +184,46 @@ def _cpu_seconds(pid: int) -> float:
 
 
 class _TrainingGraph:
-    """World + N agents + trainer as processes (the stock graph, markers off), watched from this process."""
+    """World + N agents + trainer as processes (the stock graph, markers off), watched from this process.
+
+    ``fleets`` K > 1: K worlds with their agents, in ``/fleet1`` .. ``/fleetK`` (seeds 1..K), and one
+    trainer learning from all (its sums on /trainer/stats).
+    """
 
     def __init__(self, name: str, log_dir: str, trainer_params: list[str], world_params: list[str] = (),
-                 num_agents: int = 3) -> None:
+                 num_agents: int = 3, fleets: int = 1) -> None:
         from tdec_msgs.msg import EpisodeStats, TrainingStats
-        from tdec_sim.ros.plumbing import STATS_QOS
+        from tdec_policy.ros.graph_params import fleet_names
+        from tdec_sim.ros.plumbing import STATS_QOS, fleet_remaps
 
         self.lease = acquire_domain()
         os.environ.update(ROS_DOMAIN_ID=str(self.lease.domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         self.group = ProcessGroup(f"{log_dir}/{name}", env={**os.environ})
         self.bench = _BenchNode()
-        self.episodes: list[tuple[float, int]] = []  # (arrival, steps)
+        self.episodes: list[tuple[float, int]] = []  # (arrival, steps), every fleet's
         self.stats: list[tuple[float, object]] = []
-        self.bench.node.create_subscription(EpisodeStats, "/world/episode_stats",
-                                            lambda m: self.episodes.append((time.perf_counter(), m.steps)), STATS_QOS)
+        names = fleet_names(fleets)
+        for fleet in names:
+            topic = f"/{fleet}/world/episode_stats" if fleet else "/world/episode_stats"
+            self.bench.node.create_subscription(EpisodeStats, topic,
+                                                lambda m: self.episodes.append((time.perf_counter(), m.steps)),
+                                                STATS_QOS)
         self.bench.node.create_subscription(TrainingStats, "/trainer/stats",
                                             lambda m: self.stats.append((time.perf_counter(), m)), STATS_QOS)
         n = f"num_agents:={num_agents}"
-        self.procs = {"trainer": self.group.ros2_run("tdec_policy", "trainer", "--ros-args", "-p", n,
-                                                     *[a for x in trainer_params for a in ("-p", x)], name="trainer")}
-        for rid in range(1, num_agents + 1):
-            self.procs[f"agent{rid}"] = self.group.ros2_run(
-                "tdec_policy", "agent", "--id", str(rid), "--ros-args", "-p", n, name=f"agent{rid}")
-        self.procs["world"] = self.group.ros2_run(
-            "tdec_sim", "world", "--ros-args", "-p", n, "-p", "marker_period:=0.0", "-p", "odom_period:=0.02",
-            *[a for x in world_params for a in ("-p", x)], name="world")
+        several = [f"fleets:=[{', '.join(names)}]"] if fleets > 1 else []
+        self.procs = {"trainer": self.group.ros2_run(
+            "tdec_policy", "trainer", "--ros-args", "-p", n,
+            *[a for x in [*trainer_params, *several] for a in ("-p", x)], name="trainer")}
+        for k, fleet in enumerate(names, start=1):
+            prefix, remaps = (f"{fleet}-" if fleet else ""), fleet_remaps(fleet)
+            for rid in range(1, num_agents + 1):
+                self.procs[f"{prefix}agent{rid}"] = self.group.ros2_run(
+                    "tdec_policy", "agent", "--id", str(rid), "--ros-args", "-p", n, "-p", f"seed:={k}", *remaps,
+                    name=f"{prefix}agent{rid}")
+            self.procs[f"{prefix}world"] = self.group.ros2_run(
+                "tdec_sim", "world", "--ros-args", "-p", n, "-p", "marker_period:=0.0", "-p", "odom_period:=0.02",
+                "-p", f"seed:={k}", *[a for x in world_params for a in ("-p", x)], *remaps, name=f"{prefix}world")
 
     def spin_until(self, condition, timeout: float, what: str) -> None:
         self.bench.spin_until(condition, timeout, what)
@@ -241,6 +258,47 @@ def graph_training(transitions: int = 3000, warmup: int = 300, log_dir: str = "/
                 "missing": last.missing_transitions, "cores": cores}
     finally:
         graph.close()
+
+
+def fleet_training(fleet_counts: tuple[int, ...] = (1, 2), transitions: int = 3000, warmup: int = 300,
+                   log_dir: str = "/tmp/tdec-bench") -> dict:
+    """Transitions learned per second by one trainer (UTD 1) fed by K fleets of world + 3 agents, for each K.
+
+    The window starts once ``warmup`` transitions are learned (updates run from transition 64) and
+    spans ``transitions`` more; per-process CPU shares over it say where the machine's cores went.
+    """
+    rows = []
+    for fleets in fleet_counts:
+        graph = _TrainingGraph(f"fleets{fleets}", log_dir, ["learning_starts:=64", "stats_period:=0.25"],
+                               fleets=fleets)
+        try:
+            graph.spin_until(lambda g=graph: g.transitions() >= warmup, 300, f"{warmup} transitions learned")
+            t0, first, cpu0 = graph.stats[-1][0], graph.stats[-1][1], graph.cpu()
+            graph.spin_until(lambda g=graph: g.transitions() >= warmup + transitions, 900,
+                             f"{transitions} more transitions")
+            t1, last, cpu1 = graph.stats[-1][0], graph.stats[-1][1], graph.cpu()
+            seconds = t1 - t0
+            rows.append({"fleets": fleets, "seconds": seconds,
+                         "transitions_per_s": (last.transitions - first.transitions) / seconds,
+                         "updates_per_s": (last.updates - first.updates) / seconds,
+                         "missing": last.missing_transitions, "misaligned": last.misaligned_messages,
+                         "cores": {name: (cpu1[name] - cpu0[name]) / seconds for name in cpu1 if name in cpu0},
+                         "load_average": os.getloadavg()[0]})
+        finally:
+            graph.close()
+    return {"rows": rows, "cpus": os.cpu_count()}
+
+
+def format_fleet_training(figures: dict) -> list[str]:
+    lines = [f"one trainer (UTD 1) fed by K fleets of world + 3 agents, on {figures['cpus']} cores:"]
+    for r in figures["rows"]:
+        trainer = r["cores"].get("trainer", 0.0)
+        fleets = sum(share for name, share in r["cores"].items() if name != "trainer")
+        lines.append(f"  K={r['fleets']}: {r['transitions_per_s']:.0f} transitions learned/s "
+                     f"({r['updates_per_s']:.0f} updates/s, {r['missing']} missing, {r['misaligned']} misaligned, "
+                     f"over {r['seconds']:.0f} s); cores: trainer {trainer:.2f}, worlds + agents {fleets:.2f}; "
+                     f"load average {r['load_average']:.1f}")
+    return lines
 
 
 def _bystander(topic: str) -> None:

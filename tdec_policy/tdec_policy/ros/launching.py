@@ -87,12 +87,13 @@ class ProcessGroup:
         """Start `ros2 run <package> <executable> <args>` as its own OS process."""
         return self.start([str(executable_path(package, executable)), *args], name=name or executable)
 
-    def start(self, argv: list[str], name: str) -> subprocess.Popen:
+    def start(self, argv: list[str], name: str, env: dict[str, str] | None = None) -> subprocess.Popen:
+        """Start ``argv`` with the group's environment (or ``env``), its output in ``<log_dir>/<name>.log``."""
         log = self.log_dir / f"{name}.log"
         if log.exists():
             log = self.log_dir / f"{name}-{len(self.procs)}.log"
         with open(log, "ab") as out:
-            proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=self.env,
+            proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT, env=env or self.env,
                                     start_new_session=True, preexec_fn=_die_with_parent)
         self.procs.append((name, proc, log))
         return proc

@@ -1,0 +1,122 @@
+"""A fleet on "another machine": its world and agents in a network namespace this test makes, one trainer outside.
+
+The namespace reaches the host only through a veth pair on a private /30 made for the test (nothing
+is routed or forwarded beyond it). Discovery is what the ROS guide gives for machines that do not
+discover each other by multicast: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no multicast at all)
+with ROS_STATIC_PEERS naming the other side's address, so every packet between the two sides goes
+over the veth. The trainer learns from a local fleet and from the remote one at once.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from test_fleets import ROBOTS, SHARED, SharedTrainerGraph
+
+LOCAL, REMOTE = "fleet1", "fleet2"
+
+
+@dataclass
+class NetnsLink:
+    """A network namespace with one veth end at ``remote_ip``; the host's end is ``host_if`` at ``host_ip``."""
+
+    name: str
+    host_if: str
+    host_ip: str
+    remote_ip: str
+
+    def host_rx_bytes(self) -> int:
+        """Bytes the host received over the veth: what the namespace sent."""
+        return int(Path(f"/sys/class/net/{self.host_if}/statistics/rx_bytes").read_text())
+
+
+def _ip(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=30)
+
+
+def _unused_subnet() -> int:
+    """A 10.251.<n>.0/30 that no route of the host already covers."""
+    routes = _ip("-4", "route", "show", "table", "all").stdout + _ip("-4", "addr").stdout
+    for offset in range(250):
+        n = (os.getpid() + offset) % 250
+        if f"10.251.{n}." not in routes:
+            return n
+    pytest.fail("every 10.251.<n>.0/30 test subnet is taken")
+
+
+@pytest.fixture
+def netns_link() -> Iterator[NetnsLink]:
+    """Make the namespace and the veth pair; delete both afterwards."""
+    if shutil.which("ip") is None:
+        pytest.skip("`ip` (iproute2) is not installed: no network namespaces on this machine")
+    tag = f"{os.getpid() % 100000}"
+    name, host_if, ns_if = f"tdec-fleet-{tag}", f"tdh{tag}", f"tdn{tag}"
+    made = _ip("netns", "add", name)
+    if made.returncode != 0:
+        pytest.skip(f"`ip netns add` is unavailable here: {made.stderr.strip()}")
+    n = _unused_subnet()
+    link = NetnsLink(name, host_if, f"10.251.{n}.1", f"10.251.{n}.2")
+    try:
+        for args in (("link", "add", host_if, "type", "veth", "peer", "name", ns_if),
+                     ("link", "set", ns_if, "netns", name),
+                     ("addr", "add", f"{link.host_ip}/30", "dev", host_if),
+                     ("link", "set", host_if, "up"),
+                     ("-n", name, "addr", "add", f"{link.remote_ip}/30", "dev", ns_if),
+                     ("-n", name, "link", "set", ns_if, "up"),
+                     ("-n", name, "link", "set", "lo", "up")):
+            done = _ip(*args)
+            assert done.returncode == 0, f"ip {' '.join(args)}: {done.stderr}"
+        yield link
+    finally:
+        _ip("link", "del", host_if)  # deletes both ends
+        _ip("netns", "del", name)
+
+
+def test_a_fleet_in_another_network_namespace_joins_the_trainer_through_static_peers(
+        netns_link: NetnsLink, processes, ros_domain, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    # The host side (this probe, the trainer, the local fleet) reaches the namespace's address only.
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_STATIC_PEERS", netns_link.remote_ip)
+    remote_env = {**os.environ, "ROS_STATIC_PEERS": netns_link.host_ip}
+
+    def remote(argv: list[str], name: str):
+        """The remote fleet's world and agents run inside the namespace, as on another machine."""
+        return processes.start(["ip", "netns", "exec", netns_link.name, *argv], name, env=remote_env)
+
+    episodes = {LOCAL: 4, REMOTE: 4}
+    graph = SharedTrainerGraph(processes, tmp_path, episodes, launchers={REMOTE: remote}, late=(REMOTE,))
+    try:
+        steps = {ns: episodes[ns] * SHARED[ns]["length"] for ns in SHARED}
+        # The remote fleet joins once the trainer has learned: the latched weights its agents get first are learned.
+        graph.spin_until(lambda: graph.weights[REMOTE] and graph.weights[REMOTE][-1].version > 0, 120,
+                         f"learned weights on {REMOTE}'s topics")
+        graph.start_fleet(REMOTE)
+        remote_episodes = graph.episodes[REMOTE]
+        graph.spin_until(lambda: len(remote_episodes) >= 1, 300, f"{REMOTE}'s first episode")
+        first_episode_bytes = netns_link.host_rx_bytes()
+        graph.spin_until(lambda: len(remote_episodes) == episodes[REMOTE], 300, f"{REMOTE}'s last episode")
+        data_bytes = netns_link.host_rx_bytes() - first_episode_bytes
+        for ns, world in graph.worlds.items():
+            graph.spin_until(lambda w=world: w.poll() is not None, 300, f"the world of {ns} to finish")
+            assert world.returncode == 0, f"the world of {ns} failed"
+        graph.spin_until(lambda: all(graph.learned(ns) == steps[ns] for ns in SHARED), 120,
+                         f"the trainer to assemble each fleet's transitions {steps}")
+        for ns in SHARED:
+            final = graph.stats[ns][-1]
+            assert (final.missing_transitions, final.misaligned_messages) == (0, 0), f"{ns}: lost or foreign data"
+        remote_actions = graph.actions[REMOTE]
+        assert len(remote_actions) == steps[REMOTE] and min(a.policy_version for a in remote_actions) > 0, \
+            "the remote agents act on learned weights only"
+        # Between its first and last episode the remote fleet's observations, actions and rewards (one each per
+        # robot and step, each over 100 bytes on the wire: 56 of observation payload, RTPS, UDP and IP headers)
+        # came over the veth, not through shared memory (measured: ~2 kB per step).
+        data_steps = (episodes[REMOTE] - 1) * SHARED[REMOTE]["length"]
+        assert data_bytes > 3 * ROBOTS * data_steps * 100, f"only {data_bytes} bytes came over the veth"
+    finally:
+        graph.probe.close()
