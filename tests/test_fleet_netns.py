@@ -78,12 +78,24 @@ def netns_link() -> Iterator[NetnsLink]:
         _ip("netns", "del", name)
 
 
-def test_a_fleet_in_another_network_namespace_joins_the_trainer_through_static_peers(
-        netns_link: NetnsLink, processes, ros_domain, tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    # The host side (this probe, the trainer, the local fleet) reaches the namespace's address only.
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.setenv("ROS_STATIC_PEERS", netns_link.remote_ip)
-    remote_env = {**os.environ, "ROS_STATIC_PEERS": netns_link.host_ip}
+@pytest.mark.parametrize("discovery", ["static_peers", "discovery_server"])
+def test_a_fleet_in_another_network_namespace_joins_the_trainer(
+        discovery: str, netns_link: NetnsLink, processes, ros_domain, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch):
+    """``static_peers``: each side names the other's address. ``discovery_server``: a Fast DDS discovery server
+    on the host's veth address (`fastdds discovery -i 0 -l <address> -p <port>`), every participant its client."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # no multicast on any interface
+    if discovery == "static_peers":  # the host side (this probe, the trainer, the local fleet) reaches the namespace
+        monkeypatch.setenv("ROS_STATIC_PEERS", netns_link.remote_ip)
+        remote_env = {**os.environ, "ROS_STATIC_PEERS": netns_link.host_ip}
+    else:
+        # `fastdds discovery ARGS` runs fast-discovery-server ARGS in a child; started directly, it stops with the test.
+        tool = shutil.which("fast-discovery-server")
+        assert tool is not None, "fast-discovery-server (Fast DDS's tools, beside `fastdds`) is not on PATH"
+        port = str(20000 + ros_domain)
+        processes.start([tool, "-i", "0", "-l", netns_link.host_ip, "-p", port], "discovery-server")
+        monkeypatch.setenv("ROS_DISCOVERY_SERVER", f"{netns_link.host_ip}:{port}")
+        remote_env = {**os.environ}
 
     def remote(argv: list[str], name: str):
         """The remote fleet's world and agents run inside the namespace, as on another machine."""

@@ -40,6 +40,8 @@ BAD = [  # (command, what the one line must name)
     (command("tdec_policy", "trainer", *p("algo:=maq")), "parameter algo:='maq' is not allowed (allowed: one of"),
     (command("tdec_policy", "trainer", *p("num_agents:=abc")), "parameter num_agents:='abc' is not allowed"),
     (command("tdec_policy", "trainer", *p("epsilon_init:=0.5")), "madpg_tdec does not read epsilon_init"),
+    (command("tdec_policy", "trainer", *p("fleets:=[fleet1, fleet1]")), "fleets:=['fleet1', 'fleet1'] is not allowed"),
+    (command("tdec_policy", "trainer", *p("fleets:=['', fleet2]")), "mixes the trainer's own namespace"),
     (command("tdec_policy", "record", *p("topics:=5")), "parameter topics:=5 is not allowed (expects a list"),
 ]
 
