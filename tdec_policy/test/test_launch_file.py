@@ -88,3 +88,17 @@ def test_the_launch_file_puts_the_fleet_in_a_namespace_with_its_clock_and_tf(lau
     assert set(expected) == {"/fleet1/world", "/fleet1/trainer", "/fleet1/recorder", "/fleet1/robot1/agent",
                              "/fleet1/robot2/agent"}, "params-file keys must name the namespaced nodes"
     assert nodes[2].kwargs["parameters"][0] == expected["/fleet1/robot1/agent"]["ros__parameters"]
+
+
+def test_the_launch_file_starts_several_fleets_and_one_trainer_as_tdec_graph_fleets_does(launch_file, tmp_path: Path):
+    declared = {a.args[0]: a.kwargs["default_value"] for a in launch_file.generate_launch_description().args[0]
+                if isinstance(a, _Recorded) and "default_value" in a.kwargs}
+    assert declared["fleets"] == "1"
+    nodes = launch_file.nodes({**declared, "num_agents": "2", "out": str(tmp_path), "fleets": "2"})
+    assert [(n.kwargs["executable"], n.kwargs.get("namespace")) for n in nodes] == [
+        ("record", None), ("trainer", None), ("agent", "fleet1/robot1"), ("agent", "fleet1/robot2"),
+        ("world", "/fleet1"), ("agent", "fleet2/robot1"), ("agent", "fleet2/robot2"), ("world", "/fleet2")]
+    assert nodes[1].kwargs["parameters"][0]["fleets"] == ["fleet1", "fleet2"]
+    assert nodes[1].kwargs["remappings"] == []
+    assert nodes[7].kwargs["remappings"][0] == ("/clock", "/fleet2/clock")
+    assert [nodes[i].kwargs["parameters"][0]["seed"] for i in (4, 7)] == [1, 2], "each fleet its own seed"
