@@ -294,10 +294,12 @@ def format_fleet_training(figures: dict) -> list[str]:
     for r in figures["rows"]:
         trainer = r["cores"].get("trainer", 0.0)
         fleets = sum(share for name, share in r["cores"].items() if name != "trainer")
-        lines.append(f"  K={r['fleets']}: {r['transitions_per_s']:.0f} transitions learned/s "
+        rate = r["transitions_per_s"]
+        lines.append(f"  K={r['fleets']}: {rate:.0f} transitions learned/s "
                      f"({r['updates_per_s']:.0f} updates/s, {r['missing']} missing, {r['misaligned']} misaligned, "
                      f"over {r['seconds']:.0f} s); cores: trainer {trainer:.2f}, worlds + agents {fleets:.2f}; "
-                     f"load average {r['load_average']:.1f}")
+                     f"CPU per transition: trainer {1e3 * trainer / rate:.1f} ms, worlds + agents "
+                     f"{1e3 * fleets / rate:.1f} ms; load average {r['load_average']:.1f}")
     return lines
 
 
