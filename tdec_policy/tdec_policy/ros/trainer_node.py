@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +115,7 @@ def check_fleets(fleets: list[str]) -> list[str]:
     return names
 
 
-@dataclass
+@dataclasses.dataclass
 class Fleet:
     """One fleet's share of the trainer: its assembler, its counts and its topics.
 
@@ -126,16 +125,16 @@ class Fleet:
     name: str
     assembler: TransitionAssembler
     last_returns: np.ndarray
-    episode_returns: dict[int, np.ndarray] = field(default_factory=dict)
+    episode_returns: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
     learned: int = 0  # this fleet's transitions stored and learned from, as its trainer/progress reports them
     progress_sent: int = 0
     episodes_seen: int = 0
     joined: bool = False
     published_version: int | None = None
-    weight_pubs: dict[int, Publisher] = field(default_factory=dict)
+    weight_pubs: dict[int, Publisher] = dataclasses.field(default_factory=dict)
     stats_pub: Publisher | None = None
     progress_pub: Publisher | None = None
-    subs: list[Subscription] = field(default_factory=list)
+    subs: list[Subscription] = dataclasses.field(default_factory=list)
 
     def topic(self, name: str) -> str:
         return f"{self.name}/{name}" if self.name else name
