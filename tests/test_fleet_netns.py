@@ -9,15 +9,17 @@ over the veth. The trainer learns from a local fleet and from the remote one at 
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from test_fleets import ROBOTS, SHARED, SharedTrainerGraph
+from test_fleets import ROBOTS, SHARED, TRAINER_LAG, SharedTrainerGraph
 
 LOCAL, REMOTE = "fleet1", "fleet2"
 
@@ -108,11 +110,19 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         # The remote fleet joins once the trainer has learned: the latched weights its agents get first are learned.
         graph.spin_until(lambda: graph.weights[REMOTE] and graph.weights[REMOTE][-1].version > 0, 120,
                          f"learned weights on {REMOTE}'s topics")
-        graph.start_fleet(REMOTE)
-        remote_episodes = graph.episodes[REMOTE]
-        graph.spin_until(lambda: len(remote_episodes) >= 1, 300, f"{REMOTE}'s first episode")
+        # This probe's process had participants before the veth existed, and Fast DDS announces only the
+        # interfaces a process had then: what comes from the namespace is followed by a fresh process.
+        seen = tmp_path / "remote_actions.json"
+        processes.start([sys.executable, str(Path(__file__).with_name("action_observer.py")),
+                         f"/{REMOTE}/robot1/action", str(seen)], "remote-action-observer")
+        graph.start_agents(REMOTE)
+        graph.spin_until(lambda: seen.exists() and json.loads(seen.read_text())["publishers"] > 0, 120,
+                         "the observer to see the remote robot 1's actions")
+        graph.start_world(REMOTE)
+        graph.spin_until(lambda: graph.learned(REMOTE) >= SHARED[REMOTE]["length"], 300,
+                         f"the trainer to learn {REMOTE}'s first episode")
         first_episode_bytes = netns_link.host_rx_bytes()
-        graph.spin_until(lambda: len(remote_episodes) == episodes[REMOTE], 300, f"{REMOTE}'s last episode")
+        graph.spin_until(lambda: graph.learned(REMOTE) == steps[REMOTE], 300, f"every step of {REMOTE}")
         data_bytes = netns_link.host_rx_bytes() - first_episode_bytes
         for ns, world in graph.worlds.items():
             graph.spin_until(lambda w=world: w.poll() is not None, 300, f"the world of {ns} to finish")
@@ -122,13 +132,14 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         for ns in SHARED:
             final = graph.stats[ns][-1]
             assert (final.missing_transitions, final.misaligned_messages) == (0, 0), f"{ns}: lost or foreign data"
-        remote_actions = graph.actions[REMOTE]
-        assert len(remote_actions) == steps[REMOTE] and min(a.policy_version for a in remote_actions) > 0, \
-            "the remote agents act on learned weights only"
-        # Between its first and last episode the remote fleet's observations, actions and rewards (one each per
-        # robot and step, each over 100 bytes on the wire: 56 of observation payload, RTPS, UDP and IP headers)
-        # came over the veth, not through shared memory (measured: ~2 kB per step).
-        data_steps = (episodes[REMOTE] - 1) * SHARED[REMOTE]["length"]
+        graph.spin_until(lambda: len(json.loads(seen.read_text())["versions"]) == steps[REMOTE], 60,
+                         "the observer to have every remote action")
+        assert min(json.loads(seen.read_text())["versions"]) > 0, "the remote agents act on learned weights only"
+        # Once the trainer had the remote fleet's first episode (its world at most TRAINER_LAG + 1 steps further),
+        # the rest of its observations, actions and rewards (one each per robot and step, each over 100 bytes on
+        # the wire: 56 of observation payload, RTPS, UDP and IP headers) came over the veth, not through shared
+        # memory (measured: ~2 kB per step).
+        data_steps = steps[REMOTE] - SHARED[REMOTE]["length"] - TRAINER_LAG - 1
         assert data_bytes > 3 * ROBOTS * data_steps * 100, f"only {data_bytes} bytes came over the veth"
     finally:
         graph.probe.close()

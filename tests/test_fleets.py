@@ -85,11 +85,13 @@ def test_two_fleets_share_a_domain_and_each_learns_from_its_own_world_only(proce
 
 SHARED = {"fleet1": {"length": 20}, "fleet2": {"length": 25}}  # lengths tell the fleets' data apart
 LEARNING_STARTS = 64
+TRAINER_LAG = 20  # each world's max_trainer_lag: weights arrive within these short runs
 
 
-def shared_trainer_params(tmp_path: Path, episodes: dict[str, int]) -> Path:
+def shared_trainer_params(tmp_path: Path, episodes: dict[str, int], unwatched: tuple[str, ...] = ()) -> Path:
     """The params file of `tdec graph --fleets 2 --no-record` (one trainer, fleet<k>'s world and agents), with
-    each fleet's episode count and length from ``episodes`` and SHARED."""
+    each fleet's episode count and length from ``episodes`` and SHARED; the worlds of ``unwatched`` fleets
+    do not wait for a follower of their episode stats."""
     args = Namespace(scenario="navigation", agents=ROBOTS, episodes=1, episode_length=20, algo="madpg_tdec", seed=1,
                      out=tmp_path, no_record=True, set=[f"learning_starts={LEARNING_STARTS}", "batch_size=32"],
                      resume=False, namespace="", fleets=2)
@@ -99,7 +101,9 @@ def shared_trainer_params(tmp_path: Path, episodes: dict[str, int]) -> Path:
     trainer.update(weights_period=0.2, stats_period=0.2, episodes=sum(episodes.values()))
     for ns, count in episodes.items():
         world = params[node_key(ns, "world")]["ros__parameters"]
-        world.update(max_episodes=count, episode_length=SHARED[ns]["length"], max_trainer_lag=20)
+        world.update(max_episodes=count, episode_length=SHARED[ns]["length"], max_trainer_lag=TRAINER_LAG)
+        if ns in unwatched:
+            world["min_stats_subscribers"] = 0
     path = tmp_path / "fleets.yaml"
     path.write_text(yaml.safe_dump(params))
     return path
@@ -114,13 +118,14 @@ class SharedTrainerGraph:
 
     def __init__(self, processes, tmp_path: Path, episodes: dict[str, int], launchers: dict | None = None,
                  late: tuple[str, ...] = ()) -> None:
+        """``launchers``' fleets' worlds do not wait for this probe to follow their episodes (it may not reach them)."""
         self.probe = probe = Probe()
         self.total = probe.collect(TrainingStats, "/trainer/stats", STATS_QOS)
         self.stats = {ns: probe.collect(TrainingStats, f"/{ns}/trainer/stats", STATS_QOS) for ns in SHARED}
         self.episodes = {ns: probe.collect(EpisodeStats, f"/{ns}/world/episode_stats", STATS_QOS) for ns in SHARED}
         self.actions = {ns: probe.collect(Action, f"/{ns}/robot1/action", TRAINING_QOS) for ns in SHARED}
         self.weights = {ns: probe.collect(ActorWeights, f"/{ns}/robot1/actor_weights", WEIGHTS_QOS) for ns in SHARED}
-        self.params = shared_trainer_params(tmp_path, episodes)
+        self.params = shared_trainer_params(tmp_path, episodes, unwatched=tuple(launchers or ()))
         self.trainer = processes.ros2_run("tdec_policy", "trainer", "--ros-args", "--params-file", str(self.params))
         self.launch = {ns: (launchers or {}).get(ns, processes.start) for ns in SHARED}
         self.worlds: dict = {}
@@ -130,13 +135,22 @@ class SharedTrainerGraph:
 
     def start_fleet(self, ns: str) -> None:
         """Fleet ``ns``'s agents, then (once this probe sees robot 1's actions) its world."""
-        ros_args = ["--ros-args", "--params-file", str(self.params), *fleet_remaps(ns)]
-        for rid in range(1, ROBOTS + 1):
-            self.launch[ns]([str(executable_path("tdec_policy", "agent")), "--id", str(rid), *ros_args],
-                            f"{ns}-agent{rid}")
+        self.start_agents(ns)
         self.probe.spin_until(lambda: self.probe.publishers_matched(f"/{ns}/robot1/action") > 0, 60,
                               f"this probe to see robot 1's actions in {ns}")
-        self.worlds[ns] = self.launch[ns]([str(executable_path("tdec_sim", "world")), *ros_args], f"{ns}-world")
+        self.start_world(ns)
+
+    def _ros_args(self, ns: str) -> list[str]:
+        return ["--ros-args", "--params-file", str(self.params), *fleet_remaps(ns)]
+
+    def start_agents(self, ns: str) -> None:
+        for rid in range(1, ROBOTS + 1):
+            self.launch[ns]([str(executable_path("tdec_policy", "agent")), "--id", str(rid), *self._ros_args(ns)],
+                            f"{ns}-agent{rid}")
+
+    def start_world(self, ns: str) -> None:
+        self.worlds[ns] = self.launch[ns]([str(executable_path("tdec_sim", "world")), *self._ros_args(ns)],
+                                          f"{ns}-world")
 
     def learned(self, ns: str) -> int:
         """Transitions of fleet ``ns`` the trainer has learned from, by its latest stats."""
