@@ -49,15 +49,15 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
     rng = np.random.default_rng(0)
     next_obs = rng.normal(size=(n, d)).astype(np.float32)
     published: list[object] = []
-    node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), learned=0, progress_sent=0,
-                           progress_pub=object(), guard=SimpleNamespace(publish=lambda pub, msg: published.append(msg)),
-                           episodes_seen=0,
-                           episodes_planned=10, episode_returns={}, last_returns=np.zeros(m),
-                           _periodic=lambda: None)
+    node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), episodes_seen=0, episodes_planned=10,
+                           guard=SimpleNamespace(publish=lambda pub, msg: published.append(msg)),
+                           last_returns=np.zeros(m), _periodic=lambda: None)
+    fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0, episode_returns={},
+                            last_returns=np.zeros(m))
     cut = Transition(episode=0, step=49, obs=rng.normal(size=(n, d)).astype(np.float32),
                      act=np.zeros((n, spec.act_dim), np.float32), reward=np.zeros((n, m)), next_obs=next_obs,
                      next_act=None, terminated=False, done=True)
-    TrainerNode._learn(node, [cut])  # type: ignore[arg-type]
+    TrainerNode._learn(node, fleet, [cut])  # type: ignore[arg-type]
     assert len(learner.buffer) == 1
     assert [msg.data for msg in published] == [1], "the episode's end reports the trainer's progress"
     np.testing.assert_allclose(learner.buffer.next_act[0], learner.bootstrap_actions(next_obs), rtol=1e-6)
@@ -73,13 +73,14 @@ def test_without_truncation_bootstrap_the_cut_is_stored_as_a_termination_by_both
         assert flags[:-1].sum() == 0 and bool(flags[-1].all()) == (not bootstrap)  # only the cut changes
 
         n, d, m = spec.num_agents, spec.obs_dim, spec.num_tasks
-        node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), learned=0, progress_sent=0,
-                               progress_pub=object(), guard=SimpleNamespace(publish=lambda pub, msg: None),
-                               episodes_seen=0, episodes_planned=10, episode_returns={}, last_returns=np.zeros(m),
-                               _periodic=lambda: None)
+        node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), episodes_seen=0,
+                               episodes_planned=10, guard=SimpleNamespace(publish=lambda pub, msg: None),
+                               last_returns=np.zeros(m), _periodic=lambda: None)
+        fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0,
+                                episode_returns={}, last_returns=np.zeros(m))
         zeros = np.zeros((n, d), np.float32)
         cut = Transition(episode=1, step=5, obs=zeros, act=np.zeros((n, spec.act_dim), np.float32),
                          reward=np.zeros((n, m)), next_obs=zeros, next_act=None,
                          terminated=False, done=True)
-        TrainerNode._learn(node, [cut])  # type: ignore[arg-type]
+        TrainerNode._learn(node, fleet, [cut])  # type: ignore[arg-type]
         assert bool(learner.buffer.terminated[len(learner.buffer) - 1].all()) == (not bootstrap)
