@@ -22,6 +22,22 @@ import pytest
 from test_fleets import ROBOTS, SHARED, TRAINER_LAG, SharedTrainerGraph
 
 LOCAL, REMOTE = "fleet1", "fleet2"
+# The namespace tests change their process's DDS state for good (its participants keep the peers, the discovery
+# server and the interfaces they were made with), so they run in a pytest process of their own.
+IN_OWN_PROCESS = os.environ.get("TDEC_NETNS_OWN_PROCESS") == "1"
+
+
+@pytest.mark.skipif(IN_OWN_PROCESS, reason="this is the namespace tests' own process")
+def test_the_namespace_tests_pass_in_a_pytest_process_of_their_own() -> None:
+    """Run this module's namespace tests in a child pytest, so that the tests after them keep a clean DDS."""
+    child = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", __file__],
+                           cwd=Path(__file__).resolve().parents[1], env={**os.environ, "TDEC_NETNS_OWN_PROCESS": "1"},
+                           capture_output=True, text=True, timeout=1800, check=False)
+    summary = child.stdout.strip().splitlines()[-1] if child.stdout.strip() else child.stderr
+    assert child.returncode == 0, child.stdout[-6000:] + child.stderr[-2000:]
+    if "passed" not in summary:  # every namespace test skipped: say why, as they did
+        pytest.skip(f"the namespace tests skipped in their own process: {child.stdout[-600:]}")
+    assert "2 passed" in summary, summary
 
 
 @dataclass
@@ -80,6 +96,7 @@ def netns_link() -> Iterator[NetnsLink]:
         _ip("netns", "del", name)
 
 
+@pytest.mark.skipif(not IN_OWN_PROCESS, reason="runs in its own pytest process: test_the_namespace_tests_pass_in_...")
 @pytest.mark.parametrize("discovery", ["static_peers", "discovery_server"])
 def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         discovery: str, netns_link: NetnsLink, processes, ros_domain, tmp_path: Path,
