@@ -136,6 +136,7 @@ def test_checkpoint_restores_the_policy_normalisers_and_the_unfinished_rollout()
     assert copy.update() == learner.update()
 
 
+@pytest.mark.cross_cpu
 def test_a_short_run_improves_on_the_untrained_policy_on_two_robot_navigation(tmp_path: Path) -> None:
     """200 episodes (20 updates) on 3 seeds; measured: +10.6 to +17.0 % of the untrained return (mean +14 %)."""
     gains = []
