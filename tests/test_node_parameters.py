@@ -160,12 +160,12 @@ def test_an_agent_for_a_robot_the_world_does_not_have_says_so_and_so_does_the_wo
 
 
 def test_a_parameter_a_node_does_not_declare_is_warned_about_with_the_closest_declared_name(processes, probe):
-    world = processes.ros2_run("tdec_sim", "world", *p("rat:=20", "drive:=differential", "max_episodes:=1"))
+    world = processes.ros2_run("tdec_sim", "world", *p("rat:=20", "wheelbase:=0.16", "max_episodes:=1"))
     agent = processes.ros2_run("tdec_policy", "agent", "--id", "1", *p("explor:=false"))
     probe.spin_until(lambda: "rat is not a parameter" in processes.log_of(world)
                      and "explor is not a parameter" in processes.log_of(agent), 60, "the nodes' warnings")
     world_log, agent_log = processes.log_of(world), processes.log_of(agent)
     assert "parameter rat is not a parameter of /world and is ignored; did you mean rate?" in world_log
-    assert "parameter drive is not a parameter of /world and is ignored; it declares" in world_log
+    assert "parameter wheelbase is not a parameter of /world and is ignored; it declares" in world_log
     assert "parameter explor is not a parameter of /robot1/agent and is ignored; did you mean explore?" in agent_log
     assert "max_episodes is not a parameter" not in world_log, "a declared parameter is not warned about"
