@@ -8,6 +8,7 @@ running normalisers.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -21,15 +22,20 @@ from tdec_policy.core.nets import actor_from_state_dict
 from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.spec import EnvSpec
 from tdec_policy.core.train import build_run, train
+from tdec_sim.core.scenarios.navigation import navigation_observations
 
-N, M, D, ROLLOUT, EPISODE = 3, 2, 5, 40, 10
+N, M, ROLLOUT, EPISODE = 3, 2, 40, 10
+# B's layout for N robots and M targets, so that the policy's egocentric order (the default) is exercised
+LAYOUT = (("own_position", 2), ("own_velocity", 2), ("target_relative_positions", 2 * M),
+          ("other_robot_relative_positions", 2 * (N - 1)))
+D = sum(size for _, size in LAYOUT)
 K = 3  # consecutive updates compared
 
 
 def _spec() -> EnvSpec:
     return EnvSpec(agents=tuple(f"robot{i + 1}" for i in range(N)), obs_dim=D, num_tasks=M,
                    task_names=tuple(f"t{k}" for k in range(M)), continuous=True, act_dim=2, num_actions=0,
-                   act_low=(-1.0, -1.0), act_high=(1.0, 1.0))
+                   act_low=(-1.0, -1.0), act_high=(1.0, 1.0), obs_layout=LAYOUT)
 
 
 def _learner(algo: str = "mappo_tdec", **overrides: object) -> MAPPO:
@@ -64,7 +70,7 @@ def _assert_same_state(a: MAPPO, b: MAPPO) -> None:
     assert sa["opt"]["steps"] == sb["opt"]["steps"]
     torch.testing.assert_close(sa["opt"]["exp_avg"], sb["opt"]["exp_avg"], rtol=1e-4, atol=1e-7)
     torch.testing.assert_close(sa["opt"]["exp_avg_sq"], sb["opt"]["exp_avg_sq"], rtol=1e-4, atol=1e-9)
-    for norm in ("obs_norm", "value_norm"):
+    for norm in ("obs_norm", "actor_norm", "value_norm"):
         torch.testing.assert_close(sa[norm]["mean"], sb[norm]["mean"], rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(sa[norm]["var"], sb[norm]["var"], rtol=1e-5, atol=1e-6)
 
@@ -161,6 +167,34 @@ def test_a_bad_setting_exits_2_with_one_line(setting: str, named: str, tmp_path:
     err = capsys.readouterr().err.strip()
     assert exit_info.value.code == 2 and len(err.splitlines()) == 1 and named in err, err
     assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_the_egocentric_policy_needs_a_layout_with_targets_and_says_how_to_turn_it_off() -> None:
+    spec = dataclasses.replace(_spec(), obs_layout=())
+    with pytest.raises(ValueError, match="ppo_sort_inputs=false"):
+        make_algo("mappo_tdec", spec, AlgoConfig(), seed=0)
+    assert make_algo("mappo_tdec", spec, AlgoConfig(ppo_sort_inputs=False), seed=0).order is None
+
+
+def test_a_reordered_world_gets_the_same_actions_from_the_egocentric_policy() -> None:
+    """Reversing the world's target list and swapping robots 2 and 3 changes no robot's input (ids off: an id
+    would tell the swapped robots apart)."""
+    learner = _learner(ppo_agent_id=False)
+    _feed_rollout(learner, 0)
+    learner.update()
+    rng = np.random.default_rng(3)
+    robots, targets = rng.uniform(-1, 1, (N, 2)), rng.uniform(-1, 1, (M, 2))
+    velocities = rng.normal(size=(N, 2))
+
+    def observe(robot_pos: np.ndarray, target_pos: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        return navigation_observations(robot_pos, vel, target_pos)
+
+    obs = observe(robots, targets, velocities)
+    swapped = observe(robots[[0, 2, 1]], targets[::-1], velocities[[0, 2, 1]])
+    got, want = learner.act(swapped, explore=False), learner.act(obs, explore=False)
+    np.testing.assert_array_equal(got, want[[0, 2, 1]])
+    unsorted = _learner(ppo_sort_inputs=False, ppo_agent_id=False)
+    assert not np.array_equal(unsorted.act(swapped, explore=False)[0], unsorted.act(obs, explore=False)[0])
 
 
 def test_the_ros_trainer_does_not_offer_the_on_policy_learners_yet() -> None:

@@ -172,6 +172,9 @@ class AlgoConfig:
     """mappo: the shared networks also see a one-hot of the robot id (folded into the exported actors)"""
     ppo_central_value: bool = False
     """mappo: the value network sees every robot's observation (centralised critic) instead of its own"""
+    ppo_sort_inputs: bool = True
+    """mappo: the policy sees the targets and the other robots in order of their distance to the robot
+    (nets.EgocentricOrder; the value heads keep the world's order, one per target); needs B's or C's layout"""
     ppo_obs_norm: bool = True
     """mappo: normalise observations by running mean and std (folded into the exported actors)"""
     ppo_value_norm: bool = True

@@ -218,11 +218,83 @@ def actor_forward_numpy(layers: NumpyLayers, obs: np.ndarray) -> np.ndarray:
     return tanh_fixed_order(mlp_forward_numpy(layers, obs))
 
 
-class Actor(nn.Module):
-    """One robot's deterministic policy pi_i(s_i): 2 ReLU hidden layers, tanh output in [-1, 1]."""
+class EgocentricOrder:
+    """Puts an observation's targets and peer robots in order of their distance to the observing robot.
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64)) -> None:
+    B's and C's observations list the targets in the world's order and the peers by id, so a policy
+    must learn every permutation of them; in this order robot i reads "my nearest target, my second
+    nearest, ...; my nearest peer, ...", the same for every robot and every layout. That symmetry is
+    what lets a shared policy learn the assignment (issue 23's screens: 82 % of B's episodes covered
+    after 6 CPU-min against 1 % in the world's order). Targets' velocity blocks (C) follow their
+    targets. Distances are compared as float32 ``dx*dx + dy*dy`` (correctly rounded operations only)
+    and ties keep the world's order (a stable sort), so every machine orders alike.
+
+    ``spec``: start of the target relative positions, number of targets, start of the target
+    velocities (-1: none), start of the peers' relative positions, number of peers. Stored as an
+    int64 tensor ``input_order`` in an :class:`Actor`'s state dict, so a deployed actor reorders too.
+    """
+
+    def __init__(self, spec: Sequence[int]) -> None:
+        self.spec = tuple(int(v) for v in spec)
+        if len(self.spec) != 5:
+            raise ValueError(f"an input order is 5 integers (targets start, count, velocities start, peers start, "
+                             f"count), got {self.spec}")
+
+    @classmethod
+    def from_layout(cls, layout: Sequence[tuple[str, int]]) -> EgocentricOrder:
+        """The order for an observation layout with ``target_relative_positions`` (B, C); ValueError otherwise."""
+        starts, start = {}, 0
+        for name, size in layout:
+            starts[name] = (start, size)
+            start += size
+        if "target_relative_positions" not in starts:
+            raise ValueError("sorting inputs needs an observation layout with target_relative_positions "
+                             f"(B, C); this one has {[name for name, _ in layout] or 'no layout'}")
+        t0, tsize = starts["target_relative_positions"]
+        v0 = starts.get("target_velocities", (-1, 0))[0]
+        p0, psize = starts.get("other_robot_relative_positions", (-1, 0))
+        return cls((t0, tsize // 2, v0, p0, psize // 2))
+
+    def as_tensor(self) -> torch.Tensor:
+        return torch.tensor(self.spec, dtype=torch.int64)
+
+    @staticmethod
+    def _sort_pairs(x: np.ndarray, start: int, count: int, follower: int = -1) -> None:
+        """Sort ``count`` (x, y) pairs at ``start`` of every row of ``x`` [B, D] in place, by length."""
+        if count < 2:
+            return
+        pairs = x[:, start:start + 2 * count].reshape(-1, count, 2)
+        key = pairs[..., 0] * pairs[..., 0] + pairs[..., 1] * pairs[..., 1]
+        order = np.argsort(key, axis=1, kind="stable")[..., None]
+        rows = [(start, pairs)] + ([(follower, x[:, follower:follower + 2 * count].reshape(-1, count, 2))]
+                                   if follower >= 0 else [])
+        for at, block in rows:
+            x[:, at:at + 2 * count] = np.take_along_axis(block, order, axis=1).reshape(-1, 2 * count)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Reordered copy of ``obs`` [..., D] (float32)."""
+        x = np.array(obs, dtype=np.float32)
+        shape = x.shape
+        x = x.reshape(-1, shape[-1])
+        t0, targets, v0, p0, peers = self.spec
+        self._sort_pairs(x, t0, targets, v0)
+        if p0 >= 0:
+            self._sort_pairs(x, p0, peers)
+        return x.reshape(shape)
+
+
+class Actor(nn.Module):
+    """One robot's deterministic policy pi_i(s_i): 2 ReLU hidden layers, tanh output in [-1, 1].
+
+    With ``input_order`` the observation is first put in that :class:`EgocentricOrder` (mappo's policies).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64),
+                 input_order: EgocentricOrder | None = None) -> None:
         super().__init__()
+        self.order = input_order
+        if input_order is not None:
+            self.register_buffer("input_order", input_order.as_tensor())
         sizes = [obs_dim, *hidden_sizes, act_dim]
         modules: list[nn.Module] = []
         for j, (a, b) in enumerate(itertools.pairwise(sizes)):
@@ -237,6 +309,8 @@ class Actor(nn.Module):
         self._numpy_layers = numpy_views([(m.weight.t(), m.bias) for m in linears])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.order is not None:
+            obs = torch.from_numpy(self.order(obs.detach().numpy()))
         return self.layers(obs)
 
     def act(self, obs: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -246,7 +320,10 @@ class Actor(nn.Module):
         ~200 us there (cold caches), numpy ~20 us. The views alias the parameters, which
         ``load_state_dict`` overwrites in place, so they always hold the current weights.
         """
-        return actor_forward_numpy(self._numpy_layers, np.asarray(obs, np.float32).reshape(self.obs_dim))
+        x = np.asarray(obs, np.float32).reshape(self.obs_dim)
+        if self.order is not None:
+            x = self.order(x)
+        return actor_forward_numpy(self._numpy_layers, x)
 
 
 def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tensor]:
@@ -283,7 +360,8 @@ def actor_from_state_dict(state: dict[str, torch.Tensor]) -> Actor:
         raise ValueError("not an Actor state dict: no layers.<j>.weight tensors")
     shapes = [tuple(state[k].shape) for k in weights]
     obs_dim, act_dim = shapes[0][1], shapes[-1][0]
-    actor = Actor(obs_dim, act_dim, [s[0] for s in shapes[:-1]])
+    order = EgocentricOrder(state["input_order"].tolist()) if "input_order" in state else None
+    actor = Actor(obs_dim, act_dim, [s[0] for s in shapes[:-1]], input_order=order)
     actor.load_state_dict(state)
     return actor.eval()
 

@@ -36,6 +36,8 @@ class EnvSpec:
     max_steps: int | None = None
     reward_vector: bool = True  # False: the env gave no vector and M = 1 is the holistic reward
     tabular: bool = False  # the env offers state_index(agent) for exact tabular methods
+    # The env's observation_layout(): (field, size) pairs in order; () when it offers none.
+    obs_layout: tuple[tuple[str, int], ...] = ()
 
     @property
     def num_agents(self) -> int:
@@ -49,6 +51,7 @@ class EnvSpec:
         d = dict(d)
         for key in ("agents", "task_names", "act_low", "act_high"):
             d[key] = tuple(d[key])
+        d["obs_layout"] = tuple((str(name), int(size)) for name, size in d.get("obs_layout", ()))
         return cls(**d)
 
 
@@ -96,7 +99,13 @@ def spec_from_env(env, seed: int = 0) -> EnvSpec:
         if not np.isclose(total, float(rewards[agents[0]]), rtol=1e-6, atol=1e-6):
             raise ValueError(f"reward {rewards[agents[0]]} of {agents[0]} is not the sum of its vector {vec}")
 
-    max_steps = getattr(env.unwrapped if hasattr(env, "unwrapped") else env, "max_steps", None)
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
+    max_steps = getattr(base, "max_steps", None)
+    layout = getattr(base, "observation_layout", None)
+    obs_layout = tuple((str(name), int(size)) for name, size in layout()) if callable(layout) else ()
+    if obs_layout and sum(size for _, size in obs_layout) != obs_dim:
+        covered = sum(size for _, size in obs_layout)
+        raise ValueError(f"observation_layout() covers {covered} values, the observation has {obs_dim}")
     return EnvSpec(
         agents=agents,
         obs_dim=obs_dim,
@@ -110,6 +119,7 @@ def spec_from_env(env, seed: int = 0) -> EnvSpec:
         max_steps=int(max_steps) if max_steps is not None else None,
         reward_vector=has_vector,
         tabular=callable(getattr(env, "state_index", None)),
+        obs_layout=obs_layout,
     )
 
 

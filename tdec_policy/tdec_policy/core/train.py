@@ -22,6 +22,7 @@ so it continues exactly where the interrupted one stopped.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections import deque
@@ -122,6 +123,8 @@ def load_run(path: str | Path, overrides: TrainConfig | None = None,
     algo_cfg = from_dict(AlgoConfig, meta["algo_config"])
     run = build_run(train_cfg, algo_cfg)
     saved_spec = EnvSpec.from_dict(meta["spec"])
+    if not saved_spec.obs_layout:  # saved before specs carried the layout: nothing to compare it with
+        saved_spec = dataclasses.replace(saved_spec, obs_layout=run.spec.obs_layout)
     if saved_spec != run.spec:
         raise CheckpointError(f"{path}: the environment changed since the checkpoint ({saved_spec} vs {run.spec})")
     if with_replay:

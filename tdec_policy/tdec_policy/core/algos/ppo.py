@@ -5,6 +5,9 @@ policy acting on their sum) with MAPPO's recipe (Yu et al., 2022):
 
 * One policy and one value network shared by the identical robots; each sees its observation,
   normalised by running statistics, and (``ppo_agent_id``) a one-hot of its robot id. With
+  ``ppo_sort_inputs`` (the default) the policy sees the targets and peers in order of distance
+  (:class:`~tdec_policy.core.nets.EgocentricOrder`, with its own normaliser): the symmetry that lets
+  the shared policy learn which robot takes which target. The value heads keep the world's order. With
   ``ppo_central_value`` the value network sees every robot's observation (a centralised critic).
 * Policy: a Gaussian around ``tanh(mlp(x))`` with a learned state-independent std; the env clips
   the sample to [-1, 1]. Deployed, a robot acts with the mean, i.e. a plain tdec ``Actor``: the
@@ -36,7 +39,7 @@ from torch import nn
 
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
-from tdec_policy.core.nets import actor_forward_numpy
+from tdec_policy.core.nets import EgocentricOrder, actor_forward_numpy
 from tdec_policy.core.optim import flat_adam_state, load_flat_adam_state
 from tdec_policy.core.replay import ReplayBuffer
 from tdec_policy.core.spec import EnvSpec
@@ -113,12 +116,17 @@ class MAPPO(Learner):
     reads: ClassVar[frozenset[str]] = frozenset({
         "gamma", "gae_lambda", "bootstrap_truncation", "update_impl", "ppo_lr", "ppo_rollout_steps",
         "ppo_epochs", "ppo_minibatches", "ppo_clip", "ppo_entropy", "ppo_max_grad_norm", "ppo_hidden_sizes",
-        "ppo_log_std_init", "ppo_agent_id", "ppo_central_value", "ppo_obs_norm", "ppo_value_norm"})
+        "ppo_log_std_init", "ppo_agent_id", "ppo_central_value", "ppo_sort_inputs", "ppo_obs_norm",
+        "ppo_value_norm"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
             raise ValueError("mappo/mappo_tdec need a continuous (Box) action space")
         check_config(cfg)
+        try:
+            self.order = EgocentricOrder.from_layout(spec.obs_layout) if cfg.ppo_sort_inputs else None
+        except ValueError as exc:
+            raise ValueError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
         super().__init__(spec, cfg, seed, holistic)
         n, d, a, m = self.num_agents, spec.obs_dim, spec.act_dim, self.num_tasks
         self._ids = np.eye(n, dtype=np.float32) if cfg.ppo_agent_id else np.zeros((n, 0), np.float32)
@@ -131,7 +139,8 @@ class MAPPO(Learner):
             self.log_std = nn.Parameter(torch.full((a,), float(cfg.ppo_log_std_init)))
         self._params = [*self.actor.parameters(), self.log_std, *self.critic.parameters()]
         self.opt = torch.optim.Adam(self._params, lr=cfg.ppo_lr, eps=1e-5)
-        self.obs_norm = RunningMoments(d)
+        self.obs_norm = RunningMoments(d)  # the raw observation (the value network's input)
+        self.actor_norm = RunningMoments(d)  # the policy's input, in egocentric order if sorted
         self.value_norm = RunningMoments(m)
         self._cut = np.zeros(self.buffer.capacity, bool)  # episode cut after this transition (not terminated)
         self._cut_next = False
@@ -152,7 +161,8 @@ class MAPPO(Learner):
         d = self.spec.obs_dim
         w0 = linears[0].weight.detach().double().numpy()  # [H, d + ids]
         b0 = linears[0].bias.detach().double().numpy()
-        mean, std = (self.obs_norm.mean, self.obs_norm.std) if self.cfg.ppo_obs_norm else (np.zeros(d), np.ones(d))
+        norm = self.actor_norm if self.order is not None else self.obs_norm
+        mean, std = (norm.mean, norm.std) if self.cfg.ppo_obs_norm else (np.zeros(d), np.ones(d))
         w_obs = w0[:, :d] / std  # [H, d]
         bias = b0 - w_obs @ mean + self._ids.astype(np.float64) @ w0[:, d:].T  # [N, H]
         n = self.num_agents
@@ -168,10 +178,14 @@ class MAPPO(Learner):
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """The policy mean tanh(mlp(x)) [N, A]; exploring, a Gaussian sample around it (the env clips it)."""
-        mean = actor_forward_numpy(self._actor_np, np.asarray(obs, np.float32)[:, None, :])[:, 0]
+        mean = actor_forward_numpy(self._actor_np, self._policy_view(np.asarray(obs, np.float32))[:, None, :])[:, 0]
         if not explore:
             return mean
         return (mean + self.std * self.rng.standard_normal(mean.shape)).astype(np.float32)
+
+    def _policy_view(self, obs: np.ndarray) -> np.ndarray:
+        """The observations [..., D] as the policy reads them (egocentric order if sorted)."""
+        return obs if self.order is None else self.order(obs)
 
     def cut_transition(self, next_obs: np.ndarray, terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """As the base, and mark the transition: GAE must not run across the cut into the next episode."""
@@ -199,18 +213,23 @@ class MAPPO(Learner):
         self.last_metrics = metrics
         return metrics
 
+    def _normalised(self, obs: torch.Tensor, norm: RunningMoments) -> torch.Tensor:
+        if not self.cfg.ppo_obs_norm:
+            return obs
+        return (obs - torch.as_tensor(norm.mean, dtype=torch.float32)) / torch.as_tensor(norm.std, dtype=torch.float32)
+
     def _inputs(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor and critic inputs [T, N, .] from raw observations [T, N, D]."""
         t, n, _ = obs.shape
-        if self.cfg.ppo_obs_norm:
-            mean = torch.as_tensor(self.obs_norm.mean, dtype=torch.float32)
-            obs = (obs - mean) / torch.as_tensor(self.obs_norm.std, dtype=torch.float32)
         ids = torch.from_numpy(self._ids).expand(t, n, -1)
-        own = torch.cat([obs, ids], -1)
-        if not self.cfg.ppo_central_value:
-            return own, own
-        joint = obs.reshape(t, 1, -1).expand(t, n, -1)
-        return own, torch.cat([joint, ids], -1)
+        raw = self._normalised(obs, self.obs_norm)
+        if self.order is None:
+            policy = raw
+        else:
+            policy = self._normalised(torch.from_numpy(self.order(obs.numpy())), self.actor_norm)
+        own = torch.cat([raw, ids], -1)
+        critic = own if not self.cfg.ppo_central_value else torch.cat([raw.reshape(t, 1, -1).expand(t, n, -1), ids], -1)
+        return torch.cat([policy, ids], -1), critic
 
     def _rollout(self) -> dict[str, torch.Tensor]:
         """The stored rollout in order, as tensors; holistic learners sum the reward to one task."""
@@ -238,7 +257,10 @@ class MAPPO(Learner):
         data = self._rollout()
         metrics = self._update_fused(data) if self.cfg.update_impl == "fused" else self._update_reference(data)
         if self.cfg.ppo_obs_norm:
-            self.obs_norm.update(data["obs"].numpy().reshape(-1, self.spec.obs_dim))
+            obs = data["obs"].numpy().reshape(-1, self.spec.obs_dim)
+            self.obs_norm.update(obs)
+            if self.order is not None:
+                self.actor_norm.update(self.order(obs))
         self._fold_actors()
         self.buffer.pos = self.buffer.size = 0
         self._episode_ended = False
@@ -384,16 +406,20 @@ class MAPPO(Learner):
         """Each robot's deterministic policy (the mean) as a plain ``Actor`` state dict on raw observations."""
         out = []
         for i in range(self.num_agents):
-            out.append({f"layers.{2 * j}.{kind}": torch.from_numpy(
+            state = {f"layers.{2 * j}.{kind}": torch.from_numpy(
                 (w[i].T if kind == "weight" else b[i, 0]).copy()) for j, (w, b) in enumerate(self._actor_np)
-                for kind in ("weight", "bias")})
+                for kind in ("weight", "bias")}
+            if self.order is not None:
+                state["input_order"] = self.order.as_tensor()
+            out.append(state)
         return out
 
     def _modules_state(self) -> dict:
         return {"actor": {k: v.clone() for k, v in self.actor.state_dict().items()},
                 "critic": {k: v.clone() for k, v in self.critic.state_dict().items()},
                 "log_std": self.log_std.detach().clone(), "opt": flat_adam_state(self.opt),
-                "obs_norm": self.obs_norm.state_dict(), "value_norm": self.value_norm.state_dict()}
+                "obs_norm": self.obs_norm.state_dict(), "actor_norm": self.actor_norm.state_dict(),
+                "value_norm": self.value_norm.state_dict()}
 
     def _load_modules_state(self, state: dict) -> None:
         try:
@@ -405,6 +431,7 @@ class MAPPO(Learner):
             self.log_std.copy_(state["log_std"])
         load_flat_adam_state(self.opt, state["opt"])
         self.obs_norm.load_state_dict(state["obs_norm"])
+        self._load_actor_norm(state)
         self.value_norm.load_state_dict(state["value_norm"])
         self._fold_actors()
 
@@ -412,7 +439,8 @@ class MAPPO(Learner):
         """The policy with its observation normaliser and, unless ``acting_only``, the value heads with
         theirs: a finished run's published model, without the optimiser or the rollout."""
         state = {"actor": {k: v.clone() for k, v in self.actor.state_dict().items()},
-                 "log_std": self.log_std.detach().clone(), "obs_norm": self.obs_norm.state_dict()}
+                 "log_std": self.log_std.detach().clone(), "obs_norm": self.obs_norm.state_dict(),
+                 "actor_norm": self.actor_norm.state_dict()}
         if not acting_only:
             state |= {"critic": {k: v.clone() for k, v in self.critic.state_dict().items()},
                       "value_norm": self.value_norm.state_dict()}
@@ -429,9 +457,18 @@ class MAPPO(Learner):
         with torch.no_grad():
             self.log_std.copy_(state["log_std"])
         self.obs_norm.load_state_dict(state["obs_norm"])
+        self._load_actor_norm(state)
         if "value_norm" in state:
             self.value_norm.load_state_dict(state["value_norm"])
         self._fold_actors()
+
+    def _load_actor_norm(self, state: dict) -> None:
+        """The policy's normaliser; a sorting policy cannot act without it."""
+        if "actor_norm" in state:
+            self.actor_norm.load_state_dict(state["actor_norm"])
+        elif self.order is not None:
+            raise ValueError(f"the model has no policy normaliser: it was not trained by this {self.name} "
+                             "with ppo_sort_inputs=true")
 
     def replay_state(self) -> dict:
         """The unfinished rollout, its cut marks and the stager (``replay.pt``'s content)."""
