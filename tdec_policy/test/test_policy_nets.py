@@ -17,6 +17,7 @@ import torch.nn.functional as F
 
 from tdec_policy.core.nets import (
     Actor,
+    EgocentricOrder,
     EnsembleLinear,
     EnsembleMLP,
     actor_forward_numpy,
@@ -160,3 +161,59 @@ def test_acting_gives_the_same_bits_under_another_cpus_kernels(kernels: dict[str
     there = subprocess.run([sys.executable, "-c", ACT_ELSEWHERE], capture_output=True, text=True, check=True,
                            env={**os.environ, **kernels}).stdout
     assert here and here == there
+
+
+def _sorted_by_hand(obs: np.ndarray, layout: list[tuple[str, int]]) -> np.ndarray:
+    """The egocentric order written plainly: per row, sort (pair, length) lists with Python's stable sort."""
+    start, at = 0, {}
+    for name, size in layout:
+        at[name] = (start, size // 2)
+        start += size
+    out = obs.copy()
+    for row in range(len(obs)):
+        t0, m = at["target_relative_positions"]
+        key = [float(obs[row, t0 + 2 * k] * obs[row, t0 + 2 * k] + obs[row, t0 + 2 * k + 1] * obs[row, t0 + 2 * k + 1])
+               for k in range(m)]
+        order = sorted(range(m), key=lambda k: key[k])
+        blocks = [at[name][0] for name in ("target_relative_positions", "target_velocities") if name in at]
+        for b0 in blocks:
+            out[row, b0:b0 + 2 * m] = np.concatenate([obs[row, b0 + 2 * k:b0 + 2 * k + 2] for k in order])
+        p0, p = at["other_robot_relative_positions"]
+        key = [float(obs[row, p0 + 2 * j] ** 2 + obs[row, p0 + 2 * j + 1] ** 2) for j in range(p)]
+        order = sorted(range(p), key=lambda j: key[j])
+        out[row, p0:p0 + 2 * p] = np.concatenate([obs[row, p0 + 2 * j:p0 + 2 * j + 2] for j in order])
+    return out
+
+
+@pytest.mark.parametrize("scenario", ["navigation", "dynamic_targets"])
+def test_egocentric_order_sorts_targets_with_their_velocities_and_peers_by_distance(scenario: str) -> None:
+    from tdec_sim.core.scenarios import make_env
+
+    env = make_env(scenario)
+    layout = env.observation_layout()
+    obs, _ = env.reset(seed=5)
+    rows = [np.stack(list(obs.values()))]
+    for _ in range(5):
+        obs, *_ = env.step({a: np.ones(2, np.float32) for a in env.possible_agents})
+        rows.append(np.stack(list(obs.values())))
+    x = np.concatenate(rows).astype(np.float32)
+    x[0, 4:6] = x[0, 6:8]  # a tie between the first two targets keeps the world's order
+    order = EgocentricOrder.from_layout(layout)
+    np.testing.assert_array_equal(order(x), _sorted_by_hand(x, layout))
+    np.testing.assert_array_equal(order(x[3]), order(x)[3])  # one observation as a row of the batch
+
+
+def test_an_actor_with_an_input_order_keeps_it_through_its_state_dict() -> None:
+    layout = [("own_position", 2), ("own_velocity", 2), ("target_relative_positions", 6),
+              ("other_robot_relative_positions", 4)]
+    order = EgocentricOrder.from_layout(layout)
+    actor = Actor(14, 2, (8, 8), input_order=order)
+    loaded = actor_from_state_dict({k: v.clone() for k, v in actor.state_dict().items()})
+    obs = np.random.default_rng(0).normal(size=14).astype(np.float32)
+    assert loaded.order is not None and loaded.order.spec == order.spec
+    np.testing.assert_array_equal(loaded.act(obs), Actor.act(actor, obs))
+    plain = Actor(14, 2, (8, 8))
+    plain.load_state_dict({k: v for k, v in actor.state_dict().items() if k != "input_order"})
+    np.testing.assert_array_equal(loaded.act(obs), plain.act(order(obs)))
+    with pytest.raises(ValueError, match="target_relative_positions"):
+        EgocentricOrder.from_layout([("own_cell", 2), ("other_cell", 2)])

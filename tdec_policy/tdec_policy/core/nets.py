@@ -236,6 +236,7 @@ class EgocentricOrder:
 
     def __init__(self, spec: Sequence[int]) -> None:
         self.spec = tuple(int(v) for v in spec)
+        self._xy = np.arange(2)
         if len(self.spec) != 5:
             raise ValueError(f"an input order is 5 integers (targets start, count, velocities start, peers start, "
                              f"count), got {self.spec}")
@@ -258,29 +259,27 @@ class EgocentricOrder:
     def as_tensor(self) -> torch.Tensor:
         return torch.tensor(self.spec, dtype=torch.int64)
 
-    @staticmethod
-    def _sort_pairs(x: np.ndarray, start: int, count: int, follower: int = -1) -> None:
-        """Sort ``count`` (x, y) pairs at ``start`` of every row of ``x`` [B, D] in place, by length."""
-        if count < 2:
-            return
+    def _place(self, x: np.ndarray, index: np.ndarray, start: int, count: int, follower: int = -1) -> None:
+        """Write into ``index`` [B, D] the columns that put ``count`` (x, y) pairs at ``start`` in order of length."""
         pairs = x[:, start:start + 2 * count].reshape(-1, count, 2)
         key = pairs[..., 0] * pairs[..., 0] + pairs[..., 1] * pairs[..., 1]
-        order = np.argsort(key, axis=1, kind="stable")[..., None]
-        rows = [(start, pairs)] + ([(follower, x[:, follower:follower + 2 * count].reshape(-1, count, 2))]
-                                   if follower >= 0 else [])
-        for at, block in rows:
-            x[:, at:at + 2 * count] = np.take_along_axis(block, order, axis=1).reshape(-1, 2 * count)
+        columns = (2 * np.argsort(key, axis=1, kind="stable")[..., None] + self._xy).reshape(-1, 2 * count)
+        index[:, start:start + 2 * count] = start + columns
+        if follower >= 0:
+            index[:, follower:follower + 2 * count] = follower + columns
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Reordered copy of ``obs`` [..., D] (float32)."""
-        x = np.array(obs, dtype=np.float32)
+        """Reordered copy of ``obs`` [..., D] (float32): one gather through a per-row column index."""
+        x = np.asarray(obs, dtype=np.float32)
         shape = x.shape
         x = x.reshape(-1, shape[-1])
+        index = np.broadcast_to(np.arange(shape[-1]), x.shape).copy()
         t0, targets, v0, p0, peers = self.spec
-        self._sort_pairs(x, t0, targets, v0)
-        if p0 >= 0:
-            self._sort_pairs(x, p0, peers)
-        return x.reshape(shape)
+        if targets > 1:
+            self._place(x, index, t0, targets, v0)
+        if p0 >= 0 and peers > 1:
+            self._place(x, index, p0, peers)
+        return np.take_along_axis(x, index, axis=1).reshape(shape)
 
 
 class Actor(nn.Module):

@@ -171,6 +171,7 @@ class MAPPO(Learner):
         rest = [(np.broadcast_to(lin.weight.detach().numpy().T, (n, lin.in_features, lin.out_features)).copy(),
                  np.broadcast_to(lin.bias.detach().numpy(), (n, 1, lin.out_features)).copy()) for lin in linears[1:]]
         self._actor_np = [first, *rest]
+        self._std = self.std  # acting's noise scale, refreshed with the folded weights
 
     @property
     def std(self) -> np.ndarray:
@@ -181,7 +182,7 @@ class MAPPO(Learner):
         mean = actor_forward_numpy(self._actor_np, self._policy_view(np.asarray(obs, np.float32))[:, None, :])[:, 0]
         if not explore:
             return mean
-        return (mean + self.std * self.rng.standard_normal(mean.shape)).astype(np.float32)
+        return (mean + self._std * self.rng.standard_normal(mean.shape)).astype(np.float32)
 
     def _policy_view(self, obs: np.ndarray) -> np.ndarray:
         """The observations [..., D] as the policy reads them (egocentric order if sorted)."""
