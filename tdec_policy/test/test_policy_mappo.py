@@ -176,6 +176,17 @@ def test_the_egocentric_policy_needs_a_layout_with_targets_and_says_how_to_turn_
     assert make_algo("mappo_tdec", spec, AlgoConfig(ppo_sort_inputs=False), seed=0).order is None
 
 
+def test_a_user_world_without_targets_exits_2_in_one_line_and_trains_with_the_order_off(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(Path(__file__).parent))
+    command = ["train", "--env", "policy_tiny_env:make", "--algo", "mappo_tdec", "--episodes", "2",
+               "--set", "ppo_rollout_steps=20"]
+    assert main([*command, "--out", str(tmp_path / "refused")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "ppo_sort_inputs=false" in err, err
+    assert main([*command, "--set", "ppo_sort_inputs=false", "--out", str(tmp_path / "plain")]) == 0
+
+
 def test_a_reordered_world_gets_the_same_actions_from_the_egocentric_policy() -> None:
     """Reversing the world's target list and swapping robots 2 and 3 changes no robot's input (ids off: an id
     would tell the swapped robots apart)."""

@@ -39,12 +39,17 @@ from torch import nn
 
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.nets import EgocentricOrder, actor_forward_numpy
 from tdec_policy.core.optim import flat_adam_state, load_flat_adam_state
 from tdec_policy.core.replay import ReplayBuffer
 from tdec_policy.core.spec import EnvSpec
 
 UPDATE_IMPLS = ("fused", "reference")
+
+
+class InputOrderError(UserError, ValueError):
+    """``ppo_sort_inputs`` on a world whose observations name no targets (``tdec`` says it in one line, exit 2)."""
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -126,7 +131,7 @@ class MAPPO(Learner):
         try:
             self.order = EgocentricOrder.from_layout(spec.obs_layout) if cfg.ppo_sort_inputs else None
         except ValueError as exc:
-            raise ValueError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
+            raise InputOrderError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
         super().__init__(spec, cfg, seed, holistic)
         n, d, a, m = self.num_agents, spec.obs_dim, spec.act_dim, self.num_tasks
         self._ids = np.eye(n, dtype=np.float32) if cfg.ppo_agent_id else np.zeros((n, 0), np.float32)
