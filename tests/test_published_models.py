@@ -3,7 +3,7 @@
 `tdec eval` on each best model gives exactly the test numbers the results report (the same 1,000
 deterministic trials), on any x86-64 CPU: acting is bit-identical across CPUs (docs/reproducing.md,
 "Across machines"), so the check is exact and a model one bit away fails it. The agent node deploys
-each published actor (madpg, madpg_tdec).
+each published actor (madpg, madpg_tdec, mappo, mappo_tdec: the learners that export actors).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import pytest
 
 from harness import Probe
 from tdec_msgs.msg import Action, Observation
+from tdec_policy.core.algos import algo_info
 from tdec_policy.core.evaluate import evaluate_checkpoint
 from tdec_policy.core.nets import load_actor
 from tdec_sim.ros.plumbing import TRAINING_QOS
@@ -63,7 +64,7 @@ def test_the_published_test_fails_for_the_b_pick_with_its_actor_weights_one_bit_
     assert (result["success_rate"], result["mean_return"]) != (model["success_rate"], model["mean_return"])
 
 
-ACTORS = [(folder, algo, model) for folder, algo, model in MODELS if algo.startswith("madpg")]
+ACTORS = [(folder, algo, model) for folder, algo, model in MODELS if algo_info(algo).exports_actors]
 
 
 @pytest.mark.parametrize(("folder", "algo", "model"), ACTORS, ids=[f"{f.name}-{a}" for f, a, _ in ACTORS])

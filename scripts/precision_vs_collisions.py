@@ -1,0 +1,66 @@
+"""Where a B model's episodes fail: final distances to the targets and robot contacts, beside the controller.
+
+    python scripts/precision_vs_collisions.py results/B_mappo/mappo_tdec/seed_1/best.pt [--episodes 300]
+
+On the first ``--episodes`` test seeds of ``tdec eval``, the model (deterministic) and ``tdec reference``'s
+assign-and-steer controller each: success rate, robot contacts per episode (the ``collisions`` info,
+summed over robots: each contact costs its robot -1 on every sub-task), and over episodes the largest
+final distance from a target to its nearest robot (median and 90th percentile; success needs every one
+<= 0.15 m at the last step). Then the failed episodes of the model with their three final distances.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from tdec_policy.core.evaluate import TEST_SEED_BASE
+from tdec_policy.core.reference import steer_policy
+from tdec_policy.core.train import load_run
+from tdec_sim.core.scenarios import COLLISIONS_KEY, SUCCESS_KEY
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("model")
+    p.add_argument("--episodes", type=int, default=300)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    run, _ = load_run(args.model)
+    env, learner = run.eval_runner.env, run.learner
+    names = env.possible_agents
+    steer = steer_policy(env.observation_layout())
+    policies = {"model": lambda o: learner.act(o, explore=False),
+                "steer": lambda o: np.stack([steer(i, o[i], np.random.default_rng(0)) for i in range(len(o))])}
+    report: dict = {"model": args.model, "episodes": args.episodes}
+    for label, act in policies.items():
+        contacts, successes, worst, failed = [], [], [], []
+        for j in range(args.episodes):
+            obs, _ = env.reset(seed=TEST_SEED_BASE + j)
+            count = 0
+            for _ in range(env.max_steps):
+                a = act(np.stack([obs[name] for name in names]))
+                obs, _, _, _, infos = env.step({name: a[i] for i, name in enumerate(names)})
+                count += sum(int(infos[name][COLLISIONS_KEY]) for name in names)
+            snap = env.snapshot()
+            final = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1).min(1)
+            ok = all(bool(infos[name][SUCCESS_KEY]) for name in names)
+            contacts.append(count)
+            successes.append(ok)
+            worst.append(final.max())
+            if not ok and label == "model":
+                failed.append({"seed": TEST_SEED_BASE + j, "final_distances": np.round(final, 3).tolist()})
+        report[label] = {"success_rate": float(np.mean(successes)), "contacts_per_episode": float(np.mean(contacts)),
+                         "worst_final_distance_median": float(np.median(worst)),
+                         "worst_final_distance_p90": float(np.percentile(worst, 90))}
+        if label == "model":
+            report["model_failures"] = failed
+        print(label, json.dumps(report[label]))
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
