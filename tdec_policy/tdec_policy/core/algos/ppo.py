@@ -46,11 +46,11 @@ from tdec_policy.core.replay import ReplayBuffer
 from tdec_policy.core.spec import EnvSpec
 
 UPDATE_IMPLS = ("fused", "reference")
+_LOG_2PI = math.log(2.0 * math.pi)
 
 
 class InputOrderError(UserError, ValueError):
     """``ppo_sort_inputs`` on a world whose observations name no targets (``tdec`` says it in one line, exit 2)."""
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
