@@ -209,8 +209,12 @@ def plot(args: argparse.Namespace) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = [json.loads(p.read_text()) for learner in LEARNERS
-            if (p := args.out / f"{args.world}_{learner}.json").is_file()]
+    runs = []
+    for learner in LEARNERS:
+        if (p := args.out / f"{args.world}_{learner}.json").is_file():
+            run = json.loads(p.read_text())
+            run["label"] = LABELS[learner] + (" (stopped before its budget)" if run.get("partial") else "")
+            runs.append(run)
     if not runs:
         raise SystemExit(f"no {args.world}_*.json in {args.out}")
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharey="row")
@@ -228,9 +232,8 @@ def plot(args: argparse.Namespace) -> None:
     for ax in axes.flat:
         ax.grid(alpha=0.3)
     axes[0, 1].legend(fontsize=8)
-    r = runs[0]
-    fig.suptitle(f"world {args.world}: {r['test_episodes']} test episodes (seeds {r['test_seed_base']} + j), "
-                 f"seed {r['seed']}, one run each")
+    fig.suptitle(f"world {args.world}: deterministic tests of {args.test} episodes on tdec's test seeds, "
+                 f"one training seed per learner")
     fig.tight_layout()
     path = args.out / f"{args.world}.png"
     fig.savefig(path, dpi=110)
