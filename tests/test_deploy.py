@@ -251,10 +251,10 @@ def test_deploy_converts_frames_and_stops_its_robot_on_stale_or_inconsistent_inp
     wait_for("robot 1 to drive on the fresh targets", moving=True)
 
 
-def published_pick(sim: str) -> Path:
-    """The best model the results of simulation ``sim`` publish for madpg_tdec (what `tdec reproduce` picked)."""
+def published_pick(sim: str, algo: str = "madpg_tdec") -> Path:
+    """The best model the results folder ``sim`` publishes for ``algo`` (what `tdec reproduce` picked)."""
     folder = Path(__file__).resolve().parents[1] / "results" / sim
-    return folder / json.loads((folder / "results.json").read_text())["algorithms"]["madpg_tdec"]["best_model"]["file"]
+    return folder / json.loads((folder / "results.json").read_text())["algorithms"][algo]["best_model"]["file"]
 
 
 @pytest.mark.cross_cpu
@@ -296,3 +296,25 @@ def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_
               f"{reference['success_rate']:.1%} success, mean return {reference['mean_return']:.1f}")
         assert abs(means[drive] - reference["mean_return"]) <= 0.15 * abs(reference["mean_return"])
     assert means["differential"] >= means["holonomic"] - 0.15 * abs(means["holonomic"])
+
+
+@pytest.mark.cross_cpu
+def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_robots(processes, probe):
+    """The B pick of the learner beyond the paper (92.8 % success over 1,000 trials) deployed on three unicycles
+    and on the holonomic world, same seeds: each drive scores its headless return, and the unicycles keep at
+    least 85 % of the holonomic success rate (measured headless over 300 seeds: 92.3 % against 91.7 %).
+    Its egocentric input order travels in the deployed actor's state dict, so the deploy node sorts as
+    training did."""
+    pick = published_pick("B_mappo", "mappo_tdec")
+    headless = {drive: headless_eval(pick, B_EPISODES, drive=drive) for drive in DRIVES}
+    deployed = {drive: deployed_episodes(processes, probe, pick, ROBOTS, B_EPISODES, namespace=drive, drive=drive)[0]
+                for drive in DRIVES}
+    success = {drive: np.mean([e.success for e in episodes]) for drive, episodes in deployed.items()}
+    for drive in DRIVES:
+        reference = headless_result(headless[drive])
+        print(f"\nmappo pick deployed, {drive}: {summary(deployed[drive])}; headless on the same seeds: "
+              f"{reference['success_rate']:.1%} success, mean return {reference['mean_return']:.1f}")
+        mean = np.mean([e.holistic_return for e in deployed[drive]])
+        assert abs(mean - reference["mean_return"]) <= 0.15 * abs(reference["mean_return"])
+    assert success["holonomic"] >= 0.75, success
+    assert success["differential"] >= 0.85 * success["holonomic"], success

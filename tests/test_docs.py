@@ -98,7 +98,7 @@ def figures_without_their_command(guide: Path, root: Path = ROOT) -> list[str]:
     for i, line in enumerate(lines):
         for target in IMAGE.findall(line):
             near = lines[max(0, i - COMMAND_BEFORE):i + 1 + COMMAND_AFTER]
-            outs = [m.group(1) for text in near if re.match(r"\s*\(?`?tdec ", text)
+            outs = [m.group(1) for text in near if re.match(r"\s*\(?`?(tdec |python scripts/)", text)
                     for m in re.finditer(r"--out ([^\s`)]+)", text)]
             figure = (guide.parent / target).resolve().relative_to(root.resolve()).as_posix()
             if not any(figure == out or figure.startswith(out.rstrip("/") + "/") for out in outs):
