@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from tdec_policy.core.algos.ppo import RunningMoments
 from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_sim.core.scenarios import REWARD_VECTOR_KEY, make_env
 
@@ -56,23 +57,6 @@ class Canon:
             o2 = np.argsort(np.einsum("bkc,bkc->bk", oth, oth), axis=1, kind="stable")
             parts.append(np.take_along_axis(oth, o2[..., None], 1).reshape(b, 2 * (n - 1)))
         return np.concatenate(parts, axis=1)
-
-
-class Moments:
-    def __init__(self, dim):
-        self.mean, self.var, self.count = np.zeros(dim), np.ones(dim), 1e-4
-
-    def update(self, x):
-        x = x.reshape(-1, self.mean.shape[0]).astype(np.float64)
-        n, mu, var = len(x), x.mean(0), x.var(0)
-        d, tot = mu - self.mean, self.count + n
-        self.mean = self.mean + d * n / tot
-        self.var = (self.var * self.count + var * n + d**2 * self.count * n / tot) / tot
-        self.count = tot
-
-    @property
-    def std(self):
-        return np.sqrt(self.var + 1e-8)
 
 
 def mlp(sizes, act=nn.ReLU):
@@ -149,7 +133,7 @@ def main():
     log_std = nn.Parameter(torch.full((2,), float(np.log(a.std_init))))
     params = [*actor.parameters(), *critic.parameters()] + ([] if a.std_final > 0 else [log_std])
     opt = torch.optim.Adam(params, lr=a.lr, eps=1e-5)
-    pol_norm, crit_norm, ret_norm = Moments(d_pol), Moments(d_raw), Moments(heads)
+    pol_norm, crit_norm, ret_norm = RunningMoments(d_pol), RunningMoments(d_raw), RunningMoments(heads)
     eye_n = np.eye(n, dtype=np.float32)
 
     def pol_in(raw):  # raw [B, N, D] -> [B*N, d]

@@ -257,6 +257,21 @@ def published_pick(sim: str, algo: str = "madpg_tdec") -> Path:
     return folder / json.loads((folder / "results.json").read_text())["algorithms"][algo]["best_model"]["file"]
 
 
+def deployed_on_both_drives(processes, probe: Probe, pick: Path, label: str) -> dict[str, list[EpisodeStats]]:
+    """B_EPISODES of ``pick`` deployed on each drive (one fleet per drive), each asserted to score within 15 % of
+    its headless return on the same seeds; returns each drive's episodes."""
+    headless = {drive: headless_eval(pick, B_EPISODES, drive=drive) for drive in DRIVES}
+    deployed = {drive: deployed_episodes(processes, probe, pick, ROBOTS, B_EPISODES, namespace=drive, drive=drive)[0]
+                for drive in DRIVES}
+    for drive in DRIVES:
+        reference = headless_result(headless[drive])
+        print(f"\n{label} deployed, {drive}: {summary(deployed[drive])}; headless on the same seeds: "
+              f"{reference['success_rate']:.1%} success, mean return {reference['mean_return']:.1f}")
+        mean = np.mean([e.holistic_return for e in deployed[drive]])
+        assert abs(mean - reference["mean_return"]) <= 0.15 * abs(reference["mean_return"])
+    return deployed
+
+
 @pytest.mark.cross_cpu
 def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_its_headless_return(processes, probe):
     """C's policy observes the targets' velocities: deploy estimates them from the PoseArrays' stamps."""
@@ -285,16 +300,8 @@ def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_
     15 % of the holonomic return. The success ratio is measured headless over 5,000 episodes
     (docs/issue25_robots.md) and asserted on the hand-set policy above.
     """
-    pick = published_pick("B")
-    headless = {drive: headless_eval(pick, B_EPISODES, drive=drive) for drive in DRIVES}
-    deployed = {drive: deployed_episodes(processes, probe, pick, ROBOTS, B_EPISODES, namespace=drive, drive=drive)[0]
-                for drive in DRIVES}
+    deployed = deployed_on_both_drives(processes, probe, published_pick("B"), "B pick")
     means = {drive: np.mean([e.holistic_return for e in episodes]) for drive, episodes in deployed.items()}
-    for drive in DRIVES:
-        reference = headless_result(headless[drive])
-        print(f"\nB pick deployed, {drive}: {summary(deployed[drive])}; headless on the same seeds: "
-              f"{reference['success_rate']:.1%} success, mean return {reference['mean_return']:.1f}")
-        assert abs(means[drive] - reference["mean_return"]) <= 0.15 * abs(reference["mean_return"])
     assert means["differential"] >= means["holonomic"] - 0.15 * abs(means["holonomic"])
 
 
@@ -305,16 +312,7 @@ def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_ro
     least 85 % of the holonomic success rate (measured headless over 300 seeds: 92.3 % against 91.7 %).
     Its egocentric input order travels in the deployed actor's state dict, so the deploy node sorts as
     training did."""
-    pick = published_pick("B_mappo", "mappo_tdec")
-    headless = {drive: headless_eval(pick, B_EPISODES, drive=drive) for drive in DRIVES}
-    deployed = {drive: deployed_episodes(processes, probe, pick, ROBOTS, B_EPISODES, namespace=drive, drive=drive)[0]
-                for drive in DRIVES}
+    deployed = deployed_on_both_drives(processes, probe, published_pick("B_mappo", "mappo_tdec"), "mappo pick")
     success = {drive: np.mean([e.success for e in episodes]) for drive, episodes in deployed.items()}
-    for drive in DRIVES:
-        reference = headless_result(headless[drive])
-        print(f"\nmappo pick deployed, {drive}: {summary(deployed[drive])}; headless on the same seeds: "
-              f"{reference['success_rate']:.1%} success, mean return {reference['mean_return']:.1f}")
-        mean = np.mean([e.holistic_return for e in deployed[drive]])
-        assert abs(mean - reference["mean_return"]) <= 0.15 * abs(reference["mean_return"])
     assert success["holonomic"] >= 0.75, success
     assert success["differential"] >= 0.85 * success["holonomic"], success
