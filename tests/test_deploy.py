@@ -309,7 +309,8 @@ def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_
 def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_robots(processes, probe):
     """The B pick of the learner beyond the paper (92.8 % success over 1,000 trials) deployed on three unicycles
     and on the holonomic world, same seeds: each drive scores its headless return, and the unicycles keep at
-    least 85 % of the holonomic success rate (measured headless over 300 seeds: 92.3 % against 91.7 %).
+    least 85 % of the holonomic success rate (measured headless over 300 seeds: 92.3 % against 91.7 %; on
+    these 40 seeds deployed 34/40 holonomic and 33/40 differential, as headless).
     Its egocentric input order travels in the deployed actor's state dict, so the deploy node sorts as
     training did."""
     deployed = deployed_on_both_drives(processes, probe, published_pick("B_mappo", "mappo_tdec"), "mappo pick")
