@@ -74,7 +74,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         if f.name in _DEDICATED:
             continue
         group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", default=None,
-                           metavar="V", help=docs.get(f.name, ""))
+                           metavar="V", help=docs.get(f.name, "").replace("%", "%%"))  # argparse formats help
     p.set_defaults(func=cmd_train)
 
 

@@ -166,3 +166,12 @@ def test_a_checkpoint_of_the_wrong_kind_for_the_command_exits_2_in_one_line(
     assert "replay.pt is a replay buffer, not a trained model" in _one_line_error(capsys)
     assert main(["render", str(tmp_path / "replay.pt"), "--out", str(tmp_path / "a.gif")]) == 2
     assert "replay.pt is a replay buffer" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("command", ["train", "eval", "plot", "render", "bench", "graph", "reproduce", "reference"])
+def test_every_command_prints_its_help(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """`tdec <command> --help` prints the options and exits 0 (a `%` in a field's docstring once broke train's)."""
+    with pytest.raises(SystemExit) as ended:
+        main([command, "--help"])
+    assert ended.value.code == 0
+    assert "usage: tdec" in capsys.readouterr().out
