@@ -87,11 +87,13 @@ class Probe:
         rclpy.shutdown(context=self.context)
 
 
-def stock_graph(processes, trainer: list[str] | None = None, bag: Path | None = None) -> dict:
+def stock_graph(processes, trainer: list[str] | None = None, bag: Path | None = None,
+                trainer_params: tuple[str, ...] = ()) -> dict:
     """The README's stock commands with default parameters: world (example YAML), agents `--id 1..3`, trainer.
 
     ``trainer`` replaces the trainer's command line (a slowed trainer, say); it takes no parameters either.
-    With ``bag``, the README's recorder too (`record --ros-args -p output:=<bag>`).
+    ``trainer_params`` (e.g. ``("algo:=mappo_tdec",)``) are the trainer's ``-p`` assignments, as the README
+    shows for another learner. With ``bag``, the README's recorder too (`record --ros-args -p output:=<bag>`).
     """
     from ament_index_python.packages import get_package_share_directory
 
@@ -99,7 +101,9 @@ def stock_graph(processes, trainer: list[str] | None = None, bag: Path | None = 
     nodes = {"world": processes.ros2_run("tdec_sim", "world", "--ros-args", "--params-file", str(config))}
     for rid in (1, 2, 3):
         nodes[f"agent{rid}"] = processes.ros2_run("tdec_policy", "agent", "--id", str(rid), name=f"agent{rid}")
-    nodes["trainer"] = (processes.ros2_run("tdec_policy", "trainer") if trainer is None
+    params = [arg for assignment in trainer_params for arg in ("-p", assignment)]
+    nodes["trainer"] = (processes.ros2_run("tdec_policy", "trainer", *(["--ros-args", *params] if params else []))
+                        if trainer is None
                         else processes.start(trainer, name="trainer"))
     if bag is not None:
         nodes["recorder"] = processes.ros2_run("tdec_policy", "record", "--ros-args", "-p", f"output:={bag}",

@@ -11,17 +11,55 @@ import torch
 
 from harness import Probe
 from tdec_msgs.msg import Action, ActorWeights, Observation
+from tdec_policy.core.algos import make_algo
 from tdec_policy.core.checkpoint import save_atomic
-from tdec_policy.core.nets import Actor
-from tdec_policy.ros.weights_msg import pack_actor
+from tdec_policy.core.config import online_defaults
+from tdec_policy.core.nets import Actor, EgocentricOrder
+from tdec_policy.core.spec import spec_from_env
+from tdec_policy.ros.weights_msg import WeightsRejected, action_std_of, pack_actor, unpack_actor
+from tdec_sim.core.scenarios import make_env
 from tdec_sim.ros.plumbing import TRAINING_QOS, WEIGHTS_QOS
 
 OBS_DIM = 10
 
 
-def actor(seed: int) -> Actor:
+def actor(seed: int, order: EgocentricOrder | None = None) -> Actor:
     torch.manual_seed(seed)
-    return Actor(OBS_DIM, 2, (16, 16)).eval()
+    return Actor(OBS_DIM, 2, (16, 16), input_order=order).eval()
+
+
+ORDER = EgocentricOrder((0, 2, -1, 4, 2))  # two targets at 0..3, two peers at 4..7 of the 10 values
+
+
+def gaussian_log_prob(action: np.ndarray, mean: np.ndarray, std: np.ndarray) -> float:
+    z = (np.asarray(action, np.float64) - mean) / std
+    return float(np.sum(-0.5 * z**2 - np.log(std) - 0.5 * math.log(2 * math.pi)))
+
+
+def test_a_mappo_actor_crosses_the_weights_message_with_its_input_order_and_std() -> None:
+    """The trainer's mappo_tdec actors arrive as they act in training: sorted inputs, the policy's std."""
+    spec = spec_from_env(make_env("navigation"), seed=1)
+    learner = make_algo("mappo_tdec", spec, online_defaults("navigation")[1], 1)
+    msg = pack_actor(learner.export_actors()[1], 2, 3, "mappo_tdec", 0.0, learner.std)
+    assert list(msg.input_order) == list(learner.order.spec)
+    np.testing.assert_array_equal(action_std_of(msg), learner.std.astype(np.float32))
+    received = unpack_actor(msg, 2, None, None)
+    obs = np.random.default_rng(0).normal(size=(3, spec.obs_dim)).astype(np.float32)
+    np.testing.assert_allclose(received.act(obs[1]), learner.act(obs, explore=False)[1], rtol=1e-5, atol=1e-6)
+
+    def refused(edit, expected: Actor | None = None) -> str:
+        bad = pack_actor(learner.export_actors()[1], 2, 4, "mappo_tdec", 0.0, learner.std)
+        edit(bad)
+        with pytest.raises(WeightsRejected) as why:
+            unpack_actor(bad, 2, None, expected)
+        return str(why.value)
+
+    assert "action_std" in refused(lambda m: setattr(m, "action_std", array.array("f", [0.5, -0.1])))
+    assert "action_std" in refused(lambda m: setattr(m, "action_std", array.array("f", [0.5])))
+    assert "does not fit" in refused(lambda m: setattr(m, "input_order", [spec.obs_dim - 2, 3, -1, 0, 2]))
+    assert "input_order" in refused(lambda m: setattr(m, "input_order", [0, 1]))
+    unsorted = Actor(spec.obs_dim, spec.act_dim, received.hidden_sizes)
+    assert "input order" in refused(lambda m: None, expected=unsorted), "the order may not change under an agent"
 
 
 class AgentHarness:
@@ -98,3 +136,24 @@ def test_agent_deploys_from_a_checkpoint_without_a_trainer(processes, probe, tmp
     answer = h.observe(x)
     assert answer.policy_version == 0
     np.testing.assert_allclose(answer.data, trained[0].act(x), rtol=1e-5, atol=1e-6)
+    assert math.isnan(answer.log_prob), "a checkpoint's greedy action is no sample: no log-probability"
+
+
+def test_an_exploring_agent_with_on_policy_weights_sends_its_unclipped_sample_and_its_log_probability(
+        processes, probe):
+    h = AgentHarness(probe)
+    processes.ros2_run("tdec_policy", "agent", "--id", "1", "--ros-args", "-p", "num_agents:=1")
+    probe.spin_until(lambda: h.obs_pub.get_subscription_count() > 0, 30, "the agent to subscribe")
+    policy, std = actor(5, ORDER), np.array([2.0, 0.5], np.float32)
+    h.weights_pub.publish(pack_actor(policy.state_dict(), 1, 7, "mappo_tdec", 0.0, std))
+    rng = np.random.default_rng(1)
+    answers = []
+    for _ in range(12):
+        x = rng.normal(size=OBS_DIM).astype(np.float32)
+        answer = h.observe(x)
+        answers.append(answer)
+        assert answer.policy_version == 7
+        mean = policy.act(x)  # the sorted actor's mean: the order crossed the message
+        assert answer.log_prob == pytest.approx(gaussian_log_prob(answer.data, mean, std), abs=1e-4)
+    outside = sum(abs(a.data[0]) > 1.0 for a in answers)
+    assert outside > 0, "a std of 2 puts samples outside [-1, 1]: the agent must send them unclipped"

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import shutil
 import signal
 import time
 from pathlib import Path
 
 import pytest
+import torch
 from rosbags.rosbag2 import Reader
 
 from harness import Probe
@@ -122,7 +124,40 @@ def test_a_killed_trainer_resumes_from_its_checkpoint(processes, probe, tmp_path
                      "statistics of the restarted trainer")
     first = next(s for s in probe.stats if stamp_seconds(s) > killed_at)
     assert first.updates >= 100, "the restarted trainer must continue its update count"
+    # Restarted within the killed one's DDS lease: the world must not wait for the dead trainer's count.
+    probe.spin_until(lambda: any(stamp_seconds(s) > killed_at and s.transitions >= 100 for s in probe.stats), 60,
+                     "the restarted trainer to receive 100 new transitions")
     probe.spin_until(lambda: "resumed from" in processes.log_of(restarted), 10, "the trainer to log its resume")
+
+
+def test_an_on_policy_trainer_resumed_from_an_older_checkpoint_numbers_its_weights_past_the_agents(
+        processes, probe, tmp_path: Path):
+    """A crash between checkpoints leaves the agents with newer weights than the checkpoint's. An on-policy trainer
+    that kept its numbering would drop every transition as "not its policy" and never learn again."""
+    ckpt, older = tmp_path / "ckpt", tmp_path / "older"
+    on_policy = ros_params("scenario:=navigation", f"num_agents:={ROBOTS}", "algo:=mappo_tdec",
+                           "ppo_rollout_steps:=40", "weights_period:=0.2", "stats_period:=0.2",
+                           f"checkpoint_dir:={ckpt}", "checkpoint_period:=0")
+    trainer = processes.ros2_run("tdec_policy", "trainer", *on_policy)
+    for rid in range(1, ROBOTS + 1):
+        start_agent(processes, rid)
+    start_world(processes, "action_timeout:=0.5", "episode_length:=20")
+    probe.spin_until(lambda: bool(probe.stats) and probe.stats[-1].updates >= 2, 90, "2 on-policy updates")
+    assert processes.stop(trainer) == 0  # a clean stop writes the checkpoint
+    shutil.copytree(ckpt, older)
+    saved = torch.load(older / "checkpoint.pt", weights_only=False)["learner"]["counters"]["updates"]
+    trainer = processes.ros2_run("tdec_policy", "trainer", *on_policy, name="trainer2")
+    probe.spin_until(lambda: probe.stats[-1].updates >= saved + 3, 90, "the resumed trainer's 3 more updates")
+    processes.stop(trainer, signal.SIGKILL)  # the agents now hold weights newer than the older checkpoint
+    newest = max(a.policy_version for a in probe.actions[1])
+    shutil.rmtree(ckpt)
+    shutil.copytree(older, ckpt)
+    killed_at = time.time()
+    restarted = processes.ros2_run("tdec_policy", "trainer", *on_policy, name="trainer3")
+    probe.spin_until(lambda: any(stamp_seconds(s) > killed_at and s.updates >= saved + 2 for s in probe.stats), 90,
+                     f"the trainer resumed at {saved} updates to learn again beside agents at v{newest}")
+    assert "newer than this trainer's" in processes.log_of(restarted)
+    assert max(a.policy_version for a in probe.actions[1]) > newest, "the agents took its weights"
 
 
 def stamp_seconds(msg) -> float:

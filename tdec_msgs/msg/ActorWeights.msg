@@ -22,5 +22,15 @@ uint32[] hidden_sizes
 # trainer's decaying schedule); agents with exploration off ignore it.
 float32 exploration_sigma
 
+# On-policy learners (mappo, mappo_tdec): the standard deviation of the policy's Gaussian per action
+# element. An exploring agent sends mean + action_std * N(0, 1), unclipped, with its log-probability
+# (Action.log_prob); exploration_sigma is then 0. Empty: the clipped exploration_sigma noise above.
+float32[] action_std
+
+# The actor reads its observation with the targets and peers sorted by distance (mappo's
+# EgocentricOrder): targets start, target count, target velocities start (-1: none), peers start,
+# peer count. Empty: the world's order.
+int32[] input_order
+
 # The parameters, in state-dict order.
 tdec_msgs/Tensor[] tensors

@@ -3,7 +3,7 @@
 # stamp: the trainer's ROS time at publication: wall time, or /clock under use_sim_time.
 std_msgs/Header header
 
-# Algorithm trained ("madpg_tdec" or "madpg").
+# Algorithm trained (e.g. "madpg_tdec", "madpg", "mappo_tdec").
 string algo
 
 # Gradient updates done, complete transitions stored, and the replay buffer's fill.
@@ -22,6 +22,12 @@ uint64 misaligned_messages
 # Steps before the first transition the trainer assembled that it could not complete: what was
 # published before it joined (a trainer started after the world, or restarted). Not counted as missing.
 uint64 skipped_at_join
+
+# On-policy learners (mappo, mappo_tdec): assembled transitions not learned from, because some robot's
+# action was not a sample of the current policy (an older weights version, a greedy or zero-filled
+# action, a log-probability that does not match). After each update, the steps the world took
+# before every agent had the new weights are dropped so. Learned from: transitions - off_policy_dropped.
+uint64 off_policy_dropped
 
 # Mean critic loss per sub-task (one entry for madpg), and the actor loss, of the last round.
 float64[] critic_losses

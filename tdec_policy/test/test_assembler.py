@@ -6,7 +6,7 @@ import random
 
 import numpy as np
 
-from tdec_policy.core.assembler import TransitionAssembler
+from tdec_policy.core.assembler import ZERO_FILLED, TransitionAssembler
 
 N, D, A, M = 2, 3, 2, 2
 
@@ -86,6 +86,20 @@ def test_an_action_the_world_zero_filled_is_stored_as_zero_even_if_it_arrives_la
     np.testing.assert_array_equal(by_step[1].act[1], [0.0, 0.0])
     np.testing.assert_array_equal(by_step[0].next_act[1], [0.0, 0.0])
     assert asm.misaligned == 1, "the late action is refused"
+
+
+def test_each_transition_keeps_the_weights_version_and_log_probability_of_every_action() -> None:
+    """What an on-policy trainer checks: which policy took each robot's action, and its density; a zero-filled
+    action has version ZERO_FILLED and no log-probability."""
+    msgs = [(*m, 10 * m[3] + m[1], -0.5 * m[1]) if m[0] == "act" else m for m in episode_messages(0, 3)]
+    zero = next(m for m in msgs if m[0] == "act" and m[1] == 2 and m[3] == 2)
+    msgs.remove(zero)
+    msgs = [(*m[:7], True) if m[0] == "reward" and m[1] == 2 and m[3] == 2 else m for m in msgs]
+    by_step = {t.step: t for t in feed(TransitionAssembler(N, D, A, M), msgs)}
+    np.testing.assert_array_equal(by_step[1].policy_versions, [11, 12])
+    np.testing.assert_array_equal(by_step[1].log_probs, [-0.5, -1.0])
+    np.testing.assert_array_equal(by_step[2].policy_versions, [21, ZERO_FILLED])
+    assert by_step[2].log_probs[0] == -0.5 and np.isnan(by_step[2].log_probs[1])
 
 
 def test_repeats_wrong_sizes_and_unknown_robots_are_counted_misaligned() -> None:

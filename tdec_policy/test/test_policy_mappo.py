@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from tdec_policy.cli import main
-from tdec_policy.core.algos import MAPPO, ROS_TRAINABLE, make_algo
+from tdec_policy.core.algos import MAPPO, make_algo
 from tdec_policy.core.config import AlgoConfig, paper_defaults
 from tdec_policy.core.nets import actor_from_state_dict
 from tdec_policy.core.rollout import evaluate
@@ -208,8 +208,30 @@ def test_a_reordered_world_gets_the_same_actions_from_the_egocentric_policy() ->
     assert not np.array_equal(unsorted.act(swapped, explore=False)[0], unsorted.act(obs, explore=False)[0])
 
 
-def test_the_ros_trainer_does_not_offer_the_on_policy_learners_yet() -> None:
-    assert "madpg_tdec" in ROS_TRAINABLE and not {"mappo", "mappo_tdec"} & set(ROS_TRAINABLE)
+def test_log_prob_is_the_density_of_the_gaussian_the_agents_sample_from() -> None:
+    """The ROS trainer compares it with the agents' Action.log_prob: Normal(policy mean, std), summed over dims."""
+    learner = _learner()
+    _feed_rollout(learner, seed=3)
+    learner.update()  # normalisers and weights away from their initial values
+    obs = np.random.default_rng(4).normal(size=(N, D)).astype(np.float32)
+    act = learner.act(obs, explore=True)
+    mean = torch.from_numpy(learner.act(obs, explore=False)).double()
+    expected = torch.distributions.Normal(mean, torch.from_numpy(learner.std).double()).log_prob(
+        torch.from_numpy(act).double()).sum(-1)
+    np.testing.assert_allclose(learner.log_prob(obs, act), expected.numpy(), rtol=1e-6, atol=1e-6)
+
+
+def test_a_gap_in_the_rollout_stops_gae_there() -> None:
+    """The ROS trainer's dropped transitions leave a gap: the transition before it bootstraps from its own V(s')."""
+    learner = _learner()
+    rng = np.random.default_rng(5)
+    for t in range(6):
+        obs, act = rng.normal(size=(N, D)), rng.normal(size=(N, 2))
+        learner.add_transition(obs, act, rng.normal(size=(N, M)), rng.normal(size=(N, D)), act, np.zeros(N, np.float32))
+        if t == 2:
+            learner.break_rollout()
+    done = learner._rollout()["done"][:, 0].tolist()
+    assert done == [0.0, 0.0, 1.0, 0.0, 0.0, 1.0], "a cut after the gap's last transition and at the rollout's end"
 
 
 def test_reproduce_dry_run_estimates_mappo_over_whole_rollouts(tmp_path: Path, capsys: pytest.CaptureFixture[str],

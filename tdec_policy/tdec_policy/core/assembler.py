@@ -16,6 +16,10 @@ Accounting, so that loss is visible rather than silent:
   its topics match one by one; once one transition is complete, every topic is delivering;
 - ``misaligned``: a message for a step already assembled, a repeated one, one whose robot id or
   sizes do not fit, is counted and ignored.
+
+Each action keeps the weights version and log-probability it came with (``Action.policy_version``,
+``Action.log_prob``), so an on-policy trainer can tell which transitions its current policy took; a
+zero-filled action has version ``ZERO_FILLED`` and no log-probability.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
+
+ZERO_FILLED = -1  # the policy version of an action the world zero-filled (the robot's never came in time)
 
 
 @dataclass
@@ -43,6 +49,8 @@ class Transition:
     next_act: np.ndarray | None  # [N, A]
     terminated: bool
     done: bool
+    policy_versions: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # [N] of act
+    log_probs: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [N] of act, NaN where not sent
 
 
 @dataclass
@@ -50,6 +58,7 @@ class _Slot:
     created: int
     obs: dict[int, np.ndarray] = field(default_factory=dict)
     act: dict[int, np.ndarray] = field(default_factory=dict)
+    act_meta: dict[int, tuple[int, float]] = field(default_factory=dict)  # robot -> (policy version, log-prob)
     reward: dict[int, np.ndarray] = field(default_factory=dict)
     done: bool = False
     terminated: bool = False
@@ -78,8 +87,10 @@ class TransitionAssembler:
     def add_observation(self, robot: int, episode: int, step: int, data: np.ndarray) -> list[Transition]:
         return self._add("obs", robot, episode, step, np.asarray(data, np.float32), self.obs_dim)
 
-    def add_action(self, robot: int, episode: int, step: int, data: np.ndarray) -> list[Transition]:
-        return self._add("act", robot, episode, step, np.asarray(data, np.float32), self.act_dim)
+    def add_action(self, robot: int, episode: int, step: int, data: np.ndarray, policy_version: int = 0,
+                   log_prob: float = float("nan")) -> list[Transition]:
+        return self._add("act", robot, episode, step, np.asarray(data, np.float32), self.act_dim,
+                         meta=(int(policy_version), float(log_prob)))
 
     def add_reward(self, robot: int, episode: int, step: int, rewards: np.ndarray, done: bool,
                    terminated: bool, action_missing: bool = False) -> list[Transition]:
@@ -97,7 +108,8 @@ class TransitionAssembler:
                          ends=(done, terminated), zero_action=action_missing)
 
     def _add(self, kind: str, robot: int, episode: int, step: int, data: np.ndarray, size: int,
-             ends: tuple[bool, bool] = (False, False), zero_action: bool = False) -> list[Transition]:
+             ends: tuple[bool, bool] = (False, False), zero_action: bool = False,
+             meta: tuple[int, float] = (0, float("nan"))) -> list[Transition]:
         self.received += 1
         key = (episode, step)
         slot = self.slots.get(key)
@@ -111,8 +123,11 @@ class TransitionAssembler:
             self.misaligned += 1
             return []
         store[robot] = data
+        if kind == "act":
+            slot.act_meta[robot] = meta
         if zero_action:
             slot.act[robot] = np.zeros(self.act_dim, np.float32)
+            slot.act_meta[robot] = (ZERO_FILLED, float("nan"))
         slot.done |= ends[0]
         slot.terminated |= ends[1]
         ready = self._emit_ready(episode, step - 1) + self._emit_ready(episode, step)
@@ -143,8 +158,11 @@ class TransitionAssembler:
             next_act = np.zeros((len(self.robots), self.act_dim), np.float32)
         elif not now.done:
             next_act = self._stack(nxt.act)
+        meta = [now.act_meta[r] for r in self.robots]
         transition = Transition(episode, step, self._stack(now.obs), self._stack(now.act), self._stack(now.reward),
-                                self._stack(nxt.obs), next_act, now.terminated, now.done)
+                                self._stack(nxt.obs), next_act, now.terminated, now.done,
+                                policy_versions=np.array([v for v, _ in meta], np.int64),
+                                log_probs=np.array([lp for _, lp in meta]))
         now.emitted = True
         if self.first_emitted is None:
             self.first_emitted = (episode, step)

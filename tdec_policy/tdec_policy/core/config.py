@@ -249,12 +249,15 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
 
 
 # The ROS trainer learns online, on a graph someone is watching: its defaults are the paper's table but
-# for these two, which the paper tunes for 20,000-episode runs. Measured headless on B
+# for tau and the warm-up, which the paper tunes for 20,000-episode runs, and mappo's rollout (4,000 joint
+# steps, 80 episodes of B, for 1M-step runs; 500 updates every 10 episodes). Measured headless on B
 # (madpg_tdec, `tdec train --episodes 100`, seeds 1-12; the last 25 episodes' per-task training returns
 # above the first 25's on every task): the paper's tau 1e-3 and 1,000 warm-up transitions 2 of 6 seeds,
-# tau 1e-2 with 500 9 of 12, tau 1e-3 with 250 7 of 12, tau 1e-2 with 250 12 of 12.
+# tau 1e-2 with 500 9 of 12, tau 1e-3 with 250 7 of 12, tau 1e-2 with 250 12 of 12. mappo_tdec with
+# ppo_rollout_steps 500, the same 100 episodes and seeds: the summed return 12 of 12 (smallest rise 7.7),
+# every task 8 of 12.
 # `tdec train` and `tdec reproduce` keep the paper's values.
-ONLINE_OVERRIDES: dict[str, object] = {"tau": 1e-2, "learning_starts": 250}
+ONLINE_OVERRIDES: dict[str, object] = {"tau": 1e-2, "learning_starts": 250, "ppo_rollout_steps": 500}
 
 
 def online_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

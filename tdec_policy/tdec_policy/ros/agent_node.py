@@ -1,4 +1,4 @@
-"""The `agent` node: one robot's MADPG-TDec actor (`ros2 run tdec_policy agent --id 1`).
+"""The `agent` node: one robot's actor, MADPG-TDec's or MAPPO-TDec's (`ros2 run tdec_policy agent --id 1`).
 
 Inference only. It answers each observation of its robot with exactly one action carrying the
 observation's (episode, step) -- in lockstep that is the one action per step the world waits
@@ -9,6 +9,12 @@ soon as one arrives; with ``min_action_subscribers`` the first action also waits
 subscribers (world, trainer, recorder, peers) are matched, since a reliable volatile topic gives a
 late subscriber nothing of what came before.
 
+Exploring, it adds the trainer's noise: weights of an off-policy learner (madpg_tdec) come with an
+``exploration_sigma`` and the agent sends ``clip(mean + sigma * N(0, 1))``; weights of an on-policy
+learner (mappo_tdec) come with the policy's ``action_std``, and the agent sends the unclipped sample
+``mean + action_std * N(0, 1)`` with its log-probability and the weights' version, which is what
+the trainer checks to learn only from its current policy (the world clips the sample).
+
 It also listens to its peers' actions: agent i's sub-critics are defined on (s_i, a_i, a_-i),
 and the periodic status line reports which step each peer last acted on, which is the first
 thing to look at when a lockstep world stalls. Transitions are assembled by the trainer, which
@@ -18,6 +24,7 @@ sees every robot's topics (see the README for why).
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 import time
@@ -29,7 +36,7 @@ from rclpy.utilities import remove_ros_args
 
 from tdec_msgs.msg import Action, ActorWeights, Observation
 from tdec_policy.core.nets import Actor, load_actor
-from tdec_policy.ros.weights_msg import WeightsRejected, unpack_actor
+from tdec_policy.ros.weights_msg import WeightsRejected, action_std_of, unpack_actor
 from tdec_sim.ros.plumbing import (
     TRAINING_QOS,
     WEIGHTS_QOS,
@@ -57,8 +64,9 @@ PARAMETERS: dict[str, Param] = {
                         fixed=BUILT),
     "checkpoint": Param("", "tdec checkpoint (file or run directory) to act from; empty: wait for the trainer",
                         fixed="the policy is loaded once at start (a trainer's weights replace it live)"),
-    "explore": Param(True, "add Gaussian exploration noise with the sigma the trainer sends with its weights (it "
-                           "decays over the run); a checkpoint's actor comes with sigma 0 and acts greedily; "
+    "explore": Param(True, "add the Gaussian exploration noise the trainer sends with its weights (madpg: a sigma "
+                           "that decays over the run; mappo: the policy's std, sampled unclipped with its "
+                           "log-probability); a checkpoint's actor comes with none and acts greedily; "
                            "false: always greedy", runtime=True),
     "seed": Param(0, "seed of the exploration noise (offset by robot_id)", Range(0),
                   fixed="the noise generator is seeded once at start"),
@@ -93,6 +101,7 @@ class AgentNode(Node):
         self.actor: Actor | None = None
         self.version: int | None = None
         self.sigma = 0.0
+        self.action_std: np.ndarray | None = None  # an on-policy learner's Gaussian std, with its weights
         self.held: Observation | None = None
         self.answered: tuple[int, int] | None = None
         self.counts = {"actions": 0, "weights_accepted": 0, "weights_rejected": 0, "terminal_observations": 0}
@@ -187,17 +196,28 @@ class AgentNode(Node):
             self.log.warn("observation", f"observation has {x.size} values, the policy expects "
                                          f"{self.actor.obs_dim}; not acting")
             return
-        action = np.asarray(self.actor.act(x), np.float32)
-        if self.explore and self.sigma > 0:
-            action = np.clip(action + self.rng.normal(0.0, self.sigma, action.shape), -1.0, 1.0).astype(np.float32)
+        action, log_prob = self._choose(np.asarray(self.actor.act(x), np.float32))
         msg = Action(robot_id=self.robot_id, episode=obs.episode, step=obs.step,
-                     policy_version=self.version or 0)
+                     policy_version=self.version or 0, log_prob=log_prob)
         msg.header.stamp = obs.header.stamp
         msg.header.frame_id = f"robot{self.robot_id}/base_link"
         msg.data = to_field(action)
         self.guard.publish(self.action_pub, msg)
         self.answered = (obs.episode, obs.step)
         self.counts["actions"] += 1
+
+    def _choose(self, mean: np.ndarray) -> tuple[np.ndarray, float]:
+        """The action to send for the policy's ``mean``, and its log-probability (NaN unless a Gaussian sample)."""
+        if not self.explore:
+            return mean, math.nan
+        if self.action_std is not None:  # on-policy: the policy's own sample, unclipped, and its density
+            noise = self.rng.standard_normal(mean.shape)
+            log_prob = float(np.sum(-0.5 * noise**2 - np.log(self.action_std.astype(np.float64))
+                                    - 0.5 * math.log(2.0 * math.pi)))
+            return (mean + self.action_std * noise).astype(np.float32), log_prob
+        if self.sigma > 0:
+            return np.clip(mean + self.rng.normal(0.0, self.sigma, mean.shape), -1.0, 1.0).astype(np.float32), math.nan
+        return mean, math.nan
 
     def _on_weights(self, msg: ActorWeights) -> None:
         try:
@@ -208,6 +228,7 @@ class AgentNode(Node):
                                      f"keeping version {self.version}")
             return
         self.actor, self.version, self.sigma = actor, msg.version, float(msg.exploration_sigma)
+        self.action_std = action_std_of(msg)
         self.counts["weights_accepted"] += 1
         self._release_held()
 

@@ -123,8 +123,11 @@ def summarize(out: Path, monitor: Monitor, args: argparse.Namespace) -> int:
         print(f"  {name:>10}: {a:9.1f} -> {b:9.1f}")
     t = monitor.training
     if t is not None:
+        dropped = (f", {t.off_policy_dropped} not taken by the current policy (on-policy: dropped)"
+                   if t.off_policy_dropped else "")
         print(f"trainer: {t.updates} updates on {t.transitions} transitions (update-to-data {t.update_to_data:.2f}), "
-              f"{t.missing_transitions} missing, {t.misaligned_messages} misaligned, weights v{t.weights_version}")
+              f"{t.missing_transitions} missing, {t.misaligned_messages} misaligned{dropped}, "
+              f"weights v{t.weights_version}")
     for fleet, f in monitor.fleet_training.items():
         print(f"  {fleet}: {f.transitions} transitions, {f.missing_transitions} missing, "
               f"{f.misaligned_messages} misaligned, weights v{f.weights_version}")

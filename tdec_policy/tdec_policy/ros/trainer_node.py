@@ -2,10 +2,11 @@
 
 `ros2 run tdec_policy trainer --ros-args --params-file trainer.yaml`. It subscribes every robot's
 observation, action and RewardVector, aligns them by (episode, step) into joint transitions
-(``TransitionAssembler``), and trains ``madpg_tdec`` (or the holistic ``madpg``) with the same
-learner the headless ``tdec train`` uses. Every ``weights_period`` seconds it sends each agent
-its actor (versioned, latched), publishes TrainingStats, and every ``checkpoint_period`` seconds
-(and at shutdown) writes a checkpoint it resumes from after a restart.
+(``TransitionAssembler``), and trains ``madpg_tdec`` (or the holistic ``madpg``), or the on-policy
+``mappo_tdec`` (``mappo``), with the same learner the headless ``tdec train`` uses. Every
+``weights_period`` seconds it sends each agent its actor (versioned, latched), publishes
+TrainingStats, and every ``checkpoint_period`` seconds (and at shutdown) writes a checkpoint it
+resumes from after a restart.
 
 Several fleets, one learner (``fleets:=[fleet1, fleet2]``): each fleet is a namespace relative to
 the trainer's own, holding one world and its agents. Each fleet's messages go to an assembler of
@@ -16,7 +17,18 @@ fleet that stalls or dies holds nobody but itself. Per fleet, ``<fleet>/trainer/
 its counts; ``trainer/stats`` reports the sums. The default ``[""]`` is the one fleet in the
 trainer's own namespace, as before.
 
-Updates follow the update-to-data ratio ``utd``: each assembled transition owes ``utd`` updates,
+On-policy learners (``mappo_tdec``, ``mappo``) learn only from transitions their current policy took:
+the weights carry the policy's std, each exploring agent sends its unclipped Gaussian sample with
+its log-probability and the weights' version, and a transition is learned from only when every
+robot's action has the current version and a log-probability that matches the trainer's (within
+``LOG_PROB_TOLERANCE``). The others are counted (``off_policy_dropped``) and skipped: after each
+update, that is the steps the world took before every agent had the new weights, which the
+trainer publishes at once (the world's flow control holds it at most ``max_trainer_lag`` steps
+ahead, so at most that many per update). A gap left by a dropped transition cuts GAE there. A
+trainer resumed from a checkpoint older than the agents' weights (a crash between checkpoints)
+would see only "newer" versions and never learn again: it numbers its weights past theirs instead.
+
+Off-policy updates follow the update-to-data ratio ``utd``: each assembled transition owes ``utd`` updates,
 done before the next message is taken, so the achieved ratio equals the parameter. A trainer
 slower than the world loses nothing: it reads with KEEP_ALL queues, and the world's flow control
 (`max_trainer_lag`, on by default) holds the world before the writers' bounded histories could
@@ -37,7 +49,7 @@ from std_msgs.msg import UInt64
 
 from tdec_msgs.msg import Action, ActorWeights, Observation, RewardVector, TrainingStats
 from tdec_policy.core.algos import ROS_TRAINABLE, algo_info, check_reads, make_algo
-from tdec_policy.core.assembler import Transition, TransitionAssembler
+from tdec_policy.core.assembler import ZERO_FILLED, Transition, TransitionAssembler
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, load_checkpoint, restore_learner, save_learner
 from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, online_defaults
 from tdec_policy.core.spec import spec_from_env
@@ -68,6 +80,7 @@ from tdec_sim.ros.plumbing import (
 )
 
 PROGRESS_EVERY = 10  # transitions between /trainer/progress messages (the world's flow control)
+LOG_PROB_TOLERANCE = 1e-3  # nats between an agent's log-probability of its sample and the trainer's
 JOIN_TIMEOUT = 10.0  # seconds the first weights wait for the world and every agent to be matched
 SHAPES = "the learner's networks and topics are built from it at start"
 PARAMETERS: dict[str, Param] = {
@@ -126,7 +139,9 @@ class Fleet:
     assembler: TransitionAssembler
     last_returns: np.ndarray
     episode_returns: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
-    learned: int = 0  # this fleet's transitions stored and learned from, as its trainer/progress reports them
+    learned: int = 0  # this fleet's transitions processed (learned from or dropped), as trainer/progress reports
+    off_policy: int = 0  # on-policy learners: this fleet's transitions dropped as not taken by the current policy
+    kept_last: bool = False  # on-policy learners: the last transition was learned from (a drop after it is a gap)
     progress_sent: int = 0
     episodes_seen: int = 0
     joined: bool = False
@@ -172,6 +187,8 @@ class TrainerNode(ManagedNode):
             raise StartupError(f"trainer: parameter fleets:={list(p['fleets'] or [])} is not allowed: {err}") from None
         torch.set_num_threads(p["num_threads"])
         self.algo: str = p["algo"]
+        self.on_policy = algo_info(self.algo).on_policy
+        self.version_offset = 0  # added to the update count: a resumed on-policy trainer's weights outrank the agents'
         self.scenario: str = p["scenario"]
         self.episodes_planned: int = max(int(p["episodes"]), 1)
         self.cfg = self._declare_algo_config(online_defaults(p["scenario"])[1], algo_info(self.algo).reads)
@@ -284,11 +301,15 @@ class TrainerNode(ManagedNode):
         self._learn(fleet, fleet.assembler.add_observation(msg.robot_id, msg.episode, msg.step, as_numpy(msg.data)))
 
     def _on_action(self, fleet: Fleet, msg: Action) -> None:
-        action, _ = applied_action(as_numpy(msg.data), self.action_space)
+        sent = as_numpy(msg.data)
+        action, _ = applied_action(sent, self.action_space)
         if action is None:  # the world refused it too; the robot's valid action may follow
             fleet.assembler.misaligned += 1
             return
-        self._learn(fleet, fleet.assembler.add_action(msg.robot_id, msg.episode, msg.step, action))
+        # On-policy learners learn from the Gaussian sample itself (its log-probability is of it); the world clips it.
+        taken = sent.astype(np.float32) if self.on_policy else action
+        self._learn(fleet, fleet.assembler.add_action(msg.robot_id, msg.episode, msg.step, taken,
+                                                      msg.policy_version, msg.log_prob))
 
     def _on_reward(self, fleet: Fleet, msg: RewardVector) -> None:
         rewards = as_numpy(msg.rewards, np.float64)
@@ -298,13 +319,56 @@ class TrainerNode(ManagedNode):
         self._learn(fleet, fleet.assembler.add_reward(msg.robot_id, msg.episode, msg.step, rewards, msg.done,
                                                       msg.terminated, msg.action_missing))
 
+    @property
+    def weights_version(self) -> int:
+        """The version of the learner's current actors, as published."""
+        return self.learner.updates + self.version_offset
+
+    def _off_policy(self, t: Transition) -> str:
+        """Why ``t`` was not taken by the current policy ('' if it was): on-policy learners learn only from those."""
+        version = self.weights_version
+        newest = int(t.policy_versions.max())
+        if newest > version:  # agents hold weights newer than ours: we resumed from an older checkpoint
+            self.version_offset += newest - version + 1
+            self.get_logger().warning(
+                f"the agents act with weights v{newest}, newer than this trainer's v{version} (resumed from an older "
+                f"checkpoint?): its weights are v{self.weights_version} from now on")
+            self.publish_weights()
+            return f"robot actions of weights v{newest}, the policy is v{self.weights_version}"
+        for rid, v, log_prob in zip(self.robot_ids, t.policy_versions, t.log_probs, strict=True):
+            if v == ZERO_FILLED:
+                return f"robot {rid}'s action was zero-filled by the world"
+            if v != version:
+                return f"robot {rid} acted with weights v{v}, the policy is v{version}"
+            if not np.isfinite(log_prob):
+                return f"robot {rid} sent no log-probability (is it acting greedily, explore:=false?)"
+        gap = np.abs(self.learner.log_prob(t.obs, t.act) - t.log_probs)
+        if gap.max() > LOG_PROB_TOLERANCE:
+            rid = self.robot_ids[int(gap.argmax())]
+            return f"robot {rid}'s log-probability is {gap.max():.3g} from the policy's (not its sample?)"
+        return ""
+
     def _learn(self, fleet: Fleet, transitions: list[Transition]) -> None:
         for t in transitions:
-            next_act, terminated = t.next_act, np.full(len(self.robot_ids), t.terminated, np.float32)
-            if next_act is None:  # truncated: no a_{t+1} will be taken
-                next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
-            self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
-            self.learner.train_step()
+            version = self.learner.updates
+            why = self._off_policy(t) if self.on_policy else ""
+            if why:
+                fleet.off_policy += 1
+                if fleet.kept_last:
+                    self.learner.break_rollout()
+                fleet.kept_last = False
+                if "weights v" not in why:  # an older version after an update is expected; the rest is not
+                    self.guard.log.warn("off_policy", f"{fleet.label}: dropped episode {t.episode} step {t.step}: "
+                                                      f"{why}", period=10.0)
+            else:
+                next_act, terminated = t.next_act, np.full(len(self.robot_ids), t.terminated, np.float32)
+                if next_act is None:  # truncated: no a_{t+1} will be taken
+                    next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
+                self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
+                self.learner.train_step()
+                fleet.kept_last = True
+            if self.on_policy and self.learner.updates != version:  # a new policy: out at once, to waste few steps
+                self.publish_weights()
             fleet.learned += 1
             if t.done or fleet.learned - fleet.progress_sent >= PROGRESS_EVERY:
                 self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
@@ -343,6 +407,9 @@ class TrainerNode(ManagedNode):
                 self.get_logger().warning(f"publishing weights to {fleet.label} after {waited:.0f} s without a peer "
                                           f"on: {', '.join(unmatched)}")
             fleet.joined = True
+            # A restarted trainer's count starts again from here: the world's flow control sees it fall and
+            # counts from now (the old trainer may still count as connected until its DDS lease ends).
+            self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
         self.publish_weights()
 
     def _periodic(self) -> None:
@@ -362,14 +429,15 @@ class TrainerNode(ManagedNode):
 
     def publish_weights(self) -> None:
         """Send every joined fleet's agents their actors, when they changed since that fleet's last publication."""
-        version = self.learner.updates
+        version = self.weights_version
         due = [fleet for fleet in self.fleets if fleet.joined and fleet.published_version != version]
         if not due:
             return
-        sigma = float(self.learner.sigma)
+        sigma = 0.0 if self.on_policy else float(self.learner.sigma)
+        std = self.learner.std if self.on_policy else None
         stamp = self.get_clock().now().to_msg()
         for rid, state in zip(self.robot_ids, self.learner.export_actors(), strict=True):
-            msg = pack_actor(state, rid, version, self.algo, sigma)
+            msg = pack_actor(state, rid, version, self.algo, sigma, std)
             msg.header.stamp = stamp
             for fleet in due:
                 self.guard.publish(fleet.weight_pubs[rid], msg)
@@ -381,18 +449,21 @@ class TrainerNode(ManagedNode):
         for fleet in self.fleets:
             a = fleet.assembler
             self.guard.publish(fleet.stats_pub, self._stats(a.emitted, a.missing, a.skipped, a.misaligned,
-                                                            fleet.last_returns, fleet.published_version or 0))
+                                                            fleet.off_policy, fleet.last_returns,
+                                                            fleet.published_version or 0))
         if self.total_stats_pub is not None:
             self.guard.publish(self.total_stats_pub, self._stats(
                 *(sum(getattr(f.assembler, name) for f in self.fleets)
                   for name in ("emitted", "missing", "skipped", "misaligned")),
-                self.last_returns, max(f.published_version or 0 for f in self.fleets)))
+                sum(f.off_policy for f in self.fleets), self.last_returns,
+                max(f.published_version or 0 for f in self.fleets)))
 
-    def _stats(self, transitions: int, missing: int, skipped: int, misaligned: int, returns: np.ndarray,
-               weights_version: int) -> TrainingStats:
+    def _stats(self, transitions: int, missing: int, skipped: int, misaligned: int, off_policy: int,
+               returns: np.ndarray, weights_version: int) -> TrainingStats:
         msg = TrainingStats(algo=self.algo, updates=self.learner.updates, transitions=transitions,
                             buffer_size=len(self.learner.buffer), missing_transitions=missing,
-                            skipped_at_join=skipped, misaligned_messages=misaligned, weights_version=weights_version)
+                            skipped_at_join=skipped, misaligned_messages=misaligned, weights_version=weights_version,
+                            off_policy_dropped=off_policy)
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.update_to_data = self.learner.updates / max(self.learner.env_steps, 1)
         if self.learner.updates:
@@ -413,18 +484,20 @@ class TrainerNode(ManagedNode):
 
     def finish(self) -> None:
         """Report once the node stops (Ctrl-C, SIGTERM: the shutdown transition, whose cleanup checkpoints)."""
-        def counts(a: TransitionAssembler) -> str:
+        def counts(fleet: Fleet) -> str:
+            a = fleet.assembler
+            dropped = f", {fleet.off_policy} not taken by the current policy (dropped)" if self.on_policy else ""
             return (f"{a.emitted} transitions, {a.missing} missing, {a.misaligned} misaligned, "
-                    f"{a.skipped} skipped before its first complete transition")
+                    f"{a.skipped} skipped before its first complete transition{dropped}")
 
         if self.fleet_names == [""]:
-            self.get_logger().info(f"stopped after {self.learner.updates} updates, {counts(self.fleets[0].assembler)}")
+            self.get_logger().info(f"stopped after {self.learner.updates} updates, {counts(self.fleets[0])}")
             return
         self.get_logger().info(f"stopped after {self.learner.updates} updates on "
                                f"{sum(f.assembler.emitted for f in self.fleets)} transitions of "
                                f"{len(self.fleets)} fleets")
         for fleet in self.fleets:
-            self.get_logger().info(f"  {fleet.label}: {counts(fleet.assembler)}, {fleet.episodes_seen} episodes, "
+            self.get_logger().info(f"  {fleet.label}: {counts(fleet)}, {fleet.episodes_seen} episodes, "
                                    f"weights v{fleet.published_version or 0}")
 
     def _resume(self) -> None:

@@ -454,7 +454,10 @@ class WorldNode(ManagedNode):
         A (re)started trainer counts from the step at which it connected, so a restart never
         deadlocks the world; while no trainer is connected the world does not wait. A trainer that
         stops (SIGSTOP) counts as connected until DDS declares it gone (the participant lease, 20 s
-        by default in Fast DDS), so it holds the world that long, then the world runs free.
+        by default in Fast DDS), so it holds the world that long, then the world runs free. A trainer
+        restarted within that lease joins while the old one still counts as connected: its count,
+        which starts again from 0 (sent once its topics are matched), is how the world tells (see
+        :meth:`_on_trainer_progress`).
         """
         connected = self.progress_sub.get_publisher_count() > 0
         if connected and not self.trainer_connected:
@@ -463,6 +466,9 @@ class WorldNode(ManagedNode):
         return self.steps_done - self.trainer_baseline - self.trainer_transitions if connected else 0
 
     def _on_trainer_progress(self, msg: UInt64) -> None:
+        if msg.data < self.trainer_transitions:  # a count that fell: another trainer, counting from when it joined
+            self.trainer_baseline = self.steps_done - msg.data
+            self.get_logger().info(f"a new trainer reports {msg.data} transitions: the flow control counts from now")
         self.trainer_transitions = msg.data
         if self.state is WorldState.HELD and self.is_active:
             self._offer_next_step()

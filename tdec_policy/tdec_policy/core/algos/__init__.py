@@ -42,7 +42,7 @@ class AlgoInfo:
     exports_actors: bool  # has per-robot actors that the ROS agent nodes run (so the ROS trainer can train it)
     tabular: bool  # offers the exact tabular form (``tabular=true``, simulation A)
     reads: frozenset[str]  # the AlgoConfig fields it uses; `--set` refuses the others
-    on_policy: bool = False  # learns only from its current policy's transitions (the ROS trainer cannot yet)
+    on_policy: bool = False  # learns only from its current policy's transitions (the ROS trainer drops the others)
     check: Callable[[AlgoConfig], None] | None = None  # raises ValueError on a setting it cannot run with
 
 
@@ -79,7 +79,7 @@ ALGORITHMS: dict[str, AlgoInfo] = {
 }
 # The ROS trainer learns off-policy from the agents' messages; on-policy learners need the weights version
 # and log-probability in them first (issue 23, point 4), so they train headless only for now.
-ROS_TRAINABLE = tuple(name for name, info in ALGORITHMS.items() if info.exports_actors and not info.on_policy)
+ROS_TRAINABLE = tuple(name for name, info in ALGORITHMS.items() if info.exports_actors)
 
 
 def algo_info(name: str) -> AlgoInfo:

@@ -189,6 +189,20 @@ class MAPPO(Learner):
             return mean
         return (mean + self._std * self.rng.standard_normal(mean.shape)).astype(np.float32)
 
+    def log_prob(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+        """log pi(act | obs) [N] of the current policy (float64) for each robot's observation [N, D] and action
+        [N, A], as the agents compute it for their samples: the ROS trainer compares the two."""
+        mean = actor_forward_numpy(self._actor_np, self._policy_view(np.asarray(obs, np.float32))[:, None, :])[:, 0]
+        std = self._std.astype(np.float64)
+        z = (np.asarray(act, np.float64) - mean) / std
+        return (-0.5 * z**2 - np.log(std) - 0.5 * _LOG_2PI).sum(-1)
+
+    def break_rollout(self) -> None:
+        """The next transition does not follow the last one stored (the ROS trainer dropped those between):
+        GAE must not run across the gap, so the stored one bootstraps from its V(s')."""
+        if len(self.buffer):
+            self._cut[(self.buffer.pos - 1) % self.buffer.capacity] = True
+
     def _policy_view(self, obs: np.ndarray) -> np.ndarray:
         """The observations [..., D] as the policy reads them (egocentric order if sorted)."""
         return obs if self.order is None else self.order(obs)
@@ -345,9 +359,10 @@ class MAPPO(Learner):
                         strict=True))
 
     def loss_breakdown(self) -> dict[str, list[float]]:
-        """Last update's value loss per head (sub-task) and its policy loss."""
+        """Last update's value loss per head (sub-task: its critics) and the shared policy's loss, under the
+        actor-critic learners' keys (the trainer node reports them alike)."""
         heads, policy = self._last_losses
-        return {"value_losses": heads, "policy_loss": [policy]}
+        return {"critic_losses": heads, "actor_losses": [policy]}
 
     def _log_prob(self, x_actor: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """log pi(a | x) of the Gaussian around tanh(mlp(x)), summed over action dims."""

@@ -15,7 +15,7 @@ from typing import Any
 
 from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict, to_dict
 from tdec_policy.core.reproduce.folder import RunState, Sweep, read_json, write_json
-from tdec_policy.core.reproduce.selection import candidates, selection_needed
+from tdec_policy.core.reproduce.selection import candidates, selection_needed, test_needed
 
 
 def _cache_file() -> Path:
@@ -123,7 +123,8 @@ def estimate(sweep: Sweep, states: list[RunState], refresh: bool = False) -> dic
         models = sum(len(candidates(sweep, algo, s.seed)) if s.finished else 1 for s in selecting)
         done = read_json(sweep.out / algo / "test.json")
         to_test = (to_select > 0 or any(not s.finished for s in mine) or done is None
-                   or (done["trials"], done.get("select_trials", 0)) != (sweep.test_trials, sweep.select_trials))
+                   or (done["trials"], done.get("select_trials", 0)) != (sweep.test_trials, sweep.select_trials)
+                   or test_needed(sweep, algo, {(s.algo, s.seed): s for s in mine}))  # a test of an earlier pick
         row["test_steps"] = (models * sweep.select_trials + to_test * sweep.test_trials) * steps_per_episode
         row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + (to_select + to_test) * cal["slice_s"]
         per_algo[algo] = row
@@ -156,8 +157,8 @@ def format_estimate(sweep: Sweep, states: list[RunState], est: dict[str, Any], w
 def format_cost(cost: dict[str, Any]) -> str:
     """The sweep's closing line: estimate beside the CPU-hours it took, and the speed-up over serial."""
     est, took = cost["estimated_cpu_hours"], cost["cpu_hours"]
-    error = 100 * (took - est) / est if est > 0 else float("nan")
-    return (f"estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error:+.0f} % from the estimate; target within "
-            f"20 %); wall {cost['wall_hours']:.4f} h; speed-up over the same tasks one after another "
+    error = (f"{100 * (took - est) / est:+.0f} % from the estimate; target within 20 %" if est > 0
+             else "nothing was estimated to do")
+    return (f"estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error}); wall {cost['wall_hours']:.4f} h; speed-up over the same tasks one after another "
             f"{cost['speedup']:.2f}x on {cost['workers']} worker(s) (sum of task CPU times / wall; target >= "
             f"{0.9 * cost['workers']:.2f}x); by task wall times {cost['speedup_wall']:.2f}x")
