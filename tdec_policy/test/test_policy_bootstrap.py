@@ -50,6 +50,7 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
     next_obs = rng.normal(size=(n, d)).astype(np.float32)
     published: list[object] = []
     node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), episodes_seen=0, episodes_planned=10,
+                           on_policy=False,
                            guard=SimpleNamespace(publish=lambda pub, msg: published.append(msg)),
                            last_returns=np.zeros(m), _periodic=lambda: None)
     fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0, episode_returns={},
@@ -74,7 +75,8 @@ def test_without_truncation_bootstrap_the_cut_is_stored_as_a_termination_by_both
 
         n, d, m = spec.num_agents, spec.obs_dim, spec.num_tasks
         node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), episodes_seen=0,
-                               episodes_planned=10, guard=SimpleNamespace(publish=lambda pub, msg: None),
+                               episodes_planned=10, on_policy=False,
+                               guard=SimpleNamespace(publish=lambda pub, msg: None),
                                last_returns=np.zeros(m), _periodic=lambda: None)
         fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0,
                                 episode_returns={}, last_returns=np.zeros(m))

@@ -159,6 +159,7 @@ def format_cost(cost: dict[str, Any]) -> str:
     est, took = cost["estimated_cpu_hours"], cost["cpu_hours"]
     error = (f"{100 * (took - est) / est:+.0f} % from the estimate; target within 20 %" if est > 0
              else "nothing was estimated to do")
-    return (f"estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error}); wall {cost['wall_hours']:.4f} h; speed-up over the same tasks one after another "
-            f"{cost['speedup']:.2f}x on {cost['workers']} worker(s) (sum of task CPU times / wall; target >= "
-            f"{0.9 * cost['workers']:.2f}x); by task wall times {cost['speedup_wall']:.2f}x")
+    return (f"estimated {est:.4f} CPU-h, took {took:.4f} CPU-h ({error}); wall {cost['wall_hours']:.4f} h; "
+            f"speed-up over the same tasks one after another {cost['speedup']:.2f}x on {cost['workers']} "
+            f"worker(s) (sum of task CPU times / wall; target >= {0.9 * cost['workers']:.2f}x); by task wall "
+            f"times {cost['speedup_wall']:.2f}x")
