@@ -129,8 +129,9 @@ def summarize(out: Path, monitor: Monitor, args: argparse.Namespace) -> int:
               f"{t.missing_transitions} missing, {t.misaligned_messages} misaligned{dropped}, "
               f"weights v{t.weights_version}")
     for fleet, f in monitor.fleet_training.items():
+        dropped = f", {f.off_policy_dropped} dropped (on-policy)" if f.off_policy_dropped else ""
         print(f"  {fleet}: {f.transitions} transitions, {f.missing_transitions} missing, "
-              f"{f.misaligned_messages} misaligned, weights v{f.weights_version}")
+              f"{f.misaligned_messages} misaligned{dropped}, weights v{f.weights_version}")
     checkpoint = out / "checkpoints" / "checkpoint.pt"
     if checkpoint.exists():
         greedy = evaluate_checkpoint(checkpoint.parent, episodes=20)
