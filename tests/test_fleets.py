@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import signal
 import subprocess
 from argparse import Namespace
@@ -255,3 +256,24 @@ def test_tdec_graph_with_two_fleets_runs_one_trainer_and_records_both(tmp_path: 
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts["/fleet1/robot1/reward"] == counts["/fleet2/robot2/action"] == steps
     assert (out / "checkpoints" / "checkpoint.pt").is_file()
+
+
+def test_two_fleets_train_the_on_policy_learner_only_on_its_current_policy(tmp_path: Path):
+    """mappo_tdec from two fleets: both fleets' transitions go into one rollout, every update is made of
+    on-policy transitions, and both fleets get each new policy."""
+    out, episodes, length, rollout = tmp_path / "run", 8, 20, 60
+    command = [str(executable_path("tdec_policy", "tdec")), "graph", "--algo", "mappo_tdec", "--agents", str(ROBOTS),
+               "--episodes", str(episodes), "--episode-length", str(length), "--fleets", "2", "--no-record",
+               "--out", str(out), "--set", f"ppo_rollout_steps={rollout}"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    steps = episodes * length
+    total = re.search(r"trainer: (\d+) updates on (\d+) transitions .*?0 missing, 0 misaligned"
+                      r"(?:, (\d+) not taken by the current policy)?.*weights v(\d+)", result.stdout)
+    assert total, result.stdout[-2000:]
+    updates, transitions, dropped, version = (int(total.group(i) or 0) for i in (1, 2, 3, 4))
+    assert transitions == 2 * steps and updates >= 2 and version == updates
+    assert transitions - dropped >= updates * rollout, "each update learns from a whole rollout of on-policy steps"
+    for ns in SHARED:
+        assert re.search(rf"  {ns}: {steps} transitions, 0 missing, 0 misaligned(, \d+ dropped \(on-policy\))?, "
+                         rf"weights v{updates}\b", result.stdout), f"{ns} must get the newest policy"
