@@ -53,6 +53,7 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
                            on_policy=False,
                            guard=SimpleNamespace(publish=lambda pub, msg: published.append(msg)),
                            last_returns=np.zeros(m), _periodic=lambda: None)
+    node._store = lambda t: TrainerNode._store(node, t)  # type: ignore[attr-defined]
     fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0, episode_returns={},
                             last_returns=np.zeros(m))
     cut = Transition(episode=0, step=49, obs=rng.normal(size=(n, d)).astype(np.float32),
@@ -78,6 +79,7 @@ def test_without_truncation_bootstrap_the_cut_is_stored_as_a_termination_by_both
                                episodes_planned=10, on_policy=False,
                                guard=SimpleNamespace(publish=lambda pub, msg: None),
                                last_returns=np.zeros(m), _periodic=lambda: None)
+        node._store = lambda t, node=node: TrainerNode._store(node, t)  # type: ignore[attr-defined]
         fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0,
                                 episode_returns={}, last_returns=np.zeros(m))
         zeros = np.zeros((n, d), np.float32)

@@ -24,7 +24,9 @@ robot's action has the current version and a log-probability that matches the tr
 ``LOG_PROB_TOLERANCE``). The others are counted (``off_policy_dropped``) and skipped: after each
 update, that is the steps the world took before every agent had the new weights, which the
 trainer publishes at once (the world's flow control holds it at most ``max_trainer_lag`` steps
-ahead, so at most that many per update). A gap left by a dropped transition cuts GAE there. A
+ahead, so at most that many per update and fleet). GAE runs over the rollout in storage order, so
+each fleet's steps are stored an episode (or an unbroken run of on-policy steps) at a time, ending in
+a cut; steps that an update made stale before they were stored are dropped too. A
 trainer resumed from a checkpoint older than the agents' weights (a crash between checkpoints)
 would see only "newer" versions and never learn again: it numbers its weights past theirs instead.
 
@@ -141,7 +143,7 @@ class Fleet:
     episode_returns: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)
     learned: int = 0  # this fleet's transitions processed (learned from or dropped), as trainer/progress reports
     off_policy: int = 0  # on-policy learners: this fleet's transitions dropped as not taken by the current policy
-    kept_last: bool = False  # on-policy learners: the last transition was learned from (a drop after it is a gap)
+    segment: list[Transition] = dataclasses.field(default_factory=list)  # on-policy: this fleet's steps not yet learned
     progress_sent: int = 0
     episodes_seen: int = 0
     joined: bool = False
@@ -324,51 +326,81 @@ class TrainerNode(ManagedNode):
         """The version of the learner's current actors, as published."""
         return self.learner.updates + self.version_offset
 
-    def _off_policy(self, t: Transition) -> str:
-        """Why ``t`` was not taken by the current policy ('' if it was): on-policy learners learn only from those."""
-        version = self.weights_version
-        newest = int(t.policy_versions.max())
-        if newest > version:  # agents hold weights newer than ours: we resumed from an older checkpoint
+    def _outrank_newer_weights(self, t: Transition) -> None:
+        """Agents acting with weights newer than ours: we resumed from an older checkpoint; number ours past theirs."""
+        newest, version = int(t.policy_versions.max()), self.weights_version
+        if newest > version:
             self.version_offset += newest - version + 1
             self.get_logger().warning(
                 f"the agents act with weights v{newest}, newer than this trainer's v{version} (resumed from an older "
                 f"checkpoint?): its weights are v{self.weights_version} from now on")
             self.publish_weights()
-            return f"robot actions of weights v{newest}, the policy is v{self.weights_version}"
+
+    def _off_policy(self, t: Transition) -> tuple[str, bool]:
+        """Why ``t`` was not taken by the current policy ('' if it was), and whether that is unexpected (an older
+        version after an update is not)."""
+        version = self.weights_version
         for rid, v, log_prob in zip(self.robot_ids, t.policy_versions, t.log_probs, strict=True):
             if v == ZERO_FILLED:
-                return f"robot {rid}'s action was zero-filled by the world"
+                return f"robot {rid}'s action was zero-filled by the world", True
             if v != version:
-                return f"robot {rid} acted with weights v{v}, the policy is v{version}"
+                return f"robot {rid} acted with weights v{v}, the policy is v{version}", False
             if not np.isfinite(log_prob):
-                return f"robot {rid} sent no log-probability (is it acting greedily, explore:=false?)"
+                return f"robot {rid} sent no log-probability (is it acting greedily, explore:=false?)", True
         gap = np.abs(self.learner.log_prob(t.obs, t.act) - t.log_probs)
         if gap.max() > LOG_PROB_TOLERANCE:
             rid = self.robot_ids[int(gap.argmax())]
-            return f"robot {rid}'s log-probability is {gap.max():.3g} from the policy's (not its sample?)"
-        return ""
+            return f"robot {rid}'s log-probability is {gap.max():.3g} from the policy's (not its sample?)", True
+        return "", False
+
+    def _store(self, t: Transition) -> None:
+        """Hand one transition to the learner and let it update (a truncation bootstraps, see cut_transition)."""
+        next_act, terminated = t.next_act, np.full(len(self.robot_ids), t.terminated, np.float32)
+        if next_act is None:  # truncated: no a_{t+1} will be taken
+            next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
+        self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
+        self.learner.train_step()
+
+    def _take_on_policy(self, fleet: Fleet, t: Transition) -> None:
+        """Collect the fleet's on-policy steps into a segment; an episode's end or a dropped step closes it.
+
+        GAE runs over the rollout in storage order, so one fleet's steps must be stored together: fleets'
+        segments are stored one after another, never interleaved, each ending in a cut.
+        """
+        self._outrank_newer_weights(t)
+        why, unexpected = self._off_policy(t)
+        if why:
+            fleet.off_policy += 1
+            if unexpected:
+                self.guard.log.warn("off_policy", f"{fleet.label}: dropped episode {t.episode} step {t.step}: {why}",
+                                    period=10.0)
+            self._flush(fleet, gap=True)
+            return
+        fleet.segment.append(t)
+        if t.done:
+            self._flush(fleet, gap=False)
+
+    def _flush(self, fleet: Fleet, gap: bool) -> None:
+        """Store the fleet's segment while it is still the current policy's; new weights go out after an update."""
+        segment, fleet.segment = fleet.segment, []
+        version = self.learner.updates
+        for k, t in enumerate(segment):
+            if (t.policy_versions != self.weights_version).any():
+                fleet.off_policy += len(segment) - k  # an update (another fleet's segment) made the rest stale
+                break
+            self._store(t)
+        else:
+            if gap and segment:
+                self.learner.break_rollout()  # the segment stops short of its episode's end: no GAE past it
+        if self.learner.updates != version:  # a new policy: out at once, to waste few steps
+            self.publish_weights()
 
     def _learn(self, fleet: Fleet, transitions: list[Transition]) -> None:
         for t in transitions:
-            version = self.learner.updates
-            why = self._off_policy(t) if self.on_policy else ""
-            if why:
-                fleet.off_policy += 1
-                if fleet.kept_last:
-                    self.learner.break_rollout()
-                fleet.kept_last = False
-                if "weights v" not in why:  # an older version after an update is expected; the rest is not
-                    self.guard.log.warn("off_policy", f"{fleet.label}: dropped episode {t.episode} step {t.step}: "
-                                                      f"{why}", period=10.0)
+            if self.on_policy:
+                self._take_on_policy(fleet, t)
             else:
-                next_act, terminated = t.next_act, np.full(len(self.robot_ids), t.terminated, np.float32)
-                if next_act is None:  # truncated: no a_{t+1} will be taken
-                    next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
-                self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
-                self.learner.train_step()
-                fleet.kept_last = True
-            if self.on_policy and self.learner.updates != version:  # a new policy: out at once, to waste few steps
-                self.publish_weights()
+                self._store(t)
             fleet.learned += 1
             if t.done or fleet.learned - fleet.progress_sent >= PROGRESS_EVERY:
                 self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
