@@ -16,6 +16,7 @@ from rosgraph_msgs.msg import Clock
 
 from harness import Probe
 from tdec_msgs.msg import Action, ActorWeights, EpisodeStats, TrainingStats
+from tdec_policy.core.algos import algo_info
 from tdec_policy.ros.graph_params import graph_parameters, node_key
 from tdec_policy.ros.launching import executable_path
 from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TRAINING_QOS, WEIGHTS_QOS, fleet_remaps
@@ -89,12 +90,18 @@ LEARNING_STARTS = 64
 TRAINER_LAG = 20  # each world's max_trainer_lag: weights arrive within these short runs
 
 
-def shared_trainer_params(tmp_path: Path, episodes: dict[str, int], unwatched: tuple[str, ...] = ()) -> Path:
-    """The params file of `tdec graph --fleets 2 --no-record` (one trainer, fleet<k>'s world and agents), with
-    each fleet's episode count and length from ``episodes`` and SHARED; the worlds of ``unwatched`` fleets
-    do not wait for a follower of their episode stats."""
-    args = Namespace(scenario="navigation", agents=ROBOTS, episodes=1, episode_length=20, algo="madpg_tdec", seed=1,
-                     out=tmp_path, no_record=True, set=[f"learning_starts={LEARNING_STARTS}", "batch_size=32"],
+ON_POLICY_SETTINGS = {"ppo_rollout_steps": 60}  # shares of 30 steps per fleet
+
+
+def shared_trainer_params(tmp_path: Path, episodes: dict[str, int], unwatched: tuple[str, ...] = (),
+                          algo: str = "madpg_tdec") -> Path:
+    """The params file of `tdec graph --fleets 2 --no-record --algo ALGO` (one trainer, fleet<k>'s world and
+    agents), with each fleet's episode count and length from ``episodes`` and SHARED; the worlds of
+    ``unwatched`` fleets do not wait for a follower of their episode stats."""
+    settings = ON_POLICY_SETTINGS if algo_info(algo).on_policy else {"learning_starts": LEARNING_STARTS,
+                                                                        "batch_size": 32}
+    args = Namespace(scenario="navigation", agents=ROBOTS, episodes=1, episode_length=20, algo=algo, seed=1,
+                     out=tmp_path, no_record=True, set=[f"{k}={v}" for k, v in settings.items()],
                      resume=False, namespace="", fleets=2)
     params = graph_parameters(args)
     trainer = params[node_key("", "trainer")]["ros__parameters"]
@@ -118,7 +125,7 @@ class SharedTrainerGraph:
     """
 
     def __init__(self, processes, tmp_path: Path, episodes: dict[str, int], launchers: dict | None = None,
-                 late: tuple[str, ...] = ()) -> None:
+                 late: tuple[str, ...] = (), algo: str = "madpg_tdec") -> None:
         """``launchers``' fleets' worlds do not wait for this probe to follow their episodes (it may not reach them)."""
         self.probe = probe = Probe()
         self.total = probe.collect(TrainingStats, "/trainer/stats", STATS_QOS)
@@ -126,7 +133,7 @@ class SharedTrainerGraph:
         self.episodes = {ns: probe.collect(EpisodeStats, f"/{ns}/world/episode_stats", STATS_QOS) for ns in SHARED}
         self.actions = {ns: probe.collect(Action, f"/{ns}/robot1/action", TRAINING_QOS) for ns in SHARED}
         self.weights = {ns: probe.collect(ActorWeights, f"/{ns}/robot1/actor_weights", WEIGHTS_QOS) for ns in SHARED}
-        self.params = shared_trainer_params(tmp_path, episodes, unwatched=tuple(launchers or ()))
+        self.params = shared_trainer_params(tmp_path, episodes, unwatched=tuple(launchers or ()), algo=algo)
         self.trainer = processes.ros2_run("tdec_policy", "trainer", "--ros-args", "--params-file", str(self.params))
         self.launch = {ns: (launchers or {}).get(ns, processes.start) for ns in SHARED}
         self.worlds: dict = {}
@@ -234,6 +241,33 @@ def test_a_fleet_that_stalls_then_dies_costs_only_its_own_transitions(processes,
         graph.probe.close()
 
 
+def test_an_on_policy_trainer_updates_without_a_stopped_fleet_and_takes_it_back_when_it_resumes(
+        processes, ros_domain, tmp_path: Path):
+    """mappo_tdec waits for every fleet's share of the rollout, but not for a stopped world: after share_timeout
+    it updates on what came (and says so), and the world, continued, is granted shares again."""
+    graph = SharedTrainerGraph(processes, tmp_path, {"fleet1": 1000, "fleet2": 1000}, algo="mappo_tdec")
+    try:
+        def updates() -> int:
+            return graph.total[-1].updates if graph.total else 0
+
+        graph.spin_until(lambda: updates() >= 2 and graph.learned("fleet1") > 0, 120, "2 updates on both fleets")
+        stopped = graph.worlds["fleet1"]
+        os.kill(stopped.pid, signal.SIGSTOP)
+        try:
+            graph.probe.spin_for(1.0)  # fleet1's last messages
+            at_stop, learned2 = updates(), graph.learned("fleet2")
+            graph.spin_until(lambda: updates() >= at_stop + 3, 60, "3 updates while fleet1 is stopped")
+            assert graph.learned("fleet2") > learned2, "fleet2 goes on"
+            frozen = graph.learned("fleet1")
+        finally:
+            os.kill(stopped.pid, signal.SIGCONT)
+        graph.spin_until(lambda: graph.learned("fleet1") >= frozen + 60, 60, "fleet1, continued, to be learned from")
+        assert processes.stop(graph.trainer) == 0
+        assert "fleet fleet1: updating without the last" in processes.log_of(graph.trainer)
+    finally:
+        graph.probe.close()
+
+
 def test_tdec_graph_with_two_fleets_runs_one_trainer_and_records_both(tmp_path: Path):
     out, episodes, length = tmp_path / "run", 3, 20
     command = [str(executable_path("tdec_policy", "tdec")), "graph", "--agents", str(ROBOTS), "--episodes",
@@ -259,8 +293,8 @@ def test_tdec_graph_with_two_fleets_runs_one_trainer_and_records_both(tmp_path: 
 
 
 def test_two_fleets_train_the_on_policy_learner_only_on_its_current_policy(tmp_path: Path):
-    """mappo_tdec from two fleets: both fleets' transitions go into one rollout, every update is made of
-    on-policy transitions, and both fleets get each new policy."""
+    """mappo_tdec from two fleets: each update learns from both fleets' granted shares, the worlds hold
+    while it runs (so few steps are wasted off-policy), and both fleets get each new policy."""
     out, episodes, length, rollout = tmp_path / "run", 8, 20, 60
     command = [str(executable_path("tdec_policy", "tdec")), "graph", "--algo", "mappo_tdec", "--agents", str(ROBOTS),
                "--episodes", str(episodes), "--episode-length", str(length), "--fleets", "2", "--no-record",
@@ -272,8 +306,13 @@ def test_two_fleets_train_the_on_policy_learner_only_on_its_current_policy(tmp_p
                       r"(?:, (\d+) not taken by the current policy)?.*weights v(\d+)", result.stdout)
     assert total, result.stdout[-2000:]
     updates, transitions, dropped, version = (int(total.group(i) or 0) for i in (1, 2, 3, 4))
-    assert transitions == 2 * steps and updates >= 2 and version == updates
-    assert transitions - dropped >= updates * rollout, "each update learns from a whole rollout of on-policy steps"
+    share = rollout // 2
+    assert transitions == 2 * steps and version == updates
+    assert steps // share <= updates <= steps // share + 1, \
+        f"{updates} updates: one per share of {share} steps from each fleet (+1 on the last, partial shares)"
+    # A share that ends within an episode wastes its last step (its transition needs the next step, after the
+    # update); a late weights message may waste a few more. Without the grants it was 30-50 %.
+    assert dropped <= 0.1 * transitions, f"{dropped} of {transitions} transitions were taken off-policy"
     for ns in SHARED:
         assert re.search(rf"  {ns}: {steps} transitions, 0 missing, 0 misaligned(, \d+ dropped \(on-policy\))?, "
                          rf"weights v{updates}\b", result.stdout), f"{ns} must get the newest policy"

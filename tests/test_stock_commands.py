@@ -93,8 +93,12 @@ def test_the_stock_commands_train_mappo_tdec_on_policy_with_one_parameter(proces
 
         rollout = ONLINE_OVERRIDES["ppo_rollout_steps"]
         learned = final.transitions - final.off_policy_dropped
-        assert final.updates >= 5 and learned >= final.updates * rollout, \
-            f"{final.updates} updates, each needs {rollout} on-policy transitions; {learned} were learned from"
+        # Each update learns from the world's granted share, whole: 10 episodes of 50 steps, all on-policy, but for
+        # the step the trainer missed at its start.
+        assert final.updates >= 5 and learned + final.skipped_at_join >= final.updates * rollout, \
+            f"{final.updates} updates, each on {rollout} on-policy transitions; {learned} were learned from"
+        assert final.off_policy_dropped <= 0.02 * final.transitions, \
+            f"{final.off_policy_dropped} of {final.transitions} dropped: the world must hold while the trainer updates"
         steps: dict[tuple[int, int], list[int]] = {}
         for rid, sent in actions.items():
             versions = [a.policy_version for a in sent]

@@ -233,3 +233,28 @@ def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it
     assert len(agents.rewards(1)) == held + 4, "4 transitions learned: exactly 4 more steps allowed"
     probe.node.destroy_publisher(progress)
     probe.spin_until(lambda: len(agents.rewards(1)) >= 30, 20, "the world to run on once no trainer is connected")
+
+
+def test_a_grant_of_steps_holds_the_world_after_exactly_those_steps_until_the_next(processes, probe):
+    """An on-policy trainer grants each world its share of the rollout (trainer/steps_granted): the world takes
+    that many steps from when the grant arrives, then holds, so no step is taken while the policy changes."""
+    from std_msgs.msg import UInt64
+
+    from tdec_sim.ros.plumbing import GRANT_QOS, TRAINER_GRANT
+
+    agents = FakeAgents(probe, 2, [0.1, 0.1])
+    processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", num_agents=2, episode_length=50))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 3, 30, "the first steps, with no trainer")
+    grants = probe.node.create_publisher(UInt64, f"/{TRAINER_GRANT}", GRANT_QOS)
+    grants.publish(UInt64(data=5))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 8, 10, "the steps granted")
+    probe.spin_for(1.0)
+    held = len(agents.rewards(1))
+    probe.spin_for(1.0)
+    assert len(agents.rewards(1)) == held, "a world that has taken its grant holds"
+    grants.publish(UInt64(data=4))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= held + 4, 10, "the next grant's steps")
+    probe.spin_for(1.0)
+    assert len(agents.rewards(1)) == held + 4, "4 steps granted: exactly 4 more steps taken"
+    probe.node.destroy_publisher(grants)
+    probe.spin_until(lambda: len(agents.rewards(1)) >= held + 20, 20, "the world to run on once the trainer is gone")

@@ -21,13 +21,17 @@ On-policy learners (``mappo_tdec``, ``mappo``) learn only from transitions their
 the weights carry the policy's std, each exploring agent sends its unclipped Gaussian sample with
 its log-probability and the weights' version, and a transition is learned from only when every
 robot's action has the current version and a log-probability that matches the trainer's (within
-``LOG_PROB_TOLERANCE``). The others are counted (``off_policy_dropped``) and skipped: after each
-update, that is the steps the world took before every agent had the new weights, which the
-trainer publishes at once (the world's flow control holds it at most ``max_trainer_lag`` steps
-ahead, so at most that many per update and fleet). GAE runs over the rollout in storage order, so
-each fleet's steps are stored an episode (or an unbroken run of on-policy steps) at a time, ending in
-a cut; steps that an update made stale before they were stored are dropped too. A
-trainer resumed from a checkpoint older than the agents' weights (a crash between checkpoints)
+``LOG_PROB_TOLERANCE``). The others are counted (``off_policy_dropped``) and skipped. Flow control
+keeps them few: the rollout is made of one share per fleet (``ceil(ppo_rollout_steps / fleets)``
+steps), which the trainer grants each world (``<fleet>/trainer/steps_granted``) with the weights; a
+world that has taken its share holds. Once every fleet has sent its share (or gone quiet for
+``share_timeout`` seconds: a stopped world, a lost step), the trainer updates, publishes the new
+weights and grants the next shares, as synchronous PPO does with its rollout workers. So no world
+steps while the policy changes, and what is dropped is the first steps of a share that an agent
+took before its new weights arrived. A share may end within an episode: GAE is cut there and
+bootstraps from V(s'). GAE runs over the rollout in storage order, so each fleet's steps are
+stored an episode (or an unbroken run of on-policy steps, or its share) at a time, ending in a
+cut. A trainer resumed from a checkpoint older than the agents' weights (a crash between checkpoints)
 would see only "newer" versions and never learn again: it numbers its weights past theirs instead.
 
 Off-policy updates follow the update-to-data ratio ``utd``: each assembled transition owes ``utd`` updates,
@@ -40,6 +44,7 @@ overwrite anything it has not received (see the README's QoS section).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from pathlib import Path
 
@@ -60,8 +65,10 @@ from tdec_sim.core.action_gate import applied_action
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
+    GRANT_QOS,
     PROGRESS_QOS,
     STATS_QOS,
+    TRAINER_GRANT,
     TRAINER_PROGRESS,
     TRAINER_QOS,
     TRAINER_STATS,
@@ -110,6 +117,9 @@ PARAMETERS: dict[str, Param] = {
                      fixed="the assembler is built with it"),
     "fleets": Param([""], "namespaces of the fleets (world + agents) learned from, relative to the trainer's; "
                           "[''] is the one fleet in its own namespace", fixed=SHAPES),
+    "share_timeout": Param(3.0, "on-policy learners: seconds a fleet may send nothing before the update goes ahead "
+                                "without the rest of its share (a stopped world, a lost step)",
+                           Range(0, above=True), runtime=True),
 }
 HYPER = "the learner (networks, optimisers, replay) is built from it at start"
 
@@ -144,6 +154,10 @@ class Fleet:
     learned: int = 0  # this fleet's transitions processed (learned from or dropped), as trainer/progress reports
     off_policy: int = 0  # on-policy learners: this fleet's transitions dropped as not taken by the current policy
     segment: list[Transition] = dataclasses.field(default_factory=list)  # on-policy: this fleet's steps not yet learned
+    share_left: int = 0  # on-policy: transitions of this fleet's granted share not received yet
+    skipped_counted: int = 0  # on-policy: the assembler's skipped steps, already counted against a share
+    owes_one: bool = False  # on-policy: its share was taken as in one transition short (see _learn)
+    last_heard: float = 0.0  # time.monotonic() of this fleet's latest message
     progress_sent: int = 0
     episodes_seen: int = 0
     joined: bool = False
@@ -151,6 +165,7 @@ class Fleet:
     weight_pubs: dict[int, Publisher] = dataclasses.field(default_factory=dict)
     stats_pub: Publisher | None = None
     progress_pub: Publisher | None = None
+    grant_pub: Publisher | None = None
     subs: list[Subscription] = dataclasses.field(default_factory=list)
 
     def topic(self, name: str) -> str:
@@ -194,6 +209,9 @@ class TrainerNode(ManagedNode):
         self.scenario: str = p["scenario"]
         self.episodes_planned: int = max(int(p["episodes"]), 1)
         self.cfg = self._declare_algo_config(online_defaults(p["scenario"])[1], algo_info(self.algo).reads)
+        # On-policy: each fleet's share of a rollout, granted to its world (see the module docstring).
+        self.share = math.ceil(self.cfg.ppo_rollout_steps / len(self.fleet_names))
+        self.share_timeout: float = p["share_timeout"]
         self.params = p
         self.working: list = []  # subscriptions and the timer, while active
         self.guard = PublishGuard(RateLimitedLog(self))
@@ -224,6 +242,7 @@ class TrainerNode(ManagedNode):
                 ActorWeights, fleet.topic(robot_topic(rid, "actor_weights")), WEIGHTS_QOS) for rid in self.robot_ids}
             fleet.stats_pub = self.create_publisher(TrainingStats, fleet.topic(TRAINER_STATS), STATS_QOS)
             fleet.progress_pub = self.create_publisher(UInt64, fleet.topic(TRAINER_PROGRESS), PROGRESS_QOS)
+            fleet.grant_pub = self.create_publisher(UInt64, fleet.topic(TRAINER_GRANT), GRANT_QOS)
         # Several fleets: trainer/stats carries the sums (one fleet in the trainer's namespace publishes there itself).
         self.total_stats_pub = (None if self.fleet_names == [""]
                                 else self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS))
@@ -293,6 +312,8 @@ class TrainerNode(ManagedNode):
 
     def _on_parameter(self, name: str, value: object) -> None:
         """Apply a runtime parameter change (already validated against PARAMETERS)."""
+        if name == "share_timeout":
+            self.share_timeout = float(value)
         kind = name.removesuffix("_period")
         if kind in self.periods and (kind != "checkpoint" or self.checkpoint_dir is not None):
             self.periods[kind] = float(value)
@@ -359,7 +380,10 @@ class TrainerNode(ManagedNode):
         if next_act is None:  # truncated: no a_{t+1} will be taken
             next_act, terminated = self.learner.cut_transition(t.next_obs, terminated)
         self.learner.add_transition(t.obs, t.act, t.reward, t.next_obs, next_act, terminated)
-        self.learner.train_step()
+        if self.on_policy:
+            self.learner.collect()  # the update waits for every fleet's share: _update_when_shares_are_in
+        else:
+            self.learner.train_step()
 
     def _take_on_policy(self, fleet: Fleet, t: Transition) -> None:
         """Collect the fleet's on-policy steps into a segment; an episode's end or a dropped step closes it.
@@ -381,24 +405,56 @@ class TrainerNode(ManagedNode):
             self._flush(fleet, gap=False)
 
     def _flush(self, fleet: Fleet, gap: bool) -> None:
-        """Store the fleet's segment while it is still the current policy's; new weights go out after an update."""
+        """Store the fleet's segment (all of it the current policy's: updates happen between segments)."""
         segment, fleet.segment = fleet.segment, []
-        version = self.learner.updates
-        for k, t in enumerate(segment):
-            if (t.policy_versions != self.weights_version).any():
-                fleet.off_policy += len(segment) - k  # an update (another fleet's segment) made the rest stale
-                break
+        for t in segment:
             self._store(t)
-        else:
-            if gap and segment:
-                self.learner.break_rollout()  # the segment stops short of its episode's end: no GAE past it
-        if self.learner.updates != version:  # a new policy: out at once, to waste few steps
-            self.publish_weights()
+        if gap and segment:
+            self.learner.break_rollout()  # the segment stops short of its episode's end: no GAE past it
+
+    def _grant(self, fleet: Fleet) -> None:
+        """Let the fleet's world take its share of the next rollout."""
+        fleet.share_left = self.share
+        self.guard.publish(fleet.grant_pub, UInt64(data=self.share))
+
+    def _update_when_shares_are_in(self) -> None:
+        """Update once every joined fleet has sent its share or gone quiet for share_timeout seconds; then
+        the new weights, then the next shares. A store that is full cannot wait."""
+        joined = [fleet for fleet in self.fleets if fleet.joined]
+        if not joined:
+            return
+        now = time.monotonic()
+        pending = [fleet for fleet in joined if fleet.share_left > 0]
+        if not self.learner.store_full():
+            if any(now - fleet.last_heard < self.share_timeout for fleet in pending):
+                return
+            if pending and not (len(self.learner.buffer) or any(fleet.segment for fleet in joined)):
+                return  # nothing collected yet: agents still loading, or every world stopped
+        for fleet in pending:
+            fleet.owes_one = False
+            self.guard.log.warn("share", f"{fleet.label}: updating without the last {fleet.share_left} steps of its "
+                                         f"share: nothing from it for {now - fleet.last_heard:.1f} s", period=10.0)
+        for fleet in joined:
+            self._flush(fleet, gap=True)
+        if len(self.learner.buffer):
+            self.learner.update_rollout()
+            self.publish_weights()  # before the grants, so the agents have them when the worlds step again
+        for fleet in joined:
+            self._grant(fleet)
 
     def _learn(self, fleet: Fleet, transitions: list[Transition]) -> None:
+        fleet.last_heard = time.monotonic()
+        if self.on_policy and fleet.assembler.skipped > fleet.skipped_counted:
+            # Steps the world took before this trainer could assemble them (it joined late) were in the share too.
+            fleet.share_left -= fleet.assembler.skipped - fleet.skipped_counted
+            fleet.skipped_counted = fleet.assembler.skipped
         for t in transitions:
-            if self.on_policy:
+            if self.on_policy and fleet.owes_one:  # its share's last step: taken by the policy before the update
+                fleet.owes_one = False
+                fleet.off_policy += 1
+            elif self.on_policy:
                 self._take_on_policy(fleet, t)
+                fleet.share_left -= 1
             else:
                 self._store(t)
             fleet.learned += 1
@@ -413,6 +469,12 @@ class TrainerNode(ManagedNode):
                 self.last_returns = fleet.last_returns
                 for old in [e for e in fleet.episode_returns if e < t.episode]:
                     del fleet.episode_returns[old]
+        if self.on_policy and transitions and fleet.joined and fleet.share_left <= 1:
+            # A step's transition needs the next step (a_{t+1}, s_{t+1}): the share's last one, unless it ends
+            # the episode, comes only once the world steps again, after the update.
+            fleet.owes_one, fleet.share_left = fleet.share_left == 1, 0
+            self._flush(fleet, gap=True)
+            self._update_when_shares_are_in()
         if transitions:
             self._periodic()
 
@@ -427,6 +489,7 @@ class TrainerNode(ManagedNode):
         missing; the weights are latched, so a fleet that comes later gets them at once.
         """
         waited = time.monotonic() - self.activated
+        joining = []
         for fleet in self.fleets:
             if fleet.joined:
                 continue
@@ -442,7 +505,12 @@ class TrainerNode(ManagedNode):
             # A restarted trainer's count starts again from here: the world's flow control sees it fall and
             # counts from now (the old trainer may still count as connected until its DDS lease ends).
             self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
+            joining.append(fleet)
         self.publish_weights()
+        if self.on_policy:
+            for fleet in joining:
+                fleet.last_heard = time.monotonic()
+                self._grant(fleet)
 
     def _periodic(self) -> None:
         """Weights, statistics and checkpoints, each when its period has passed (once a fleet has joined)."""
@@ -450,6 +518,8 @@ class TrainerNode(ManagedNode):
             self._join()
         if not any(fleet.joined for fleet in self.fleets):
             return
+        if self.on_policy:
+            self._update_when_shares_are_in()  # a fleet gone quiet (the timer's call) must not stall the rest
         now = time.monotonic()
         for kind, action in (("weights", self.publish_weights), ("stats", self.publish_stats),
                              ("checkpoint", self.save)):

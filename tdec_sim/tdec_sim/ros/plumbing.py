@@ -59,6 +59,8 @@ RESET_SERVICE = "world/reset"
 STEP_SERVICE = "world/step"
 TRAINER_STATS = "trainer/stats"
 TRAINER_PROGRESS = "trainer/progress"
+# std_msgs/UInt64 from an on-policy trainer: the world may take this many more steps, then holds for the next grant
+TRAINER_GRANT = "trainer/steps_granted"
 TARGETS = "targets"  # geometry_msgs/PoseArray, fleet level like robot<i>/...
 WORLD_FRAME = "world"
 ROBOT_TOPICS = ("observation", "action", "reward", "odom", "actor_weights", "cmd_vel")
@@ -170,6 +172,9 @@ TRAINER_QOS = QoSProfile(
 )
 # The trainer's progress (transitions learned) is state: the newest count is all the world's flow control needs.
 PROGRESS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# The latest grant is state too, latched: a world that (re)starts gets it at once.
+GRANT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Odometry and clock are state: a viewer wants the newest; reliable so RViz's defaults match.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Markers are latched so a viewer that connects late still draws the world.

@@ -56,6 +56,7 @@ from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
     CLOCK,
     EPISODE_STATS,
+    GRANT_QOS,
     INPUT_QOS,
     MARKER_QOS,
     MARKERS,
@@ -67,6 +68,7 @@ from tdec_sim.ros.plumbing import (
     STEP_SERVICE,
     TARGETS,
     TARGETS_QOS,
+    TRAINER_GRANT,
     TRAINER_PROGRESS,
     TRAINING_QOS,
     WORLD_FRAME,
@@ -141,7 +143,9 @@ PARAMETERS: dict[str, Param] = {
     "min_stats_subscribers": Param(0, "lockstep: start when world/episode_stats has this many (monitors, recorder)",
                                    NONNEG, fixed=START),
     "max_trainer_lag": Param(200, "lockstep: while a trainer is on the graph, hold the next step while it is more "
-                                  "than this many steps behind (0: never wait for it; then a slow trainer loses data)",
+                                  "than this many steps behind, and once it has taken the steps an on-policy trainer "
+                                  "granted (trainer/steps_granted; 0: never wait for it, and a slow trainer then "
+                                  "loses data)",
                              Range(0, MAX_TRAINER_LAG), runtime=True),
     "max_episodes": Param(0, "stop and exit after this many episodes; 0 runs until shut down", NONNEG,
                           runtime=True),
@@ -209,6 +213,7 @@ class WorldNode(ManagedNode):
         self.trainer_transitions = 0  # as the connected trainer reports them since it started
         self.trainer_baseline = 0  # steps_done when that trainer connected
         self.trainer_connected = False
+        self.granted_until: int | None = None  # steps_done at which an on-policy trainer's latest grant runs out
         self.rate: float = p["rate"]
         self.marker_period: float = p["marker_period"]
         self.odom_period: float = p["odom_period"]
@@ -264,6 +269,7 @@ class WorldNode(ManagedNode):
         # Always subscribed, so flow control starts by itself whenever a trainer joins the graph.
         self.progress_sub = self.create_subscription(UInt64, TRAINER_PROGRESS, self._on_trainer_progress,
                                                      PROGRESS_QOS)
+        self.grant_sub = self.create_subscription(UInt64, TRAINER_GRANT, self._on_trainer_grant, GRANT_QOS)
         self.create_service(ResetSimulation, RESET_SERVICE, self._on_reset)
         self.create_service(StepSimulation, STEP_SERVICE, self._on_step)
 
@@ -438,12 +444,17 @@ class WorldNode(ManagedNode):
             self._publish_rewards(step, infos, done, terminated, missing)
 
     def _offer_next_step(self) -> None:
-        """Publish the observations that ask for the next actions, unless the trainer has fallen behind."""
-        if self.mode == "lockstep" and self.max_trainer_lag > 0 and self._trainer_lag() > self.max_trainer_lag:
-            self.state = WorldState.HELD
-            self.log.warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps behind",
-                       period=10.0)
-            return
+        """Publish the observations that ask for the next actions, unless the trainer has fallen behind or
+        holds the world."""
+        if self.mode == "lockstep" and self.max_trainer_lag > 0:
+            if self._trainer_lag() > self.max_trainer_lag:
+                self.state = WorldState.HELD
+                self.log.warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps "
+                                      "behind", period=10.0)
+                return
+            if self._grant_used_up():
+                self.state = WorldState.HELD
+                return
         self.state = WorldState.STEPPING
         self.step_opened_wall = time.monotonic()
         self._publish_observations(done=False)
@@ -464,6 +475,20 @@ class WorldNode(ManagedNode):
             self.trainer_baseline, self.trainer_transitions = self.steps_done, 0
         self.trainer_connected = connected
         return self.steps_done - self.trainer_baseline - self.trainer_transitions if connected else 0
+
+    def _grant_used_up(self) -> bool:
+        """This world has taken the steps an on-policy trainer granted it: its share of the trainer's
+        rollout. Steps taken beyond it, while the trainer updates, would be off-policy and wasted, so
+        the world holds until the next grant (sent with the new weights). A grant counts from the
+        world's own step count when it arrives, so no count has to agree with the trainer's; a
+        trainer that dies stops counting once DDS declares it gone, as for the lag."""
+        return (self.granted_until is not None and self.steps_done >= self.granted_until
+                and self.grant_sub.get_publisher_count() > 0)
+
+    def _on_trainer_grant(self, msg: UInt64) -> None:
+        self.granted_until = self.steps_done + msg.data
+        if self.state is WorldState.HELD and self.is_active:
+            self._offer_next_step()
 
     def _on_trainer_progress(self, msg: UInt64) -> None:
         if msg.data < self.trainer_transitions:  # a count that fell: another trainer, counting from when it joined

@@ -223,11 +223,22 @@ class MAPPO(Learner):
 
     def train_step(self) -> dict[str, float]:
         """Count one env step; update once a full rollout ends an episode (or the store is full)."""
-        self.env_steps += 1
-        size = len(self.buffer)
-        full = size >= self.buffer.capacity
-        if not full and (size < self.cfg.ppo_rollout_steps or not self._episode_ended):
+        self.collect()
+        if not self.store_full() and (len(self.buffer) < self.cfg.ppo_rollout_steps or not self._episode_ended):
             return {}
+        return self.update_rollout()
+
+    def collect(self) -> None:
+        """Count one env step and leave the update to the caller (the ROS trainer, whose rollout is every
+        fleet's granted share: see update_rollout)."""
+        self.env_steps += 1
+
+    def store_full(self) -> bool:
+        """The rollout store holds all it can: the rollout must be learned from now."""
+        return len(self.buffer) >= self.buffer.capacity
+
+    def update_rollout(self) -> dict[str, float]:
+        """One PPO update on the stored rollout, which it then drops."""
         metrics = self.update()
         self.updates += 1
         self.last_metrics = metrics
