@@ -10,6 +10,10 @@ from __future__ import annotations
 
 import array
 import json
+import multiprocessing
+import os
+from collections.abc import Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +39,24 @@ def test_the_results_publish_best_models_for_simulations_a_and_b() -> None:
     assert {algo for folder, algo, _ in MODELS if folder.name == "B"} >= {"madpg_tdec"}
 
 
+@pytest.fixture(scope="module")
+def published_tests(request: pytest.FixtureRequest) -> Iterator[dict[str, Future]]:
+    """The 1,000-trial tests of the selected published models, run on every core at once, in the order the
+    tests ask for them (one after another they took 8 minutes here). Each is what ``tdec eval`` runs."""
+    selected = [item.callspec.id for item in request.session.items
+                if item.originalname == "test_tdec_eval_of_a_published_best_model_gives_its_published_test"]
+    models = {f"{folder.name}-{algo}": (folder, model) for folder, algo, model in MODELS}
+    with ProcessPoolExecutor(max_workers=min(os.cpu_count() or 1, len(selected)),
+                             mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield {key: pool.submit(evaluate_checkpoint, models[key][0] / models[key][1]["file"],
+                                models[key][1]["trials"]) for key in selected}
+
+
 @pytest.mark.cross_cpu
 @pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[f"{f.name}-{a}" for f, a, _ in MODELS])
-def test_tdec_eval_of_a_published_best_model_gives_its_published_test(folder: Path, algo: str, model: dict) -> None:
-    result = evaluate_checkpoint(folder / model["file"], model["trials"])
+def test_tdec_eval_of_a_published_best_model_gives_its_published_test(folder: Path, algo: str, model: dict,
+                                                                    published_tests: dict[str, Future]) -> None:
+    result = published_tests[f"{folder.name}-{algo}"].result()
     assert result["algo"] == algo
     assert result["success_rate"] == model["success_rate"]
     assert result["mean_return"] == pytest.approx(model["mean_return"], rel=1e-9)
