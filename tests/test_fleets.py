@@ -308,8 +308,9 @@ def test_two_fleets_train_the_on_policy_learner_only_on_its_current_policy(tmp_p
     updates, transitions, dropped, version = (int(total.group(i) or 0) for i in (1, 2, 3, 4))
     share = rollout // 2
     assert transitions == 2 * steps and version == updates
-    assert steps // share <= updates <= steps // share + 1, \
-        f"{updates} updates: one per share of {share} steps from each fleet (+1 on the last, partial shares)"
+    # One update per share of each fleet; more when a fleet that is late to start (or finishes first) is not
+    # waited for (share_timeout), each fleet's 160 steps then making at most 6 shares of its own.
+    assert steps // share <= updates <= 2 * (steps // share + 1), f"{updates} updates on shares of {share} steps"
     # A share that ends within an episode wastes its last step (its transition needs the next step, after the
     # update); a late weights message may waste a few more. Without the grants it was 30-50 %.
     assert dropped <= 0.1 * transitions, f"{dropped} of {transitions} transitions were taken off-policy"

@@ -407,7 +407,13 @@ class TrainerNode(ManagedNode):
     def _flush(self, fleet: Fleet, gap: bool) -> None:
         """Store the fleet's segment (all of it the current policy's: updates happen between segments)."""
         segment, fleet.segment = fleet.segment, []
-        for t in segment:
+        for k, t in enumerate(segment):
+            if self.learner.store_full():  # a resumed partial rollout and the new shares: the rest must wait
+                fleet.off_policy += len(segment) - k
+                self.guard.log.warn("store_full", f"{fleet.label}: dropped {len(segment) - k} steps: the rollout "
+                                                  "store is full (the update follows at once)", period=10.0)
+                segment = segment[:k]
+                break
             self._store(t)
         if gap and segment:
             self.learner.break_rollout()  # the segment stops short of its episode's end: no GAE past it
@@ -430,10 +436,11 @@ class TrainerNode(ManagedNode):
                 return
             if pending and not (len(self.learner.buffer) or any(fleet.segment for fleet in joined)):
                 return  # nothing collected yet: agents still loading, or every world stopped
+        why = "the rollout store is full" if self.learner.store_full() else "nothing from it for {:.1f} s"
         for fleet in pending:
             fleet.owes_one = False
             self.guard.log.warn("share", f"{fleet.label}: updating without the last {fleet.share_left} steps of its "
-                                         f"share: nothing from it for {now - fleet.last_heard:.1f} s", period=10.0)
+                                         f"share: {why.format(now - fleet.last_heard)}", period=10.0)
         for fleet in joined:
             self._flush(fleet, gap=True)
         if len(self.learner.buffer):
@@ -474,6 +481,8 @@ class TrainerNode(ManagedNode):
             # the episode, comes only once the world steps again, after the update.
             fleet.owes_one, fleet.share_left = fleet.share_left == 1, 0
             self._flush(fleet, gap=True)
+            self._update_when_shares_are_in()
+        elif self.on_policy and self.learner.store_full():
             self._update_when_shares_are_in()
         if transitions:
             self._periodic()
