@@ -22,15 +22,16 @@ the weights carry the policy's std, each exploring agent sends its unclipped Gau
 its log-probability and the weights' version, and a transition is learned from only when every
 robot's action has the current version and a log-probability that matches the trainer's (within
 ``LOG_PROB_TOLERANCE``). The others are counted (``off_policy_dropped``) and skipped. Flow control
-keeps them few: the rollout is made of one share per fleet (``ceil(ppo_rollout_steps / fleets)``
-steps), which the trainer grants each world (``<fleet>/trainer/steps_granted``) with the weights; a
-world that has taken its share holds. Once every fleet has sent its share (or gone quiet for
-``share_timeout`` seconds: a stopped world, a lost step), the trainer updates, publishes the new
-weights and grants the next shares, as synchronous PPO does with its rollout workers. So no world
-steps while the policy changes, and what is dropped is the first steps of a share that an agent
-took before its new weights arrived. A share may end within an episode: GAE is cut there and
-bootstraps from V(s'). GAE runs over the rollout in storage order, so each fleet's steps are
-stored an episode (or an unbroken run of on-policy steps, or its share) at a time, ending in a
+keeps them few, as synchronous PPO does with its rollout workers: each world is granted a share of
+the rollout (``ceil(ppo_rollout_steps / fleets)`` steps, on ``<fleet>/trainer/steps_granted``), takes
+it and holds. Once every fleet's share is in (or a fleet has assembled nothing for ``share_timeout``
+seconds: a stopped world, a missed step), the trainer updates, publishes the new weights, then the
+next grants; so no world steps while the policy changes. A share counts the steps the current policy
+took, so a step of the share before (in flight) realigns the counts instead of shifting them. What
+is dropped: a share's last step when it ends within an episode (its transition needs the next step,
+taken after the update; GAE is cut there and bootstraps from V(s')), and any step an agent took
+before its new weights arrived. GAE runs over the rollout in storage order, so each fleet's steps
+are stored an episode (or an unbroken run of on-policy steps, or its share) at a time, ending in a
 cut. A trainer resumed from a checkpoint older than the agents' weights (a crash between checkpoints)
 would see only "newer" versions and never learn again: it numbers its weights past theirs instead.
 
@@ -117,8 +118,9 @@ PARAMETERS: dict[str, Param] = {
                      fixed="the assembler is built with it"),
     "fleets": Param([""], "namespaces of the fleets (world + agents) learned from, relative to the trainer's; "
                           "[''] is the one fleet in its own namespace", fixed=SHAPES),
-    "share_timeout": Param(3.0, "on-policy learners: seconds a fleet may send nothing before the update goes ahead "
-                                "without the rest of its share (a stopped world, a lost step)",
+    "share_timeout": Param(2.0, "on-policy learners: seconds a fleet may assemble no transition (since its "
+                                "latest or its grant) before the update goes ahead without the rest of its share "
+                                "(a stopped world, a missed step)",
                            Range(0, above=True), runtime=True),
 }
 HYPER = "the learner (networks, optimisers, replay) is built from it at start"
@@ -155,9 +157,7 @@ class Fleet:
     off_policy: int = 0  # on-policy learners: this fleet's transitions dropped as not taken by the current policy
     segment: list[Transition] = dataclasses.field(default_factory=list)  # on-policy: this fleet's steps not yet learned
     share_left: int = 0  # on-policy: transitions of this fleet's granted share not received yet
-    skipped_counted: int = 0  # on-policy: the assembler's skipped steps, already counted against a share
-    owes_one: bool = False  # on-policy: its share was taken as in one transition short (see _learn)
-    last_heard: float = 0.0  # time.monotonic() of this fleet's latest message
+    last_heard: float = 0.0  # time.monotonic() of this fleet's latest message, or of its latest grant
     progress_sent: int = 0
     episodes_seen: int = 0
     joined: bool = False
@@ -242,7 +242,8 @@ class TrainerNode(ManagedNode):
                 ActorWeights, fleet.topic(robot_topic(rid, "actor_weights")), WEIGHTS_QOS) for rid in self.robot_ids}
             fleet.stats_pub = self.create_publisher(TrainingStats, fleet.topic(TRAINER_STATS), STATS_QOS)
             fleet.progress_pub = self.create_publisher(UInt64, fleet.topic(TRAINER_PROGRESS), PROGRESS_QOS)
-            fleet.grant_pub = self.create_publisher(UInt64, fleet.topic(TRAINER_GRANT), GRANT_QOS)
+            if self.on_policy:  # an off-policy trainer never holds a world for an update
+                fleet.grant_pub = self.create_publisher(UInt64, fleet.topic(TRAINER_GRANT), GRANT_QOS)
         # Several fleets: trainer/stats carries the sums (one fleet in the trainer's namespace publishes there itself).
         self.total_stats_pub = (None if self.fleet_names == [""]
                                 else self.create_publisher(TrainingStats, TRAINER_STATS, STATS_QOS))
@@ -405,13 +406,15 @@ class TrainerNode(ManagedNode):
             self._flush(fleet, gap=False)
 
     def _flush(self, fleet: Fleet, gap: bool) -> None:
-        """Store the fleet's segment (all of it the current policy's: updates happen between segments)."""
+        """Store the fleet's segment while it is still the current policy's (updates flush every segment first)."""
         segment, fleet.segment = fleet.segment, []
         for k, t in enumerate(segment):
-            if self.learner.store_full():  # a resumed partial rollout and the new shares: the rest must wait
+            if (t.policy_versions != self.weights_version).any() or self.learner.store_full():
+                # Stale (an update came between) or no room (a resumed partial rollout plus the new shares; the
+                # update follows at once): never learned from.
                 fleet.off_policy += len(segment) - k
-                self.guard.log.warn("store_full", f"{fleet.label}: dropped {len(segment) - k} steps: the rollout "
-                                                  "store is full (the update follows at once)", period=10.0)
+                why = "the rollout store is full" if self.learner.store_full() else "stale"
+                self.guard.log.warn("unstored", f"{fleet.label}: dropped {len(segment) - k} steps: {why}", period=10.0)
                 segment = segment[:k]
                 break
             self._store(t)
@@ -419,29 +422,35 @@ class TrainerNode(ManagedNode):
             self.learner.break_rollout()  # the segment stops short of its episode's end: no GAE past it
 
     def _grant(self, fleet: Fleet) -> None:
-        """Let the fleet's world take its share of the next rollout."""
-        fleet.share_left = self.share
+        """Let the fleet's world take its share of the next rollout (and tell it all it has learned from, so
+        its max_trainer_lag does not hold it instead)."""
+        fleet.share_left, fleet.last_heard = self.share, time.monotonic()
+        self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
+        fleet.progress_sent = fleet.learned
         self.guard.publish(fleet.grant_pub, UInt64(data=self.share))
 
     def _update_when_shares_are_in(self) -> None:
-        """Update once every joined fleet has sent its share or gone quiet for share_timeout seconds; then
-        the new weights, then the next shares. A store that is full cannot wait."""
+        """Update once every joined fleet has sent its share or been silent for share_timeout seconds since its
+        latest message or grant; then the new weights, then the next shares. A full store cannot wait; with
+        nothing collected there is no update, but the silent fleets are granted again (a world that took
+        its share without the trainer seeing it would otherwise hold for ever)."""
         joined = [fleet for fleet in self.fleets if fleet.joined]
         if not joined:
             return
         now = time.monotonic()
         pending = [fleet for fleet in joined if fleet.share_left > 0]
-        if not self.learner.store_full():
-            if any(now - fleet.last_heard < self.share_timeout for fleet in pending):
-                return
-            if pending and not (len(self.learner.buffer) or any(fleet.segment for fleet in joined)):
-                return  # nothing collected yet: agents still loading, or every world stopped
-        why = "the rollout store is full" if self.learner.store_full() else "nothing from it for {:.1f} s"
+        full = self.learner.store_full()
+        if not full and any(now - fleet.last_heard < self.share_timeout for fleet in pending):
+            return
+        if not (len(self.learner.buffer) or any(fleet.segment for fleet in self.fleets)):
+            for fleet in pending:  # agents still loading, every world stopped, or every step dropped
+                self._grant(fleet)
+            return
         for fleet in pending:
-            fleet.owes_one = False
+            why = "the rollout store is full" if full else f"nothing from it for {now - fleet.last_heard:.1f} s"
             self.guard.log.warn("share", f"{fleet.label}: updating without the last {fleet.share_left} steps of its "
-                                         f"share: {why.format(now - fleet.last_heard)}", period=10.0)
-        for fleet in joined:
+                                         f"share: {why}", period=10.0)
+        for fleet in self.fleets:
             self._flush(fleet, gap=True)
         if len(self.learner.buffer):
             self.learner.update_rollout()
@@ -450,18 +459,15 @@ class TrainerNode(ManagedNode):
             self._grant(fleet)
 
     def _learn(self, fleet: Fleet, transitions: list[Transition]) -> None:
-        fleet.last_heard = time.monotonic()
-        if self.on_policy and fleet.assembler.skipped > fleet.skipped_counted:
-            # Steps the world took before this trainer could assemble them (it joined late) were in the share too.
-            fleet.share_left -= fleet.assembler.skipped - fleet.skipped_counted
-            fleet.skipped_counted = fleet.assembler.skipped
+        if transitions:
+            fleet.last_heard = time.monotonic()
         for t in transitions:
-            if self.on_policy and fleet.owes_one:  # its share's last step: taken by the policy before the update
-                fleet.owes_one = False
-                fleet.off_policy += 1
-            elif self.on_policy:
+            if self.on_policy:
                 self._take_on_policy(fleet, t)
-                fleet.share_left -= 1
+                # The share is the steps the current policy takes: a step of the share before (in flight during
+                # the update) is dropped and not counted, so the counts realign at every share.
+                if not ((t.policy_versions >= 0) & (t.policy_versions < self.weights_version)).any():
+                    fleet.share_left -= 1
             else:
                 self._store(t)
             fleet.learned += 1
@@ -477,9 +483,9 @@ class TrainerNode(ManagedNode):
                 for old in [e for e in fleet.episode_returns if e < t.episode]:
                     del fleet.episode_returns[old]
         if self.on_policy and transitions and fleet.joined and fleet.share_left <= 1:
-            # A step's transition needs the next step (a_{t+1}, s_{t+1}): the share's last one, unless it ends
-            # the episode, comes only once the world steps again, after the update.
-            fleet.owes_one, fleet.share_left = fleet.share_left == 1, 0
+            # A step's transition needs the next step (a_{t+1}, s_{t+1}), so the share's last one, unless it ends
+            # the episode, comes only once the world steps again: after the update, stale, dropped.
+            fleet.share_left = 0
             self._flush(fleet, gap=True)
             self._update_when_shares_are_in()
         elif self.on_policy and self.learner.store_full():
@@ -518,7 +524,6 @@ class TrainerNode(ManagedNode):
         self.publish_weights()
         if self.on_policy:
             for fleet in joining:
-                fleet.last_heard = time.monotonic()
                 self._grant(fleet)
 
     def _periodic(self) -> None:

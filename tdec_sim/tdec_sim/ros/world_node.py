@@ -481,9 +481,11 @@ class WorldNode(ManagedNode):
         rollout. Steps taken beyond it, while the trainer updates, would be off-policy and wasted, so
         the world holds until the next grant (sent with the new weights). A grant counts from the
         world's own step count when it arrives, so no count has to agree with the trainer's; a
-        trainer that dies stops counting once DDS declares it gone, as for the lag."""
-        return (self.granted_until is not None and self.steps_done >= self.granted_until
-                and self.grant_sub.get_publisher_count() > 0)
+        trainer that dies stops counting once DDS declares it gone, as for the lag, and its grant is
+        forgotten: only a trainer that grants again holds the world again."""
+        if self.grant_sub.get_publisher_count() == 0:
+            self.granted_until = None
+        return self.granted_until is not None and self.steps_done >= self.granted_until
 
     def _on_trainer_grant(self, msg: UInt64) -> None:
         self.granted_until = self.steps_done + msg.data
