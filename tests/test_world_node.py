@@ -213,6 +213,23 @@ def test_step_and_reset_services_control_the_world(processes, probe):
     assert (agents.rewards(1)[-1].episode, agents.rewards(1)[-1].step) == (0, 0), "SCOPE_ALL restarts at episode 0"
 
 
+def held_steps(probe, agents: FakeAgents, why: str) -> int:
+    """The steps a held world has taken, checked to stay put for a second."""
+    probe.spin_for(1.0)
+    held = len(agents.rewards(1))
+    probe.spin_for(1.0)
+    assert len(agents.rewards(1)) == held, why
+    return held
+
+
+def assert_released_for_exactly(probe, agents: FakeAgents, held: int, steps: int, release, why: str) -> None:
+    """After ``release()`` the held world takes exactly ``steps`` more steps, then holds again."""
+    release()
+    probe.spin_until(lambda: len(agents.rewards(1)) >= held + steps, 10, "the world to resume")
+    probe.spin_for(1.0)
+    assert len(agents.rewards(1)) == held + steps, why
+
+
 def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it_catches_up(processes, probe):
     from std_msgs.msg import UInt64
 
@@ -221,16 +238,11 @@ def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it
     processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", num_agents=2, max_trainer_lag=5,
                                                         episode_length=50))
     probe.spin_until(lambda: len(agents.rewards(1)) >= 6, 30, "the first steps")
-    probe.spin_for(1.0)
-    held = len(agents.rewards(1))
+    held = held_steps(probe, agents, "the world must stay held")
     # The trainer counts from the step at which the world first saw it (0 or 1 here): lag 5 allows 6 steps.
     assert held in (6, 7), "a trainer that learned nothing holds the world 5 steps ahead (+1)"
-    probe.spin_for(1.0)
-    assert len(agents.rewards(1)) == held, "the world must stay held"
-    progress.publish(UInt64(data=4))
-    probe.spin_until(lambda: len(agents.rewards(1)) >= held + 4, 10, "the world to resume")
-    probe.spin_for(1.0)
-    assert len(agents.rewards(1)) == held + 4, "4 transitions learned: exactly 4 more steps allowed"
+    assert_released_for_exactly(probe, agents, held, 4, lambda: progress.publish(UInt64(data=4)),
+                                "4 transitions learned: exactly 4 more steps allowed")
     probe.node.destroy_publisher(progress)
     probe.spin_until(lambda: len(agents.rewards(1)) >= 30, 20, "the world to run on once no trainer is connected")
 
@@ -248,13 +260,8 @@ def test_a_grant_of_steps_holds_the_world_after_exactly_those_steps_until_the_ne
     grants = probe.node.create_publisher(UInt64, f"/{TRAINER_GRANT}", GRANT_QOS)
     grants.publish(UInt64(data=5))
     probe.spin_until(lambda: len(agents.rewards(1)) >= 8, 10, "the steps granted")
-    probe.spin_for(1.0)
-    held = len(agents.rewards(1))
-    probe.spin_for(1.0)
-    assert len(agents.rewards(1)) == held, "a world that has taken its grant holds"
-    grants.publish(UInt64(data=4))
-    probe.spin_until(lambda: len(agents.rewards(1)) >= held + 4, 10, "the next grant's steps")
-    probe.spin_for(1.0)
-    assert len(agents.rewards(1)) == held + 4, "4 steps granted: exactly 4 more steps taken"
+    held = held_steps(probe, agents, "a world that has taken its grant holds")
+    assert_released_for_exactly(probe, agents, held, 4, lambda: grants.publish(UInt64(data=4)),
+                                "4 steps granted: exactly 4 more steps taken")
     probe.node.destroy_publisher(grants)
     probe.spin_until(lambda: len(agents.rewards(1)) >= held + 20, 20, "the world to run on once the trainer is gone")
