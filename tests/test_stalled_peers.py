@@ -11,6 +11,8 @@ import signal
 import time
 
 import pytest
+from rcl_interfaces.msg import Log
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from harness import Probe, ended, stock_graph
 from tdec_msgs.msg import EpisodeStats, RewardVector, TrainingStats
@@ -19,21 +21,38 @@ from tdec_sim.ros.world_node import PARAMETERS
 
 AGENT_STOP = 4.0  # seconds: four lockstep timeouts of the default action_timeout (1 s)
 MAX_TRAINER_LAG = PARAMETERS["max_trainer_lag"].default  # the world holds while the trainer is more steps behind
-QUIET = 1.5  # seconds without a step: the world is held (an agent's timeout would step it every 1 s)
+QUIET = 1.0  # seconds without a step after the world said it holds: nothing is in flight any more
+LONG_QUIET = 4.0  # seconds without a step that count as a hold the world did not log (its log is rate-limited)
+ROSOUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)  # every node's log lines
 HOLD_CHECK = 3.0  # seconds the held world must stay held (stop in all well below the 20 s lease)
 
 
-def _steps_when_quiet(probe: Probe, quiet: float, timeout: float) -> int:
-    """The number of robot 2's rewards once none has arrived for ``quiet`` seconds."""
+def _steps_when_held(probe: Probe, since: float, timeout: float) -> int:
+    """The number of robot 2's rewards once the world is held after the wall time ``since``.
+
+    Silence alone does not show a hold: a world or probe can pause for over a second on a loaded
+    machine (CI once saw 1.5 s without a step 6 steps after the trainer stopped, 200 steps short of
+    the window). Held means the world said so on /rosout ("holding step ..."), then nothing arrived
+    for ``QUIET`` (steps still in flight). The world logs its hold at most every 10 s, so a hold it
+    did not log counts once nothing has arrived for ``LONG_QUIET``.
+    """
     deadline = time.monotonic() + timeout
-    count, since = len(probe.rewards), time.monotonic()
+    count, since_step = len(probe.rewards), time.monotonic()
     while time.monotonic() < deadline:
         probe.spin_for(0.05)
         if len(probe.rewards) != count:
-            count, since = len(probe.rewards), time.monotonic()
-        elif time.monotonic() - since >= quiet:
+            count, since_step = len(probe.rewards), time.monotonic()
+            continue
+        quiet = time.monotonic() - since_step
+        said_held = any(log.name == "world" and log.msg.startswith("holding step") and _stamp(log) >= since
+                        for log in probe.rosout)
+        if (said_held and quiet >= QUIET) or quiet >= LONG_QUIET:
             return count
     raise AssertionError(f"the world still stepped {timeout:.0f}s after the trainer stopped")
+
+
+def _stamp(log: Log) -> float:
+    return log.stamp.sec + log.stamp.nanosec * 1e-9
 
 
 @pytest.fixture
@@ -42,6 +61,7 @@ def probe(ros_domain: int):
     p.episodes = p.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
     p.stats = p.collect(TrainingStats, "/trainer/stats", STATS_QOS)
     p.rewards = p.collect(RewardVector, "/robot2/reward")
+    p.rosout = p.collect(Log, "/rosout", ROSOUT_QOS)
     yield p
     p.close()
 
@@ -71,7 +91,7 @@ def test_stopped_agent_and_trainer_then_a_killed_trainer(processes, probe):
     os.kill(nodes["trainer"].pid, signal.SIGSTOP)
     try:
         at_stop = len(probe.rewards)
-        held = _steps_when_quiet(probe, QUIET, timeout=12.0)
+        held = _steps_when_held(probe, since=time.time(), timeout=12.0)
         # The window counts from the trainer's last reported step; allow for the steps in flight.
         assert held - at_stop <= MAX_TRAINER_LAG + 20, "the world ran past the flow-control window"
         probe.spin_for(HOLD_CHECK)
