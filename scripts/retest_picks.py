@@ -1,12 +1,15 @@
-"""Test every published pick again with the current acting code; runs, selections and costs stay.
+"""Pick and test every published sweep's best model again by the current code; runs and selections stay.
 
 A change to what a model does at evaluation (issue 22: acting became bit-identical on every CPU,
-so its last bits moved once) leaves each sweep's training, its picks and its cost as they are but
-dates each pick's 1,000-trial test. This re-runs each ``<sweep>/<algo>/test.json`` exactly as
-``tdec reproduce`` does (the same model, trials and test seeds), then rewrites the sweep's
-``results.json`` and ``results.md`` from its files with the recorded cost, and prints old and new.
+so its last bits moved once) or to the rule that picks it (issue 26: success decides a pick only
+where the selection trials tell the rates apart) leaves each sweep's training, its selection scores
+and its cost as they are. For each ``<sweep>/<algo>/test.json`` whose pick is current (it was picked
+over every finished run the sweep published), this picks again over those runs as ``tdec reproduce``
+does, tests the pick over the same trials and test seeds when it moved (``--all``: every pick), then
+rewrites the sweep's ``results.json`` and ``results.md`` from its files with the recorded cost, and
+prints old and new. A test of an earlier pick (a sweep still under way) is left to its sweep.
 
-    python scripts/retest_picks.py [results/B results/C ...]   # default: every results/*/
+    python scripts/retest_picks.py [--all] [results/B results/C ...]   # default: every results/*/
 """
 
 from __future__ import annotations
@@ -14,44 +17,60 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from tdec_policy.core.evaluate import TEST_SEED_BASE
-from tdec_policy.core.reproduce import Sweep, read_json, results, results_markdown, score_model, write_json
+from tdec_policy.core.reproduce import Sweep, best_run, read_json, results, results_markdown, score_model, write_json
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def retest(folder: Path) -> list[str]:
-    """Re-test the sweep's picks; one line per pick: old and new success rate and mean return."""
+def retest(folder: Path, every: bool) -> list[str]:
+    """Pick (and test) the sweep's models again; one line per published pick, old and new."""
     published, identity = read_json(folder / "results.json"), read_json(folder / "sweep.json")
-    sweep = Sweep(identity["sim"], list(published["algorithms"]), 1, identity["budget"], folder,
-                  identity["overrides"], published["test_trials"])
-    lines = []
-    for algo in published["algorithms"]:
+    lines, changed = [], False
+    for algo, entry in published["algorithms"].items():
         test = read_json(folder / algo / "test.json")
         if test is None:
             continue
-        model = folder / algo / f"seed_{test['seed']}" / test.get("file", "best.pt")
-        old = test["result"]
-        test.update(score_model(model.read_bytes(), test["trials"], TEST_SEED_BASE))
-        write_json(folder / algo / "test.json", test)
-        new = test["result"]
-        same = (old["success_rate"], old["mean_return"]) == (new["success_rate"], new["mean_return"])
-        lines.append(f"{folder.name:<20} {algo:<13} {old['success_rate']!s:>6} {old['mean_return']:>11.4f}  ->  "
-                     f"{new['success_rate']!s:>6} {new['mean_return']:>11.4f}  {'same' if same else 'CHANGED'}")
-    res = results(sweep, published["cost"])
-    write_json(folder / "results.json", res)
-    (folder / "results.md").write_text(results_markdown(res))
+        old = f"seed {test['seed']} {test.get('file', 'best.pt'):<13} {_scores(test['result'])}"
+        if not entry["best_model"]["current"]:
+            lines.append(f"{folder.name:<20} {algo:<13} {old}  left: an earlier pick, for its sweep to test")
+            continue
+        sweep = Sweep(identity["sim"], [algo], len(entry["runs"]), identity["budget"], folder, identity["overrides"],
+                      test["trials"], select_trials=test.get("select_trials", 0))
+        seed, best, file = best_run(sweep, algo)
+        moved = (seed, file) != (test["seed"], test.get("file", "best.pt"))
+        if moved or every:
+            model = folder / algo / f"seed_{seed}" / file
+            test.update({"seed": seed, "best": best, "file": file,
+                         **score_model(model.read_bytes(), test["trials"], TEST_SEED_BASE)})
+            write_json(folder / algo / "test.json", test)
+            changed = True
+        new = f"seed {seed} {file:<13} {_scores(test['result'])}"
+        lines.append(f"{folder.name:<20} {algo:<13} {old}  ->  {new}  {'MOVED' if moved else 'same pick'}")
+    if changed:
+        sweep = Sweep(identity["sim"], list(published["algorithms"]), 1, identity["budget"], folder,
+                      identity["overrides"], published["test_trials"])
+        res = results(sweep, published["cost"])
+        write_json(folder / "results.json", res)
+        (folder / "results.md").write_text(results_markdown(res))
     return lines
+
+
+def _scores(result: dict[str, Any]) -> str:
+    success = "-" if result["success_rate"] is None else f"{100 * result['success_rate']:.1f} %"
+    return f"{success:>7} {result['mean_return']:>10.4f}"
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="*", type=Path, help="sweep folders (default: every results/*/)")
+    parser.add_argument("--all", action="store_true", help="test every current pick again, not only moved ones")
     args = parser.parse_args(argv)
     folders = args.folders or sorted(p.parent for p in (ROOT / "results").glob("*/results.json"))
     for folder in folders:
-        for line in retest(folder):
+        for line in retest(folder, args.all):
             print(line, flush=True)
     return 0
 

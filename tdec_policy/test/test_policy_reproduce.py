@@ -209,11 +209,11 @@ def test_stall_verdict_compares_the_late_window_with_the_thousand_episodes_befor
 
 def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_evaluation(tmp_path: Path) -> None:
     sweep = reproduce.Sweep("A", ["maq_tdec"], 2, 1.0, tmp_path, select_trials=100)
-    # seed 1's 10-trial evaluation is the better one; seed 2 is better over the selection trials
+    # seed 1's 10-trial evaluation is the better one; seed 2 is significantly better over the selection trials
     evals = {1: {"episode": 50, "success_rate": 1.0, "mean_return": 130.0},
              2: {"episode": 90, "success_rate": 1.0, "mean_return": 120.0}}
     worse = {"episode": 100, "success_rate": 0.5, "mean_return": 10.0, "task_returns": [5.0, 5.0]}
-    selected = {1: 0.95, 2: 0.99}
+    selected = {1: 0.80, 2: 0.99}
 
     def write(seed: int, final: dict, scored: list[tuple[str, dict, float]], seed_base: int = SELECT_SEED_BASE):
         run_dir = sweep.run_dir("maq_tdec", seed)
@@ -242,6 +242,24 @@ def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_
     write(2, worse, [("best.pt", evals[2], selected[2])])
     write(1, tied, [("best.pt", evals[1], selected[1]), ("checkpoint.pt", {k: tied[k] for k in evals[1]}, 1.0)])
     assert reproduce.best_run(sweep, "maq_tdec") == (1, {k: tied[k] for k in evals[1]}, "checkpoint.pt")
+
+
+def test_success_decides_a_pick_only_where_the_selection_trials_tell_the_rates_apart() -> None:
+    def scored(success: float | None, mean_return: float) -> dict:
+        return {"result": {"success_rate": success, "mean_return": mean_return}}
+
+    # C, issue 26: 1 success in 1,000 trials is no evidence against 0; the far better return is picked
+    lucky, better = scored(0.001, -363.2), scored(0.0, -315.2)
+    assert reproduce.selection_pick([lucky, better], 1000) is better
+    # 5 % against 0 % over 1,000 trials is significant (Fisher's exact test): success decides over return
+    succeeds = scored(0.05, -400.0)
+    assert reproduce.selection_pick([lucky, better, succeeds], 1000) is succeeds
+    # The same rates over 20 trials (1 success against 0) are not told apart: the return decides again
+    assert reproduce.selection_pick([scored(0.05, -400.0), scored(0.0, -315.2)], 20)["result"]["mean_return"] == -315.2
+    # Ties keep the earliest candidate (best.pt before checkpoint.pt, the lower seed first); no success rate: return
+    first, second = scored(0.5, 10.0), scored(0.5, 10.0)
+    assert reproduce.selection_pick([first, second], 1000) is first
+    assert reproduce.selection_pick([scored(None, -2.0), top := scored(None, -1.0)], 1000) is top
 
 
 def test_a_sweep_folder_of_another_simulation_exits_2_in_one_line_before_any_work(

@@ -133,8 +133,9 @@ def results_markdown(res: dict[str, Any]) -> str:
                            + f"{sel['mean_return']:.2f}" for seed, sel in scored)
         lines += ["", f"{algo}: picked seed {model['seed']}'s model of episode {model['episode']:,} "
                   f"(`{model['file']}`). Each run's candidates, its best model and its final model where the final "
-                  f"evaluation ties the best one, over {trials:,} selection trials (success first where the world "
-                  f"reports it, then mean return), the run's best candidate shown: {scores}."]
+                  f"evaluation ties the best one, over {trials:,} selection trials (the best mean return among those "
+                  f"whose success rate, where the world reports one, is not significantly below the highest: "
+                  f"Fisher's exact test at {ALPHA:g}), the run's best candidate shown: {scores}."]
     tested = [name for name in algos if algos[name]["best_model"] is not None]
     ranked = sorted(tested, key=lambda name: -algos[name]["best_model"]["mean_return"])
     if ranked:

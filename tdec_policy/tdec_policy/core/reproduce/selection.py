@@ -35,15 +35,26 @@ def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | No
     return selection if (scored, selection["trials"], selection.get("seed_base")) == current else None
 
 
-def pick_of_run(candidates_scored: list[dict[str, Any]]) -> dict[str, Any]:
-    """The best of a run's scored candidates (best.pt first on ties)."""
-    from tdec_policy.core.checkpoint import is_better
+def selection_pick(scored: list[dict[str, Any]], trials: int) -> dict[str, Any]:
+    """The pick among candidates scored over the same ``trials`` selection trials (``c["result"]``).
 
-    pick = candidates_scored[0]
-    for c in candidates_scored[1:]:
-        if is_better(c["result"], pick["result"]):
-            pick = c
-    return pick
+    Success decides only where it is told apart: of the candidates whose success rate is not
+    significantly below the highest one (two-sided Fisher's exact test at ALPHA over ``trials``), the
+    best mean return; the earliest on ties. Success first outright let 1 success in 1,000 trials pick
+    the model with the worst return of ten (C, issue 26). Without a success rate, the best mean return.
+    """
+    rates = [c["result"]["success_rate"] for c in scored]
+    eligible = list(range(len(scored)))
+    if None not in rates:
+        from scipy.stats import fisher_exact
+
+        from tdec_policy.core.reproduce.statistics import ALPHA
+
+        wins = [round(r * trials) for r in rates]
+        top = max(eligible, key=lambda i: (wins[i], scored[i]["result"]["mean_return"], -i))
+        eligible = [i for i in eligible if i == top or fisher_exact(
+            [[wins[top], trials - wins[top]], [wins[i], trials - wins[i]]]).pvalue >= ALPHA]
+    return scored[max(eligible, key=lambda i: (scored[i]["result"]["mean_return"], -i))]
 
 
 def selection_needed(sweep: Sweep, state: RunState) -> bool:
@@ -51,25 +62,27 @@ def selection_needed(sweep: Sweep, state: RunState) -> bool:
 
 
 def best_run(sweep: Sweep, algo: str) -> tuple[int, dict[str, Any], str]:
-    """(seed, its evaluation, file) of the picked model: the best selection score over every run's
-    candidates (or, with ``select_trials`` 0, best.pt of the best 10-trial evaluation); the lowest seed
-    on ties. Every run is finished and, with selection, scored."""
+    """(seed, its evaluation, file) of the picked model: by :func:`selection_pick` over every run's pick
+    (or, with ``select_trials`` 0, best.pt of the best 10-trial evaluation, success first); the lowest
+    seed on ties. Every run is finished and, with selection, scored."""
     from tdec_policy.core.checkpoint import is_better
 
-    best_seed, best, best_file, best_score = 0, None, "best.pt", None
-    for seed in range(1, sweep.runs + 1):
-        if sweep.select_trials > 0:
+    seeds = range(1, sweep.runs + 1)
+    if sweep.select_trials > 0:
+        picks = []
+        for seed in seeds:
             selection = current_selection(sweep, algo, seed)
             assert selection is not None, f"{algo} seed {seed} has no selection score"
-            pick = pick_of_run(selection["candidates"])
-            record, file, score = pick["record"], pick["file"], pick["result"]
-        else:
-            record, file = read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"], "best.pt"
-            score = record
-        if is_better(score, best_score):
-            best_seed, best, best_file, best_score = seed, record, file, score
+            picks.append({"seed": seed, **selection_pick(selection["candidates"], selection["trials"])})
+        pick = selection_pick(picks, sweep.select_trials)
+        return pick["seed"], pick["record"], pick["file"]
+    best_seed, best = 0, None
+    for seed in seeds:
+        record = read_json(sweep.run_dir(algo, seed) / SUMMARY)["best"]
+        if is_better(record, best):
+            best_seed, best = seed, record
     assert best is not None
-    return best_seed, best, best_file
+    return best_seed, best, "best.pt"
 
 
 def test_needed(sweep: Sweep, algo: str, states: dict[tuple[str, int], RunState]) -> bool:
@@ -90,7 +103,7 @@ def selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None
     selection = current_selection(sweep, algo, seed)
     if selection is None:
         return None
-    pick = pick_of_run(selection["candidates"])
+    pick = selection_pick(selection["candidates"], selection["trials"])
     return {"trials": selection["trials"], "file": pick["file"], "episode": pick["record"]["episode"],
             **{k: pick["result"][k] for k in ("success_rate", "mean_return")}}
 
