@@ -73,6 +73,21 @@ def test_dry_run_prints_runs_steps_and_cpu_hours_and_trains_nothing(tmp_path: Pa
     assert not (tmp_path / "sweep" / "maq_tdec").exists()
 
 
+def test_a_calibration_is_cached_for_its_code_and_measured_again_when_the_code_changes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    measured: list[str] = []
+    monkeypatch.setattr(reproduce.cost, "calibrate",
+                        lambda t, a, **kw: measured.append(reproduce.cost.code_digest()) or {"act_s": 1.0})
+    sweep = reproduce.Sweep("A", ["maq_tdec"], 1, 0.004, tmp_path / "sweep")
+    for _ in range(2):
+        reproduce.calibration(sweep, "maq_tdec")
+    assert len(measured) == 1, "the same code on the same machine: calibrated once, then cached"
+    monkeypatch.setattr(reproduce.cost, "code_digest", lambda: "other code")
+    reproduce.calibration(sweep, "maq_tdec")
+    assert measured[-1] == "other code" and len(measured) == 2, "changed code: calibrated again"
+
+
 @pytest.mark.cross_cpu
 def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_sweep_exactly(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import re
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +69,9 @@ def guide_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
 def test_the_guides_reference_figures_are_what_tdec_reference_prints() -> None:
     figures = guide_reference_table()
     assert len(figures) == 4
-    for (scenario, policy), (ret, success) in figures.items():
-        result = evaluate_reference(scenario, policy, 1000)
-        assert (round(result["mean_return"], 1), round(100 * result["success_rate"], 1)) == (ret, success)
+    # 1,000 episodes each, CPU-bound: two at a time, in processes of their own (spawned: no inherited state)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        results = pool.map(evaluate_reference, *zip(*figures, strict=True), [1000] * len(figures))
+        for ((scenario, policy), (ret, success)), result in zip(figures.items(), results, strict=True):
+            assert (round(result["mean_return"], 1), round(100 * result["success_rate"], 1)) == (ret, success), \
+                (scenario, policy)

@@ -3,6 +3,7 @@ what a sweep has left to do, and the closing line beside the cost it took."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -80,13 +81,32 @@ def on_policy_cycle(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> int:
     return 2 * (algo_cfg.ppo_rollout_steps + max(train_cfg.max_steps, 1))
 
 
+@functools.cache
+def code_digest() -> str:
+    """A digest of the ROS-free core's source (tdec_sim.core, tdec_policy.core): what a step costs."""
+    import tdec_policy.core
+    import tdec_sim.core
+
+    digest = hashlib.sha256()
+    for package in (tdec_sim.core, tdec_policy.core):
+        root = Path(package.__file__).parent
+        for path in sorted(root.rglob("*.py")):
+            digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def calibration(sweep: Sweep, algo: str, refresh: bool = False) -> dict[str, float]:
-    """:func:`calibrate` for ``algo`` on the sweep's world, cached per machine, simulation, algorithm and config
-    (the budget aside: the cost of a step does not depend on it)."""
+    """:func:`calibrate` for ``algo`` on the sweep's world, cached per machine, simulation, algorithm, config
+    (the budget aside: the cost of a step does not depend on it) and core code.
+
+    The code is in the key because a change to it changes what a step costs: a mappo_tdec calibration
+    cached sessions and code changes earlier overestimated its sweep by 42 % (0.0858 against 0.0501
+    CPU-h measured); calibrated again on the same machine, 0.0499-0.0547.
+    """
     train_cfg, algo_cfg = sweep.configs(algo, 1)
     config = {**to_dict(train_cfg), "episodes": None}
     digest = hashlib.sha256(json.dumps([config, to_dict(algo_cfg)], sort_keys=True).encode())
-    key = f"{socket.gethostname()}/{sweep.sim}/{algo}/{digest.hexdigest()[:16]}"
+    key = f"{socket.gethostname()}/{sweep.sim}/{algo}/{digest.hexdigest()[:16]}/{code_digest()}"
     cache_file = _cache_file()
     cache = read_json(cache_file, {})
     if refresh or key not in cache:
