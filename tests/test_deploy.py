@@ -273,14 +273,18 @@ def deployed_on_both_drives(processes, probe: Probe, pick: Path, label: str) -> 
 
 
 @pytest.mark.cross_cpu
-def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_its_headless_return(processes, probe):
-    """C's policy observes the targets' velocities: deploy estimates them from the PoseArrays' stamps."""
-    pick = published_pick("C")
+@pytest.mark.parametrize(("sim", "algo"), [("C", "madpg_tdec"), ("C_mappo", "mappo_tdec")])
+def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_its_headless_return(
+        processes, probe, sim: str, algo: str):
+    """C's policies observe the targets' velocities: deploy estimates them from the PoseArrays' stamps.
+
+    Both C picks: the paper's learner, and the one beyond it, whose actor also sorts its inputs by distance."""
+    pick = published_pick(sim, algo)
     headless = headless_eval(pick, C_EPISODES)
     deployed, deploys = deployed_episodes(processes, probe, pick, 4, C_EPISODES, scenario="dynamic_targets")
     reference = headless_result(headless)["mean_return"]
     returns = np.array([e.holistic_return for e in deployed])
-    print(f"\nC pick deployed (target velocities by finite differences): {summary(deployed)}; "
+    print(f"\n{sim} {algo} pick deployed (target velocities by finite differences): {summary(deployed)}; "
           f"headless tdec eval {reference:.1f} over the same {C_EPISODES} seeds")
     assert abs(returns.mean() - reference) <= 0.15 * abs(reference)
     for deploy in deploys:
