@@ -47,6 +47,7 @@ def retest(folder: Path, every: bool) -> list[str]:
                          **score_model(model.read_bytes(), test["trials"], TEST_SEED_BASE)})
             write_json(folder / algo / "test.json", test)
             changed = True
+        changed |= entry["best_model"]["file"] != f"{algo}/seed_{seed}/{file}"  # a report older than the test
         new = f"seed {seed} {file:<13} {_scores(test['result'])}"
         lines.append(f"{folder.name:<20} {algo:<13} {old}  ->  {new}  {'MOVED' if moved else 'same pick'}")
     if changed:

@@ -45,6 +45,9 @@ def test_a_suspended_reader_of_a_training_topic_stops_nothing(processes, probe, 
     probe.spin_until(lambda: received(count_file) > 200 and len(probe.episodes) >= 2, 90,
                      f"the reader to receive /robot1/{topic} while the graph steps")
     before = len(probe.episodes)
+    # What the stop may cost is counted from here: a graph can lose a message at its start, before any
+    # reader stops (CI once saw robot 1's first action miss the world while discovery was still matching).
+    lost_before = (probe.stats[-1].missing_transitions, probe.stats[-1].misaligned_messages) if probe.stats else (0, 0)
     os.kill(nodes["reader"].pid, signal.SIGSTOP)
     stopped_at = time.monotonic()
     try:
@@ -62,7 +65,7 @@ def test_a_suspended_reader_of_a_training_topic_stops_nothing(processes, probe, 
     probe.spin_until(lambda: probe.stats and probe.stats[-1].transitions >= steps - 1, 60,
                      f"the trainer to learn from the {steps} steps of the episodes seen so far")
     final = probe.stats[-1]
-    assert (final.missing_transitions, final.misaligned_messages) == (0, 0)
+    assert (final.missing_transitions, final.misaligned_messages) == lost_before, "the stopped reader cost data"
     assert not ended(nodes), f"{ended(nodes)} ended"
     print(f"/robot1/{topic} reader stopped {stall:.1f} s: {during} episodes meanwhile; trainer "
-          f"{final.transitions} transitions, 0 missing")
+          f"{final.transitions} transitions, {final.missing_transitions} missing")
