@@ -6,8 +6,9 @@ where the selection trials tell the rates apart) leaves each sweep's training, i
 and its cost as they are. For each ``<sweep>/<algo>/test.json`` whose pick is current (it was picked
 over every finished run the sweep published), this picks again over those runs as ``tdec reproduce``
 does, tests the pick over the same trials and test seeds when it moved (``--all``: every pick), then
-rewrites the sweep's ``results.json`` and ``results.md`` from its files with the recorded cost, and
-prints old and new. A test of an earlier pick (a sweep still under way) is left to its sweep.
+rewrites the sweep's ``results.json`` and ``results.md`` from its files with the recorded cost (so
+their text states the current rule), and prints old and new. A test of an earlier pick (a sweep still
+under way) is left to its sweep.
 
     python scripts/retest_picks.py [--all] [results/B results/C ...]   # default: every results/*/
 """
@@ -28,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def retest(folder: Path, every: bool) -> list[str]:
     """Pick (and test) the sweep's models again; one line per published pick, old and new."""
     published, identity = read_json(folder / "results.json"), read_json(folder / "sweep.json")
-    lines, changed = [], False
+    lines = []
     for algo, entry in published["algorithms"].items():
         test = read_json(folder / algo / "test.json")
         if test is None:
@@ -46,16 +47,13 @@ def retest(folder: Path, every: bool) -> list[str]:
             test.update({"seed": seed, "best": best, "file": file,
                          **score_model(model.read_bytes(), test["trials"], TEST_SEED_BASE)})
             write_json(folder / algo / "test.json", test)
-            changed = True
-        changed |= entry["best_model"]["file"] != f"{algo}/seed_{seed}/{file}"  # a report older than the test
         new = f"seed {seed} {file:<13} {_scores(test['result'])}"
         lines.append(f"{folder.name:<20} {algo:<13} {old}  ->  {new}  {'MOVED' if moved else 'same pick'}")
-    if changed:
-        sweep = Sweep(identity["sim"], list(published["algorithms"]), 1, identity["budget"], folder,
-                      identity["overrides"], published["test_trials"])
-        res = results(sweep, published["cost"])
-        write_json(folder / "results.json", res)
-        (folder / "results.md").write_text(results_markdown(res))
+    sweep = Sweep(identity["sim"], list(published["algorithms"]), 1, identity["budget"], folder,
+                  identity["overrides"], published["test_trials"])
+    res = results(sweep, published["cost"])  # the report from the folder's files: its text says the current rule
+    write_json(folder / "results.json", res)
+    (folder / "results.md").write_text(results_markdown(res))
     return lines
 
 
