@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from test_fleets import ROBOTS, SHARED, TRAINER_LAG, SharedTrainerGraph
+from test_fleets import ROBOTS, SHARED, SharedTrainerGraph
 
 LOCAL, REMOTE = "fleet1", "fleet2"
 # The namespace tests change their process's DDS state for good (its participants keep the peers, the discovery
@@ -135,12 +135,10 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         graph.start_agents(REMOTE)
         graph.spin_until(lambda: seen.exists() and json.loads(seen.read_text())["publishers"] > 0, 120,
                          "the observer to see the remote robot 1's actions")
+        before_world_bytes = netns_link.host_rx_bytes()
         graph.start_world(REMOTE)
-        graph.spin_until(lambda: graph.learned(REMOTE) >= SHARED[REMOTE]["length"], 300,
-                         f"the trainer to learn {REMOTE}'s first episode")
-        first_episode_bytes = netns_link.host_rx_bytes()
         graph.spin_until(lambda: graph.learned(REMOTE) == steps[REMOTE], 300, f"every step of {REMOTE}")
-        data_bytes = netns_link.host_rx_bytes() - first_episode_bytes
+        data_bytes = netns_link.host_rx_bytes() - before_world_bytes
         for ns, world in graph.worlds.items():
             graph.spin_until(lambda w=world: w.poll() is not None, 300, f"the world of {ns} to finish")
             assert world.returncode == 0, f"the world of {ns} failed"
@@ -152,11 +150,11 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         graph.spin_until(lambda: len(json.loads(seen.read_text())["versions"]) == steps[REMOTE], 60,
                          "the observer to have every remote action")
         assert min(json.loads(seen.read_text())["versions"]) > 0, "the remote agents act on learned weights only"
-        # Once the trainer had the remote fleet's first episode (its world at most TRAINER_LAG + 1 steps further),
-        # the rest of its observations, actions and rewards (one each per robot and step, each over 100 bytes on
-        # the wire: 56 of observation payload, RTPS, UDP and IP headers) came over the veth, not through shared
-        # memory (measured: ~2 kB per step).
-        data_steps = steps[REMOTE] - SHARED[REMOTE]["length"] - TRAINER_LAG - 1
-        assert data_bytes > 3 * ROBOTS * data_steps * 100, f"only {data_bytes} bytes came over the veth"
+        # From the remote world's start (counted from then, not from the trainer's progress: a world that has not
+        # yet matched the trainer's progress topic does not hold for it, and may send its whole run before the
+        # trainer has learned an episode), its observations, actions and rewards (one each per robot and step,
+        # each over 100 bytes on the wire: 56 of observation payload, RTPS, UDP and IP headers) came over the
+        # veth, not through shared memory (measured: 258 and 699 kB for the 100 steps, threshold 60 kB).
+        assert data_bytes > 3 * ROBOTS * steps[REMOTE] * 100, f"only {data_bytes} bytes came over the veth"
     finally:
         graph.probe.close()

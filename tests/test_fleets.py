@@ -263,7 +263,12 @@ def test_an_on_policy_trainer_updates_without_a_stopped_fleet_and_takes_it_back_
             os.kill(stopped.pid, signal.SIGCONT)
         graph.spin_until(lambda: graph.learned("fleet1") >= frozen + 60, 60, "fleet1, continued, to be learned from")
         assert processes.stop(graph.trainer) == 0
-        assert "fleet fleet1: updating without the last" in processes.log_of(graph.trainer)
+        log = processes.log_of(graph.trainer)
+        short = re.search(r"fleet fleet1: .*?, (\d+) updates without the rest of its share", log)
+        assert short, "the trainer reports fleet1's short updates when it stops"
+        # Of the 3 updates while fleet1 was stopped, at most the first found its share complete.
+        assert int(short.group(1)) >= 2, f"only {short.group(1)} updates went on without the stopped fleet1"
+        assert "fleet fleet1: updating without the last" in log, "it says so (at most once per 10 s per fleet)"
     finally:
         graph.probe.close()
 

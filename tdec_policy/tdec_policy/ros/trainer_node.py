@@ -157,6 +157,7 @@ class Fleet:
     off_policy: int = 0  # on-policy learners: this fleet's transitions dropped as not taken by the current policy
     segment: list[Transition] = dataclasses.field(default_factory=list)  # on-policy: this fleet's steps not yet learned
     share_left: int = 0  # on-policy: transitions of this fleet's granted share not received yet
+    short_updates: int = 0  # on-policy: updates made without the rest of this fleet's share (share_timeout, full store)
     last_heard: float = 0.0  # time.monotonic() of this fleet's latest message, or of its latest grant
     progress_sent: int = 0
     episodes_seen: int = 0
@@ -447,9 +448,10 @@ class TrainerNode(ManagedNode):
                 self._grant(fleet)
             return
         for fleet in pending:
+            fleet.short_updates += 1
             why = "the rollout store is full" if full else f"nothing from it for {now - fleet.last_heard:.1f} s"
-            self.guard.log.warn("share", f"{fleet.label}: updating without the last {fleet.share_left} steps of its "
-                                         f"share: {why}", period=10.0)
+            self.guard.log.warn(f"share {fleet.name}", f"{fleet.label}: updating without the last "
+                                                       f"{fleet.share_left} steps of its share: {why}", period=10.0)
         for fleet in self.fleets:
             self._flush(fleet, gap=True)
         if len(self.learner.buffer):
@@ -602,7 +604,8 @@ class TrainerNode(ManagedNode):
         """Report once the node stops (Ctrl-C, SIGTERM: the shutdown transition, whose cleanup checkpoints)."""
         def counts(fleet: Fleet) -> str:
             a = fleet.assembler
-            dropped = f", {fleet.off_policy} not taken by the current policy (dropped)" if self.on_policy else ""
+            dropped = (f", {fleet.off_policy} not taken by the current policy (dropped), {fleet.short_updates} "
+                       f"updates without the rest of its share" if self.on_policy else "")
             return (f"{a.emitted} transitions, {a.missing} missing, {a.misaligned} misaligned, "
                     f"{a.skipped} skipped before its first complete transition{dropped}")
 
