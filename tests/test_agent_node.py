@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from harness import Probe
 from tdec_msgs.msg import Action, ActorWeights, Observation
@@ -157,3 +158,42 @@ def test_an_exploring_agent_with_on_policy_weights_sends_its_unclipped_sample_an
         assert answer.log_prob == pytest.approx(gaussian_log_prob(answer.data, mean, std), abs=1e-4)
     outside = sum(abs(a.data[0]) > 1.0 for a in answers)
     assert outside > 0, "a std of 2 puts samples outside [-1, 1]: the agent must send them unclipped"
+
+
+def _observation(step: int, data: np.ndarray) -> Observation:
+    msg = Observation(robot_id=1, episode=0, step=step)
+    msg.data = array.array("f", np.asarray(data, np.float32).tobytes())
+    return msg
+
+
+def _checkpoint_agent(processes, probe: Probe, tmp_path) -> tuple:
+    """An agent acting from a checkpoint, and this probe's observation publisher once the agent reads it."""
+    save_atomic(tmp_path / "checkpoint.pt", {"meta": {"algo": "madpg_tdec"}, "actors": [actor(21).state_dict()]})
+    obs_pub = probe.node.create_publisher(Observation, "/robot1/observation", TRAINING_QOS)
+    agent = processes.ros2_run("tdec_policy", "agent", "--id", "1", "--ros-args", "-p", "num_agents:=1",
+                               "-p", f"checkpoint:={tmp_path}")
+    probe.spin_until(lambda: obs_pub.get_subscription_count() > 0, 30, "the agent to subscribe")
+    return agent, obs_pub
+
+
+def test_the_first_action_waits_until_the_world_that_observed_reads_actions(processes, probe, tmp_path):
+    """A reliable volatile writer gives a reader it matches late nothing: the first action waits until the
+    observation's publisher (the world) is matched as a reader of the actions, as it is at once on a graph
+    whose world reads actions before it observes (an agent answering at once would lose step 0 here)."""
+    _, obs_pub = _checkpoint_agent(processes, probe, tmp_path)
+    obs_pub.publish(_observation(0, np.full(OBS_DIM, 0.2)))
+    probe.spin_for(0.5)  # the agent has step 0, and this world does not read actions yet
+    actions = probe.collect(Action, "/robot1/action", TRAINING_QOS)
+    probe.spin_until(lambda: len(actions) == 1, 30, "step 0's action to reach the world that began reading late")
+    assert (actions[0].episode, actions[0].step) == (0, 0)
+
+
+def test_a_reader_the_action_writer_cannot_serve_delays_the_first_action_only_for_a_while(processes, probe, tmp_path):
+    """A transient-local reader never matches the agent's volatile writer: the agent acts anyway, and says why."""
+    unserved = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    probe.node.create_subscription(Action, "/robot1/action", lambda msg: None, unserved)
+    actions = probe.collect(Action, "/robot1/action", TRAINING_QOS)
+    agent, obs_pub = _checkpoint_agent(processes, probe, tmp_path)
+    obs_pub.publish(_observation(0, np.full(OBS_DIM, 0.2)))
+    probe.spin_until(lambda: len(actions) == 1, 30, "step 0's action despite the reader it cannot serve")
+    assert "with 1 of the 2 readers the graph lists on /robot1/action matched" in processes.log_of(agent)

@@ -5,9 +5,10 @@ observation's (episode, step) -- in lockstep that is the one action per step the
 for, in realtime one per new observation. The policy comes from the trainer's latched weights
 topic (so a late or restarted agent is current at once) or, for deployment without a trainer,
 from a checkpoint file. Until a policy exists the newest observation is held and answered as
-soon as one arrives; with ``min_action_subscribers`` the first action also waits until that many
-subscribers (world, trainer, recorder, peers) are matched, since a reliable volatile topic gives a
-late subscriber nothing of what came before.
+soon as one arrives. The first action also waits until the action writer has matched every reader
+the graph lists on its topic, the world's among them (and ``min_action_subscribers``, if set), since a
+reliable volatile writer gives a reader it matches late nothing of what came before: the world, whose
+reader saw this writer first, would otherwise wait ``first_action_timeout`` and zero-fill step 0.
 
 Exploring, it adds the trainer's noise: weights of an off-policy learner (madpg_tdec) come with an
 ``exploration_sigma`` and the agent sends ``clip(mean + sigma * N(0, 1))``; weights of an on-policy
@@ -79,6 +80,9 @@ PARAMETERS: dict[str, Param] = {
                            runtime=True),
 }
 SERVED_CHECK_AFTER = 3.0  # seconds without a world serving this robot before the agent says so
+# Seconds the first action waits at most for a listed reader the writer cannot match (it asks for other QoS) or for
+# an observation publisher that reads no actions (a bag player).
+UNMATCHED_READER_WAIT = 5.0
 
 
 class AgentNode(Node):
@@ -128,8 +132,9 @@ class AgentNode(Node):
         self.status_timer = None
         self._on_parameter("status_period", p["status_period"])
         self.min_action_subscribers: int = p["min_action_subscribers"]
-        self.observers_ready = self.min_action_subscribers <= 0
-        self.observers_timer = None if self.observers_ready else wall_timer(self, 0.02, self._release_held)
+        self.observers_ready = False
+        self.observers_since: float | None = None  # when the first action began to wait for its readers
+        self.observers_timer = wall_timer(self, 0.02, self._release_held)
         self.started = time.monotonic()
         self.served_timer = wall_timer(self, 1.0, self._check_served)
 
@@ -173,16 +178,36 @@ class AgentNode(Node):
         self._act(obs)
 
     def _observers_matched(self) -> bool:
-        """Whether the action topic's required subscribers are matched (checked until they first are)."""
-        if not self.observers_ready:
-            matched = self.action_pub.get_subscription_count()
-            if matched >= self.min_action_subscribers:
-                self.observers_ready = True
-                self.observers_timer.cancel()
-            elif self.held is not None:
+        """Whether the first action can go: the writer has matched the world's reader and every other reader the
+        graph lists on the action topic (at most UNMATCHED_READER_WAIT seconds), and at least min_action_subscribers
+        (without limit). Checked until it first holds."""
+        if self.observers_ready:
+            return True
+        topic = self.action_pub.topic_name
+        listed = self.get_subscriptions_info_by_topic(topic)
+        readers = {(info.node_namespace, info.node_name) for info in listed}
+        worlds = {(info.node_namespace, info.node_name)
+                  for info in self.get_publishers_info_by_topic(self.obs_sub.topic_name)}
+        matched = self.action_pub.get_subscription_count()
+        now = time.monotonic()
+        self.observers_since = self.observers_since or now
+        if matched < self.min_action_subscribers:
+            if self.held is not None:
                 self.log.warn("held", f"holding step {self.held.step}: the action topic has {matched} of "
-                           f"{self.min_action_subscribers} required subscribers")
-        return self.observers_ready
+                                      f"{self.min_action_subscribers} required subscribers")
+            return False
+        if not (worlds <= readers and matched >= len(listed)):
+            if now - self.observers_since < UNMATCHED_READER_WAIT:
+                return False
+            no_world = "" if worlds <= readers else "; the observation's publisher reads no actions"
+            self.log.warn("unmatched", f"acting after {UNMATCHED_READER_WAIT:.0f} s with {matched} of the "
+                                       f"{len(listed)} readers the graph lists on {topic} matched{no_world}: a "
+                                       f"reader asking for QoS this writer does not offer "
+                                       f"({TRAINING_QOS.reliability.name.lower()}, "
+                                       f"{TRAINING_QOS.durability.name.lower()}) gets nothing")
+        self.observers_ready = True
+        self.observers_timer.cancel()
+        return True
 
     def _release_held(self) -> None:
         """Answer the held observation once a policy exists and the action's observers are matched."""
