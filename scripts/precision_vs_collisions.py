@@ -6,7 +6,8 @@ On the first ``--episodes`` test seeds of ``tdec eval``, the model (deterministi
 assign-and-steer controller each: success rate, robot contacts per episode (the ``collisions`` info,
 summed over robots: each contact costs its robot -1 on every sub-task), and over episodes the largest
 final distance from a target to its nearest robot (median and 90th percentile; success needs every one
-<= 0.15 m at the last step). Then the failed episodes of the model with their three final distances.
+<= 0.15 m at the last step), and the share of episodes whose every target ends within 0.2 m and 0.3 m (what
+success would be if "covered" were that loose). Then the failed episodes of the model with their final distances.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.reference import steer_policy
 from tdec_policy.core.train import load_run
 from tdec_sim.core.scenarios import COLLISIONS_KEY, SUCCESS_KEY
+
+LOOSER = (0.2, 0.3)  # metres: "every target within d" for d looser than success's robot radius (0.15)
 
 
 def main() -> None:
@@ -55,7 +58,8 @@ def main() -> None:
                 failed.append({"seed": TEST_SEED_BASE + j, "final_distances": np.round(final, 3).tolist()})
         report[label] = {"success_rate": float(np.mean(successes)), "contacts_per_episode": float(np.mean(contacts)),
                          "worst_final_distance_median": float(np.median(worst)),
-                         "worst_final_distance_p90": float(np.percentile(worst, 90))}
+                         "worst_final_distance_p90": float(np.percentile(worst, 90)),
+                         **{f"within_{d}_m": float(np.mean(np.array(worst) <= d)) for d in LOOSER}}
         if label == "model":
             report["model_failures"] = failed
         print(label, json.dumps(report[label]))
