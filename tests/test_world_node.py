@@ -231,6 +231,9 @@ def assert_released_for_exactly(probe, agents: FakeAgents, held: int, steps: int
 
 
 def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it_catches_up(processes, probe):
+    """A trainer counts from its first report (its join): the steps the world took between the trainer's
+    connection and that report, which the trainer never received, must not hold the world for ever (a
+    restarted trainer once reported 0 after 201 such steps, and the world held for good)."""
     from std_msgs.msg import UInt64
 
     agents = FakeAgents(probe, 2, [0.1, 0.1])
@@ -240,7 +243,10 @@ def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it
     probe.spin_until(lambda: len(agents.rewards(1)) >= 6, 30, "the first steps")
     held = held_steps(probe, agents, "the world must stay held")
     # The trainer counts from the step at which the world first saw it (0 or 1 here): lag 5 allows 6 steps.
-    assert held in (6, 7), "a trainer that learned nothing holds the world 5 steps ahead (+1)"
+    assert held in (6, 7), "a trainer that has not reported yet holds the world 5 steps ahead (+1)"
+    assert_released_for_exactly(probe, agents, held, 6, lambda: progress.publish(UInt64(data=0)),
+                                "a first report of 0 (a join): the count runs from it, so 5 steps ahead again")
+    held += 6
     assert_released_for_exactly(probe, agents, held, 4, lambda: progress.publish(UInt64(data=4)),
                                 "4 transitions learned: exactly 4 more steps allowed")
     probe.node.destroy_publisher(progress)

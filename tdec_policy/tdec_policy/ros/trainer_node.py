@@ -519,8 +519,8 @@ class TrainerNode(ManagedNode):
                 self.get_logger().warning(f"publishing weights to {fleet.label} after {waited:.0f} s without a peer "
                                           f"on: {', '.join(unmatched)}")
             fleet.joined = True
-            # A restarted trainer's count starts again from here: the world's flow control sees it fall and
-            # counts from now (the old trainer may still count as connected until its DDS lease ends).
+            # The world's flow control counts from this first report: the steps it took before, while our
+            # subscriptions were matching, never reached us and must not hold it.
             self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
             joining.append(fleet)
         self.publish_weights()

@@ -211,8 +211,9 @@ class WorldNode(ManagedNode):
         self.min_stats_subscribers: int = p["min_stats_subscribers"]
         self.max_trainer_lag: int = p["max_trainer_lag"]
         self.trainer_transitions = 0  # as the connected trainer reports them since it started
-        self.trainer_baseline = 0  # steps_done when that trainer connected
-        self.trainer_connected = False
+        self.trainer_baseline = 0  # steps_done from which that count runs: its connection, then its first report
+        self.trainer_publishers = 0  # publishers of trainer/progress, as last seen
+        self.trainer_reported = False  # the newest trainer has sent its first count (at its join)
         self.granted_until: int | None = None  # steps_done at which an on-policy trainer's latest grant runs out
         self.rate: float = p["rate"]
         self.marker_period: float = p["marker_period"]
@@ -462,19 +463,24 @@ class WorldNode(ManagedNode):
     def _trainer_lag(self) -> int:
         """Steps the connected trainer has not learned from yet (0 without a trainer).
 
-        A (re)started trainer counts from the step at which it connected, so a restart never
-        deadlocks the world; while no trainer is connected the world does not wait. A trainer that
-        stops (SIGSTOP) counts as connected until DDS declares it gone (the participant lease, 20 s
-        by default in Fast DDS), so it holds the world that long, then the world runs free. A trainer
-        restarted within that lease joins while the old one still counts as connected: its count,
-        which starts again from 0 (sent once its topics are matched), is how the world tells (see
-        :meth:`_on_trainer_progress`).
+        A (re)started trainer counts from the step at which it connected, until its first report
+        (sent when it joins, once its experience topics are matched): the count runs from that report
+        on, so steps taken while its subscriptions were still matching, which it never received, do
+        not hold the world for ever. While no trainer is connected the world does not wait. A trainer
+        that stops (SIGSTOP) counts as connected until DDS declares it gone (the participant lease,
+        20 s by default in Fast DDS), so it holds the world that long, then the world runs free. A
+        trainer restarted within that lease adds a publisher (see :meth:`_watch_trainers`).
         """
-        connected = self.progress_sub.get_publisher_count() > 0
-        if connected and not self.trainer_connected:
-            self.trainer_baseline, self.trainer_transitions = self.steps_done, 0
-        self.trainer_connected = connected
-        return self.steps_done - self.trainer_baseline - self.trainer_transitions if connected else 0
+        self._watch_trainers()
+        return self.steps_done - self.trainer_baseline - self.trainer_transitions if self.trainer_publishers else 0
+
+    def _watch_trainers(self) -> None:
+        """Count from now when a trainer joins: the progress topic gained a publisher (the old trainer's may
+        still be there, within its lease)."""
+        publishers = self.progress_sub.get_publisher_count()
+        if publishers > self.trainer_publishers:
+            self.trainer_baseline, self.trainer_transitions, self.trainer_reported = self.steps_done, 0, False
+        self.trainer_publishers = publishers
 
     def _grant_used_up(self) -> bool:
         """This world has taken the steps an on-policy trainer granted it: its share of the trainer's
@@ -493,10 +499,14 @@ class WorldNode(ManagedNode):
             self._offer_next_step()
 
     def _on_trainer_progress(self, msg: UInt64) -> None:
-        if msg.data < self.trainer_transitions:  # a count that fell: another trainer, counting from when it joined
+        self._watch_trainers()
+        # Its first count, or a count that fell (a new trainer whose publisher replaced the old one's between two
+        # looks): the trainer counts from its join, which is now.
+        if not self.trainer_reported or msg.data < self.trainer_transitions:
             self.trainer_baseline = self.steps_done - msg.data
-            self.get_logger().info(f"a new trainer reports {msg.data} transitions: the flow control counts from now")
-        self.trainer_transitions = msg.data
+            self.get_logger().info(f"a trainer joins with {msg.data} transitions learned: the flow control counts "
+                                   "from now")
+        self.trainer_transitions, self.trainer_reported = msg.data, True
         if self.state is WorldState.HELD and self.is_active:
             self._offer_next_step()
 
