@@ -9,6 +9,7 @@ import json
 import math
 import os
 import socket
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -23,9 +24,25 @@ def _cache_file() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tdec" / "calibration.json"
 
 
+CALIBRATION_REPEATS = 3
+
+
 def calibrate(train_cfg: TrainConfig, algo_cfg: AlgoConfig, act_steps: int = 400,
               learn_steps: int = 400) -> dict[str, float]:
-    """CPU seconds per env step on this machine, acting only (``act_s``) and acting + learning (``learn_s``).
+    """CPU seconds per env step on this machine, acting only (``act_s``) and acting + learning (``learn_s``):
+    each the median of ``CALIBRATION_REPEATS`` measurements (:func:`measure_step_cost`).
+
+    One measurement is seconds long and swings with what else the machine runs: C's mappo_tdec
+    measured 0.67-1.05 ms per learning step against 0.71 in its sweep's slices (2 workers on 2 cores),
+    and a single 1.05 overestimated the sweep by half; the median of three read 0.76.
+    """
+    runs = [measure_step_cost(train_cfg, algo_cfg, act_steps, learn_steps) for _ in range(CALIBRATION_REPEATS)]
+    return {key: statistics.median(run[key] for run in runs) for key in runs[0]}
+
+
+def measure_step_cost(train_cfg: TrainConfig, algo_cfg: AlgoConfig, act_steps: int,
+                      learn_steps: int) -> dict[str, float]:
+    """One measurement of :func:`calibrate`'s costs.
 
     A few hundred steps of the real learner on its world at 1 thread: evaluation episodes for act_s;
     training steps with updates from the first batch on (half at the start of the exploration
