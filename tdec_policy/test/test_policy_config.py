@@ -48,3 +48,17 @@ def test_cli_layers_defaults_set_and_flags() -> None:
     assert (t.algo, t.episodes, t.scenario) == ("madpg", 5, "dynamic_targets")
     assert (a.tau, a.lr_actor, a.batch_size) == (0.01, 0.002, 256)
     assert parse_seeds("1-3,7") == [1, 2, 3, 7]
+
+
+def test_train_env_kwargs_shape_the_training_env_alone_and_survive_a_checkpoint(tmp_path) -> None:
+    """Reward shaping: the learner trains on the shaped world; its evaluations (and so the pick, the test and
+    `tdec eval`) score the world of env_kwargs, here the paper's contact penalty of -1."""
+    from tdec_policy.core.train import build_run, load_run, save_run
+
+    t, a = apply_overrides(*paper_defaults("navigation"), {"algo": "mappo_tdec",
+                                                         "train_env_kwargs": '{"collision_penalty": -0.25}'})
+    run = build_run(t, a)
+    assert (run.runner.env.collision_penalty, run.eval_runner.env.collision_penalty) == (-0.25, -1.0)
+    save_run(run, tmp_path, with_replay=False)
+    loaded, _ = load_run(tmp_path / "checkpoint.pt")
+    assert (loaded.runner.env.collision_penalty, loaded.eval_runner.env.collision_penalty) == (-0.25, -1.0)

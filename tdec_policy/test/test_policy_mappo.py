@@ -159,7 +159,9 @@ def test_a_short_run_improves_on_the_untrained_policy_on_two_robot_navigation(tm
 
 @pytest.mark.parametrize(("setting", "named"), [("ppo_clip=1.5", "ppo_clip"), ("ppo_rollout_steps=0",
                                                  "ppo_rollout_steps"), ("update_impl=fast", "update_impl"),
-                                                ("lr_actor=0.1", "lr_actor")])
+                                                ("lr_actor=0.1", "lr_actor"),
+                                                ("train_env_kwargs=[1]", "train_env_kwargs"),
+                                                ("env_kwargs={bad", "env_kwargs")])
 def test_a_bad_setting_exits_2_with_one_line(setting: str, named: str, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exit_info:
@@ -167,6 +169,16 @@ def test_a_bad_setting_exits_2_with_one_line(setting: str, named: str, tmp_path:
     err = capsys.readouterr().err.strip()
     assert exit_info.value.code == 2 and len(err.splitlines()) == 1 and named in err, err
     assert not (tmp_path / "checkpoint.pt").exists()
+
+
+def test_reproduce_refuses_a_bad_setting_with_exit_2_in_one_line(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sweep"
+    assert main(["reproduce", "--sim", "B", "--algos", "mappo_tdec", "--runs", "1", "--budget", "0.005",
+                 "--workers", "0", "--out", str(out), "--set", "train_env_kwargs=[1]"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "train_env_kwargs must be a JSON object" in err, err
+    assert not out.exists()
 
 
 def test_the_egocentric_policy_needs_a_layout_with_targets_and_says_how_to_turn_it_off() -> None:

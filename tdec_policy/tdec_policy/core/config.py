@@ -12,6 +12,7 @@ import ast
 import dataclasses
 import inspect
 import itertools
+import json
 import textwrap
 import typing
 from collections.abc import Iterable
@@ -28,6 +29,10 @@ class TrainConfig:
     """a user ParallelEnv factory as "module:callable" (called with num_agents= if given)"""
     env_kwargs: str = ""
     """extra constructor arguments of the env as a JSON object, e.g. '{"terminate_on_success": false}'"""
+    train_env_kwargs: str = ""
+    """constructor arguments of the training env alone, merged over env_kwargs (a JSON object): shapes what the
+    learner trains on, while its evaluations, the pick, the test and `tdec eval` keep env_kwargs' reward,
+    e.g. '{"collision_penalty": -0.25}'"""
     algo: str = "madpg_tdec"
     """learner name, see `tdec_policy.core.algos.ALGORITHMS`"""
     episodes: int = 20_000
@@ -332,6 +337,17 @@ def typed_overrides(cls: type, overrides: dict[str, str]) -> dict[str, object]:
 TABULAR_DEFAULTS = {"gamma": "0.95", "epsilon_init": "0.3", "epsilon_final": "0.3"}
 
 
+def json_object(name: str, text: str) -> dict[str, typing.Any]:
+    """``text`` read as a JSON object ("" is an empty one); anything else is a ValueError naming ``name``."""
+    try:
+        value = json.loads(text) if text else {}
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name} must be a JSON object, got {text!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{name} must be a JSON object, got {text!r}")
+    return value
+
+
 def apply_overrides(
     train: TrainConfig, algo: AlgoConfig, overrides: dict[str, str]
 ) -> tuple[TrainConfig, AlgoConfig]:
@@ -347,6 +363,8 @@ def apply_overrides(
     if "tabular" in named and parse_value(AlgoConfig, "tabular", named["tabular"]):
         named = {**TABULAR_DEFAULTS, **named}
     t_changes = typed_overrides(TrainConfig, {k: v for k, v in named.items() if k in train_fields})
+    for name in ("env_kwargs", "train_env_kwargs"):  # refused here, in one line, not by the env's constructor
+        json_object(name, str(t_changes.get(name, "")))
     a_changes = typed_overrides(AlgoConfig, {k: v for k, v in named.items() if k in algo_fields})
     return replace(train, **t_changes), replace(algo, **a_changes)
 

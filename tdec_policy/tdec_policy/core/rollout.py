@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from tdec_policy.core.algos.base import Learner
+from tdec_policy.core.config import json_object
 from tdec_policy.core.errors import UserError
 from tdec_policy.core.spec import REWARD_VECTOR_KEY, ActionAdapter, EnvSpec
 from tdec_sim.core.scenarios.base import SUCCESS_KEY
@@ -55,9 +56,7 @@ def env_factory(
     ``max_steps`` (0 keeps the scenario's default; the scenario validates them). ``env_kwargs``
     (a JSON object) adds further constructor arguments in both cases.
     """
-    extra = json.loads(env_kwargs) if env_kwargs else {}
-    if not isinstance(extra, dict):
-        raise ValueError(f"env_kwargs must be a JSON object, got {env_kwargs!r}")
+    extra = json_object("env_kwargs", env_kwargs)
     if env:
         module_name, _, attr = env.partition(":")
         if not module_name or not attr:
@@ -70,6 +69,13 @@ def env_factory(
 
     kwargs: dict[str, Any] = {"num_agents": num_agents or None, "max_steps": max_steps or None, **extra}
     return lambda: make_env(scenario, **kwargs)
+
+
+def merge_env_kwargs(base: str, extra: str) -> str:
+    """``extra``'s constructor arguments over ``base``'s, each a JSON object ("" for none)."""
+    if not extra:
+        return base
+    return json.dumps({**json_object("env_kwargs", base), **json_object("train_env_kwargs", extra)})
 
 
 @dataclass

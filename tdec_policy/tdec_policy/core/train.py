@@ -55,7 +55,7 @@ from tdec_policy.core.checkpoint import (
 )
 from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict
 from tdec_policy.core.logs import Logger
-from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, episode_seed, evaluate
+from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, episode_seed, evaluate, merge_env_kwargs
 from tdec_policy.core.spec import EnvSpec, spec_from_env
 
 log = logging.getLogger(__name__)
@@ -80,10 +80,9 @@ class Run:
 
 def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
     """Construct envs, probe their spec and build the learner, all seeded from ``train_cfg.seed``."""
-    make = env_factory(
-        train_cfg.scenario, train_cfg.env, train_cfg.num_agents, train_cfg.max_steps, train_cfg.env_kwargs
-    )
-    env, eval_env = make(), make()
+    where = (train_cfg.scenario, train_cfg.env, train_cfg.num_agents, train_cfg.max_steps)
+    env = env_factory(*where, merge_env_kwargs(train_cfg.env_kwargs, train_cfg.train_env_kwargs))()
+    eval_env = env_factory(*where, train_cfg.env_kwargs)()  # evaluations score the unshaped reward
     spec = spec_from_env(env, seed=train_cfg.seed)
     learner = make_algo(train_cfg.algo, spec, algo_cfg, seed=train_cfg.seed)
     return Run(

@@ -10,6 +10,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from tdec_policy.core.config import AlgoConfig, parse_assignments
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.reproduce.cost import estimate, format_cost, format_estimate
 from tdec_policy.core.reproduce.driver import run_sweep
 from tdec_policy.core.reproduce.folder import Sweep, check_identity, record_identity, run_states
@@ -49,25 +50,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def sweep_from_args(args: argparse.Namespace) -> Sweep:
+    """The sweep the arguments describe; a bad one is a UserError (one line, exit 2), before anything runs."""
     from tdec_policy.core.algos import ALGORITHMS, check_config
 
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     unknown = [a for a in algos if a not in ALGORITHMS]
     if not algos or unknown:
-        raise SystemExit(f"tdec reproduce: unknown algorithm(s) {unknown}; choose from {', '.join(ALGORITHMS)}")
+        raise UserError(f"unknown algorithm(s) {unknown}; choose from {', '.join(ALGORITHMS)}")
     try:
         overrides = parse_assignments(args.overrides)
     except ValueError as exc:
-        raise SystemExit(f"tdec reproduce: --set {exc}") from None
+        raise UserError(f"--set {exc}") from None
     unread = sorted(k for k in overrides if k in {f.name for f in fields(AlgoConfig)}
                     and not any(k in ALGORITHMS[a].reads for a in algos))
     if unread:
-        raise SystemExit(f"tdec reproduce: none of {', '.join(algos)} reads {', '.join(unread)}")
+        raise UserError(f"none of {', '.join(algos)} reads {', '.join(unread)}")
     banned = {"episodes", "seed", "algo", "scenario"} & set(overrides)
     if banned:
-        raise SystemExit(f"tdec reproduce: {sorted(banned)} are the sweep's own (--budget, --runs, --algos, --sim)")
+        raise UserError(f"{sorted(banned)} are the sweep's own (--budget, --runs, --algos, --sim)")
     if args.runs < 1 or args.budget <= 0 or args.test_trials < 1 or args.select_trials < 0:
-        raise SystemExit("tdec reproduce: --runs, --budget and --test-trials must be positive, --select-trials "
+        raise UserError("--runs, --budget and --test-trials must be positive, --select-trials "
                          "at least 0")
     sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices,
                   args.select_trials)
@@ -75,7 +77,7 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
         for algo in algos:  # a setting an algorithm cannot run with is refused before anything runs
             check_config(algo, sweep.configs(algo, 1)[1])
     except (KeyError, ValueError) as exc:
-        raise SystemExit(f"tdec reproduce: {exc}") from None
+        raise UserError(f"{exc}") from None
     return sweep
 
 
