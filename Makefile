@@ -11,8 +11,10 @@ setup:
 demo: setup
 	@$(ENV) && tdec graph --scenario navigation --agents 3 --episodes 300 --out runs/demo
 
+# One pytest worker per core, each test file whole on one worker (its module fixtures built once);
+# every test that starts ROS holds a ROS domain of its own (conftest.py), so workers never share one.
 test: setup
-	@$(ENV) && python -m pytest
+	@$(ENV) && python -m pytest -n auto --dist loadfile
 
 bench: setup
 	@$(ENV) && tdec bench

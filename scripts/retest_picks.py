@@ -8,7 +8,9 @@ over every finished run the sweep published), this picks again over those runs a
 does, tests the pick over the same trials and test seeds when it moved (``--all``: every pick), then
 rewrites the sweep's ``results.json`` and ``results.md`` from its files with the recorded cost (so
 their text states the current rule), and prints old and new. A test of an earlier pick (a sweep still
-under way) is left to its sweep.
+under way) is left to its sweep. Each test writes its trial record, ``<algo>/test_trials.csv``
+(tests/test_published_models.py replays a sample of it); a pick without one is tested to write it,
+and its numbers must be the published ones.
 
     python scripts/retest_picks.py [--all] [results/B results/C ...]   # default: every results/*/
 """
@@ -16,12 +18,23 @@ under way) is left to its sweep.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from tdec_policy.core.evaluate import TEST_SEED_BASE
-from tdec_policy.core.reproduce import Sweep, best_run, read_json, results, results_markdown, score_model, write_json
+from tdec_policy.core.reproduce import (
+    TEST_TRIALS_CSV,
+    Sweep,
+    best_run,
+    read_json,
+    results,
+    results_markdown,
+    score_model,
+    write_json,
+    write_trials,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -39,14 +52,21 @@ def retest(folder: Path, every: bool) -> list[str]:
             lines.append(f"{folder.name:<20} {algo:<13} {old}  left: an earlier pick, for its sweep to test")
             continue
         sweep = Sweep(identity["sim"], [algo], len(entry["runs"]), identity["budget"], folder, identity["overrides"],
-                      test["trials"], select_trials=test.get("select_trials", 0))
+                      test["trials"], select_trials=test.get("select_trials", 0),
+                      select_final=test.get("select_final", False))
         seed, best, file = best_run(sweep, algo)
         moved = (seed, file) != (test["seed"], test.get("file", "best.pt"))
-        if moved or every:
+        record = folder / algo / TEST_TRIALS_CSV
+        if moved or every or not record.is_file():
             model = folder / algo / f"seed_{seed}" / file
-            test.update({"seed": seed, "best": best, "file": file,
-                         **score_model(model.read_bytes(), test["trials"], TEST_SEED_BASE)})
-            write_json(folder / algo / "test.json", test)
+            scored = score_model(model.read_bytes(), test["trials"], TEST_SEED_BASE, per_episode=True)
+            write_trials(record, scored.pop("trials"))
+            if moved or every:
+                test.update({"seed": seed, "best": best, "file": file, **scored})
+                write_json(folder / algo / "test.json", test)
+            elif not _same(scored["result"], test["result"]):  # it must be the record of the published test
+                raise SystemExit(f"{folder / algo}: the pick tests {_scores(scored['result'])} now, published "
+                                 f"{_scores(test['result'])}; run with --all to publish the new test")
         new = f"seed {seed} {file:<13} {_scores(test['result'])}"
         lines.append(f"{folder.name:<20} {algo:<13} {old}  ->  {new}  {'MOVED' if moved else 'same pick'}")
     sweep = Sweep(identity["sim"], list(published["algorithms"]), 1, identity["budget"], folder,
@@ -55,6 +75,11 @@ def retest(folder: Path, every: bool) -> list[str]:
     write_json(folder / "results.json", res)
     (folder / "results.md").write_text(results_markdown(res))
     return lines
+
+
+def _same(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """The same test, as tests/test_published_models.py compares them (acting is bit-identical on every CPU)."""
+    return a["success_rate"] == b["success_rate"] and math.isclose(a["mean_return"], b["mean_return"], rel_tol=1e-9)
 
 
 def _scores(result: dict[str, Any]) -> str:

@@ -111,6 +111,11 @@ def test_serial_sweep_writes_the_protocol_outputs_and_resumes_an_interrupted_swe
     assert evaluate_checkpoint(best_file, 10, SELECT_SEED_BASE)["mean_return"] == picked["mean_return"]
     assert summary["final"]["episode"] == 100 and summary["slices"] == 2 and summary["budget"] == 0.004
     assert evaluate_checkpoint(best_file, 10)["mean_return"] == algo["best_model"]["mean_return"]
+    # The test's trial record: one row per test trial on tdec eval's seeds, whose mean is the published test
+    record = reproduce.read_trials(ref / "maq_tdec" / reproduce.TEST_TRIALS_CSV)
+    assert [t["seed"] for t in record] == [20_000_000 + j for j in range(10)]
+    assert sum(t["return"] for t in record) / 10 == pytest.approx(algo["best_model"]["mean_return"], rel=1e-12)
+    assert sum(t["success"] for t in record) / 10 == algo["best_model"]["success_rate"]
     markdown = (ref / "results.md").read_text()
     assert "budget 0.004" in markdown and "| maq_tdec |" in markdown and "98.4" in markdown
     assert (ref / "curves.png").stat().st_size > 0
@@ -257,6 +262,44 @@ def test_the_pick_is_the_best_selection_score_and_with_select_trials_0_the_best_
     write(2, worse, [("best.pt", evals[2], selected[2])])
     write(1, tied, [("best.pt", evals[1], selected[1]), ("checkpoint.pt", {k: tied[k] for k in evals[1]}, 1.0)])
     assert reproduce.best_run(sweep, "maq_tdec") == (1, {k: tied[k] for k in evals[1]}, "checkpoint.pt")
+
+
+def test_select_final_scores_every_final_model_and_a_test_records_the_rule_it_was_picked_by(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 23: a 10/10 evaluation early in a run kept a better final model out of the selection. With
+    --select-final the final model is a candidate whenever it is another model than best.pt; the test.json
+    of a pick says which rule picked it, so a pick by the other rule is stale."""
+    sweep = reproduce.Sweep("B", ["mappo_tdec"], 1, 1.0, tmp_path, select_trials=100)
+    best = {"episode": 500, "success_rate": 1.0, "mean_return": -60.0}
+    final = {"episode": 2000, "success_rate": 0.9, "mean_return": -70.0}  # worse over 10 trials: no tie
+    run_dir = sweep.run_dir("mappo_tdec", 1)
+    run_dir.mkdir(parents=True)
+    reproduce.write_json(run_dir / "summary.json", {"seed": 1, "best": best, "final": final})
+    assert [f for f, _ in reproduce.candidates(sweep, "mappo_tdec", 1)] == ["best.pt"]
+    sweep.select_final = True
+    assert reproduce.candidates(sweep, "mappo_tdec", 1) == [("best.pt", best), ("checkpoint.pt", final)]
+    reproduce.write_json(run_dir / "summary.json", {"seed": 1, "best": best, "final": best})  # final is best.pt
+    assert [f for f, _ in reproduce.candidates(sweep, "mappo_tdec", 1)] == ["best.pt"]
+    reproduce.write_json(run_dir / "summary.json", {"seed": 1, "best": best, "final": final})
+    # The final model wins over the selection trials: it is the pick, and the test by the old rule is stale
+    reproduce.write_json(run_dir / "selection.json", {"trials": 100, "seed_base": SELECT_SEED_BASE, "candidates": [
+        {"file": "best.pt", "record": best, "result": {"success_rate": 0.90, "mean_return": -75.0}},
+        {"file": "checkpoint.pt", "record": final, "result": {"success_rate": 0.97, "mean_return": -65.0}}]})
+    assert reproduce.best_run(sweep, "mappo_tdec") == (1, final, "checkpoint.pt")
+    states = {("mappo_tdec", 1): reproduce.RunState("mappo_tdec", 1, [], True)}
+    test = {"seed": 1, "best": final, "file": "checkpoint.pt", "trials": sweep.test_trials, "select_trials": 100}
+    reproduce.write_json(tmp_path / "mappo_tdec" / "test.json", test)
+    assert reproduce.test_needed(sweep, "mappo_tdec", states), "picked without --select-final: tested again"
+    reproduce.write_json(tmp_path / "mappo_tdec" / "test.json", {**test, "select_final": True})
+    assert not reproduce.test_needed(sweep, "mappo_tdec", states)
+    assert reproduce.test_is_current(sweep, "mappo_tdec", [1], {**test, "select_final": True})
+    assert not reproduce.test_is_current(sweep, "mappo_tdec", [1], test), "by the old rule best.pt is the pick"
+    # Nothing scores a final model without selection trials: refused in one line
+    assert main(["reproduce", "--sim", "B", "--algos", "mappo_tdec", "--runs", "1", "--budget", "0.001",
+                 "--select-trials", "0", "--select-final", "--workers", "0", "--out", str(tmp_path / "x"),
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--select-final" in err
 
 
 def test_success_decides_a_pick_only_where_the_selection_trials_tell_the_rates_apart() -> None:

@@ -32,7 +32,7 @@ def run_dirs(path: str | Path) -> list[Path]:
 
 
 def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_SEED_BASE,
-                        env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+                        env_kwargs: dict[str, Any] | None = None, per_episode: bool = False) -> dict[str, Any]:
     """Deterministic evaluation of the run(s) at ``path`` on episode seeds ``seed_base + j``; several
     runs are pooled. ``env_kwargs`` override the runs' own scenario arguments (e.g. ``{"drive":
     "differential"}``: a policy trained on holonomic robots driving unicycles); the observation and
@@ -40,14 +40,14 @@ def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_S
 
     Returns ``success_rate`` (None when the env reports no success), ``mean_return`` and
     ``task_returns`` (per task, summed over agents and steps, averaged over episodes), the
-    run identity and a per-seed breakdown.
+    run identity and a per-seed breakdown; ``per_episode`` adds each run's episode returns and successes.
     """
     per_run = []
     meta: dict[str, Any] = {}
     for run_dir in run_dirs(path):
         run, ckpt = load_run(run_dir, overrides=_with_env_kwargs(run_dir, env_kwargs) if env_kwargs else None)
         meta = ckpt["meta"]
-        stats = evaluate(run.eval_runner, episodes, seed_base=seed_base)
+        stats = evaluate(run.eval_runner, episodes, seed_base=seed_base, per_episode=per_episode)
         per_run.append({"run": str(run_dir), "seed": run.train_cfg.seed, "episode": run.episode, **stats})
     rates = [r["success_rate"] for r in per_run]
     return {

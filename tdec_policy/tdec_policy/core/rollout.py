@@ -155,13 +155,16 @@ class EnvRunner:
         return EpisodeResult(returns, steps, success)
 
 
-def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE) -> dict[str, Any]:
-    """Deterministic episodes on fixed seeds ``seed_base + j``; means under the reward convention."""
+def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE,
+             per_episode: bool = False) -> dict[str, Any]:
+    """Deterministic episodes on fixed seeds ``seed_base + j``; means under the reward convention.
+    ``per_episode`` adds each episode's holistic return and success (a published test's trial record,
+    which a later check replays a sample of)."""
     results = [runner.run_episode(seed_base + j, explore=False, train=False) for j in range(episodes)]
     task = np.stack([r.task_returns for r in results])
     holistic = task.sum(1)
     flags = [r.success for r in results]
-    return {
+    out = {
         "episodes": episodes,
         "mean_return": float(holistic.mean()),
         "std_return": float(holistic.std()),
@@ -169,6 +172,15 @@ def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE) 
         "success_rate": None if any(f is None for f in flags) else float(np.mean(flags)),
         "mean_steps": float(np.mean([r.steps for r in results])),
     }
+    if per_episode:
+        out |= {"episode_returns": holistic.tolist(), "episode_successes": flags}
+    return out
+
+
+def episode_outcome(runner: EnvRunner, seed: int) -> tuple[float, bool | None]:
+    """One deterministic episode's holistic return and success, summed as :func:`evaluate` sums them."""
+    result = runner.run_episode(seed, explore=False, train=False)
+    return float(np.stack([result.task_returns]).sum(1)[0]), result.success
 
 
 def episode_seed(run_seed: int, episode: int) -> int:

@@ -14,7 +14,9 @@ its final model, are scored again over ``--select-trials`` episodes on seeds of 
 (``SELECT_SEED_BASE``, disjoint from the training evaluations and from the test); the best of those
 scores picks the model, and the test then runs on the test seeds, so it stays an unbiased estimate
 of the picked model. ``--select-trials 0`` is the literal rule: best.pt of the best 10-trial
-evaluation, the lowest seed on ties.
+evaluation, the lowest seed on ties. ``--select-final`` scores every run's final model as well, not
+only on a tie: a 10/10 evaluation early in a run otherwise keeps a later, better model out (issue 23);
+each test.json records the rule that picked it, and the paper's sweeps keep the default.
 
 Output directory (every file names the budget fraction)::
 
@@ -24,6 +26,7 @@ Output directory (every file names the budget fraction)::
                                summary.json (written last: the run is finished),
                                selection.json (its candidates over --select-trials episodes)
     <algo>/test.json           the picked best model over --test-trials episodes
+    <algo>/test_trials.csv     that test's record: each trial's seed, holistic return and success
     results.json               every number, per algorithm and run, and the cost
     results.md                 the table beside the paper's (Table II on A, the rankings on B and C)
     curves.png                 learning curves, mean and 95 % band over runs, holistic and per task
@@ -69,6 +72,7 @@ from tdec_policy.core.reproduce.folder import (
     SHIPPED,
     SLICES,
     SUMMARY,
+    TEST_TRIALS_CSV,
     RunState,
     Sweep,
     check_identity,
@@ -77,10 +81,12 @@ from tdec_policy.core.reproduce.folder import (
     finish_commit,
     read_files,
     read_json,
+    read_trials,
     record_identity,
     run_states,
     run_summary,
     write_json,
+    write_trials,
 )
 from tdec_policy.core.reproduce.paper import (
     PAPER_CLAIMS,
@@ -120,11 +126,12 @@ from tdec_policy.core.reproduce.statistics import (
 __all__ = [
     "ALPHA", "INCOMING", "LATE_FRACTION", "PAPER_CLAIMS", "PAPER_RANKING", "PAPER_RUNS", "PAPER_STALLS",
     "PAPER_SUCCESS_A", "SELECTION", "SELECT_TRIALS", "SHIPPED", "SIMS", "SLICES", "SUMMARY", "TEST_TRIALS",
-    "RayPool", "RunState", "SerialPool", "Sweep", "add_parser", "best_run", "bootstrap_ci", "calibrate",
-    "calibration", "candidates", "check_identity", "cmd_reproduce", "commit", "compare", "current_selection",
-    "estimate", "eval_rows", "finish_commit", "finished_algorithms", "finished_runs", "format_cost",
-    "format_estimate", "late_score", "on_policy_cycle", "read_files", "read_json", "record_identity", "results",
-    "results_markdown", "run_slice", "run_states", "run_summary", "run_sweep", "score_key", "score_model",
-    "score_models", "selection_needed", "selection_pick", "selection_score", "stall", "sweep_from_args",
-    "test_is_current", "test_needed", "window_mean", "write_json", "write_outputs",
+    "TEST_TRIALS_CSV", "RayPool", "RunState", "SerialPool", "Sweep", "add_parser", "best_run", "bootstrap_ci",
+    "calibrate", "calibration", "candidates", "check_identity", "cmd_reproduce", "commit", "compare",
+    "current_selection", "estimate", "eval_rows", "finish_commit", "finished_algorithms", "finished_runs",
+    "format_cost", "format_estimate", "late_score", "on_policy_cycle", "read_files", "read_json", "read_trials",
+    "record_identity", "results", "results_markdown", "run_slice", "run_states", "run_summary", "run_sweep",
+    "score_key", "score_model", "score_models", "selection_needed", "selection_pick", "selection_score", "stall",
+    "sweep_from_args", "test_is_current", "test_needed", "window_mean", "write_json", "write_outputs",
+    "write_trials",
 ]

@@ -34,6 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--select-trials", type=int, default=SELECT_TRIALS,
                    help=f"episodes scoring each run's best model to pick the one tested (default {SELECT_TRIALS}; "
                         "0: the best 10-trial evaluation picks)")
+    p.add_argument("--select-final", action="store_true",
+                   help="score every run's final model beside its best model (default: only where their "
+                        "10-trial evaluations tie); recorded in each test.json")
     p.add_argument("--workers", type=int, default=None,
                    help="concurrent tasks (default: this machine's cores, or the cluster's CPUs); 0: no Ray, "
                         "everything in this process")
@@ -71,8 +74,10 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
     if args.runs < 1 or args.budget <= 0 or args.test_trials < 1 or args.select_trials < 0:
         raise UserError("--runs, --budget and --test-trials must be positive, --select-trials "
                          "at least 0")
+    if args.select_final and args.select_trials == 0:
+        raise UserError("--select-final scores final models over the selection trials; --select-trials is 0")
     sweep = Sweep(args.sim, algos, args.runs, args.budget, args.out, overrides, args.test_trials, args.slices,
-                  args.select_trials)
+                  args.select_trials, args.select_final)
     try:
         for algo in algos:  # a setting an algorithm cannot run with is refused before anything runs
             check_config(algo, sweep.configs(algo, 1)[1])

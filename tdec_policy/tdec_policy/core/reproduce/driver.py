@@ -13,12 +13,14 @@ from tdec_policy.core.reproduce.folder import (
     SELECTION,
     SLICES,
     SUMMARY,
+    TEST_TRIALS_CSV,
     Sweep,
     commit,
     read_files,
     run_states,
     run_summary,
     write_json,
+    write_trials,
 )
 from tdec_policy.core.reproduce.pools import RayPool, SerialPool, run_slice, score_model, score_models
 from tdec_policy.core.reproduce.selection import best_run, candidates, selection_needed, test_needed
@@ -57,7 +59,7 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
             else:
                 seed, _, file = best_run(sweep, key)
                 data = (sweep.run_dir(key, seed) / file).read_bytes()
-                pool.submit((kind, key), score_model, data, sweep.test_trials, TEST_SEED_BASE)
+                pool.submit((kind, key), score_model, data, sweep.test_trials, TEST_SEED_BASE, True)
         try:
             (kind, key), out = pool.next_done()
         except Exception as exc:  # a task that raised, or whose retries ran out: the sweep goes on without it
@@ -92,9 +94,11 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
                 ready.appendleft(("test", key[0]))
         else:
             seed, best, file = best_run(sweep, key)
+            write_trials(sweep.out / key / TEST_TRIALS_CSV, out.pop("trials"))
             write_json(sweep.out / key / "test.json", {"algo": key, "seed": seed, "best": best, "file": file,
                                                        "trials": sweep.test_trials,
-                                                       "select_trials": sweep.select_trials, "budget": sweep.budget,
+                                                       "select_trials": sweep.select_trials,
+                                                       "select_final": sweep.select_final, "budget": sweep.budget,
                                                        "episodes": sweep.episodes, **out})
     wall = time.perf_counter() - start
     if failures:

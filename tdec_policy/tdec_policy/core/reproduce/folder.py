@@ -31,6 +31,7 @@ class Sweep:
     test_trials: int = TEST_TRIALS
     slices: int = 10
     select_trials: int = SELECT_TRIALS
+    select_final: bool = False  # every run's final model is a selection candidate, not only on a tie
 
     @property
     def scenario(self) -> str:
@@ -71,6 +72,23 @@ class Sweep:
 SHIPPED = ("checkpoint.pt", "replay.pt", "best.pt", "best.json", "train.csv", "eval.csv")  # to and from a slice
 
 SLICES, SUMMARY, SELECTION, INCOMING = "slices.json", "summary.json", "selection.json", ".incoming"
+TEST_TRIALS_CSV = "test_trials.csv"  # <algo>/: each test trial's seed, holistic return and success
+
+
+def write_trials(path: Path, trials: list[dict[str, Any]]) -> None:
+    """A test's trial record as CSV (returns in full precision: ``repr`` round-trips a float), atomically."""
+    lines = ["seed,return,success"] + [
+        f"{t['seed']},{t['return']!r},{'' if t['success'] is None else int(t['success'])}" for t in trials]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+
+
+def read_trials(path: Path) -> list[dict[str, Any]]:
+    """:func:`write_trials`' record back: seed (int), return (float), success (bool, or None)."""
+    with path.open(newline="") as f:
+        return [{"seed": int(row["seed"]), "return": float(row["return"]),
+                 "success": None if row["success"] == "" else row["success"] == "1"} for row in csv.DictReader(f)]
 
 
 def read_files(run_dir: Path) -> dict[str, bytes]:

@@ -54,9 +54,10 @@ def score_models(checkpoints: list[bytes], trials: int, seed_base: int) -> dict[
             **_where()}
 
 
-def score_model(checkpoint: bytes, trials: int, seed_base: int) -> dict[str, Any]:
+def score_model(checkpoint: bytes, trials: int, seed_base: int, per_episode: bool = False) -> dict[str, Any]:
     """Deterministic evaluation of a checkpoint over ``trials`` episodes on seeds ``seed_base + j``
-    (the test: ``tdec eval``'s seeds; the selection: ``SELECT_SEED_BASE``)."""
+    (the test: ``tdec eval``'s seeds; the selection: ``SELECT_SEED_BASE``); ``per_episode`` adds the
+    ``trials`` record: each episode's seed, holistic return and success."""
     cpu, wall = time.process_time(), time.perf_counter()
     import torch
 
@@ -66,9 +67,13 @@ def score_model(checkpoint: bytes, trials: int, seed_base: int) -> dict[str, Any
     with tempfile.TemporaryDirectory(prefix="tdec-test-") as tmp:
         path = Path(tmp) / "best.pt"
         path.write_bytes(checkpoint)
-        result = evaluate_checkpoint(path, trials, seed_base)
-    result = {k: v for k, v in result.items() if k != "runs"}
-    return {"result": result, "cpu_seconds": time.process_time() - cpu, "wall_seconds": time.perf_counter() - wall,
+        result = evaluate_checkpoint(path, trials, seed_base, per_episode=per_episode)
+    run = result.pop("runs")[0]
+    out: dict[str, Any] = {"result": result}
+    if per_episode:
+        out["trials"] = [{"seed": seed_base + j, "return": r, "success": s} for j, (r, s)
+                         in enumerate(zip(run["episode_returns"], run["episode_successes"], strict=True))]
+    return {**out, "cpu_seconds": time.process_time() - cpu, "wall_seconds": time.perf_counter() - wall,
             **_where()}
 
 

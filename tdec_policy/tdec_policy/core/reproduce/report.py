@@ -35,6 +35,7 @@ def results(sweep: Sweep, cost: dict[str, Any] | None) -> dict[str, Any]:
             model = {"seed": test["seed"], "episode": test["best"]["episode"],
                      "file": f"{algo}/seed_{test['seed']}/{test.get('file', 'best.pt')}", "trials": test["trials"],
                      "picked_on_trials": test.get("select_trials", 0),
+                     "final_models_scored": test.get("select_final", False),
                      "current": test_is_current(sweep, algo, [r["seed"] for r in runs], test),
                      **{k: t[k] for k in ("success_rate", "mean_return", "std_return", "task_returns")}}
         late = [late_score(sweep, r) for r in runs]
@@ -128,12 +129,14 @@ def results_markdown(res: dict[str, Any]) -> str:
         def kind(sel: dict[str, Any]) -> str:
             return "final model" if sel["file"] == "checkpoint.pt" else "best.pt"
 
+        final_rule = ("(--select-final)" if model["final_models_scored"]
+                      else "where the final evaluation ties the best one")
         scores = "; ".join(f"seed {seed} ({kind(sel)}, episode {sel['episode']:,}) "
                            + ("" if sel["success_rate"] is None else f"{100 * sel['success_rate']:.1f} %, ")
                            + f"{sel['mean_return']:.2f}" for seed, sel in scored)
         lines += ["", f"{algo}: picked seed {model['seed']}'s model of episode {model['episode']:,} "
-                  f"(`{model['file']}`). Each run's candidates, its best model and its final model where the final "
-                  f"evaluation ties the best one, over {trials:,} selection trials (the best mean return among those "
+                  f"(`{model['file']}`). Each run's candidates, its best model and its final model "
+                  + final_rule + f", over {trials:,} selection trials (the best mean return among those "
                   f"whose success rate, where the world reports one, is not significantly below the highest: "
                   f"Fisher's exact test at {ALPHA:g}), the run's best candidate shown: {scores}."]
     tested = [name for name in algos if algos[name]["best_model"] is not None]

@@ -9,15 +9,19 @@ from tdec_policy.core.reproduce.folder import SELECTION, SUMMARY, RunState, Swee
 
 
 def candidates(sweep: Sweep, algo: str, seed: int) -> list[tuple[str, dict[str, Any]]]:
-    """A finished run's best models as (file, evaluation): best.pt, and checkpoint.pt when the final
-    evaluation (of the final model) ties the best one, which best.pt, the earliest of the ties, is not."""
+    """A finished run's best models as (file, evaluation): best.pt, and checkpoint.pt (the final model)
+    when its evaluation ties the best one, which best.pt, the earliest of the ties, is not; with
+    ``select_final``, checkpoint.pt whenever it is another model than best.pt. A 10-trial evaluation
+    that scores 10/10 early keeps a later, better model out of the selection (issue 23: B's final
+    models beat their best.pt in 4 of 5 runs over 1,000 test trials)."""
     from tdec_policy.core.checkpoint import is_better
 
     summary = read_json(sweep.run_dir(algo, seed) / SUMMARY)
     best = summary["best"]
     final = {k: summary["final"][k] for k in ("episode", "success_rate", "mean_return")}
-    tied = final["episode"] != best["episode"] and not is_better(best, final)
-    return [("best.pt", best)] + ([("checkpoint.pt", final)] if tied else [])
+    other = final["episode"] != best["episode"]
+    scored = other and (sweep.select_final or not is_better(best, final))
+    return [("best.pt", best)] + ([("checkpoint.pt", final)] if scored else [])
 
 
 def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
@@ -94,8 +98,9 @@ def test_needed(sweep: Sweep, algo: str, states: dict[tuple[str, int], RunState]
     seed, best, file = best_run(sweep, algo)
     if done is None:
         return True
-    tested = (done["seed"], done["best"], done.get("file", "best.pt"), done["trials"], done.get("select_trials", 0))
-    return tested != (seed, best, file, sweep.test_trials, sweep.select_trials)
+    tested = (done["seed"], done["best"], done.get("file", "best.pt"), done["trials"], done.get("select_trials", 0),
+              done.get("select_final", False))
+    return tested != (seed, best, file, sweep.test_trials, sweep.select_trials, sweep.select_final)
 
 
 def selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
@@ -111,7 +116,8 @@ def selection_score(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None
 def test_is_current(sweep: Sweep, algo: str, seeds: list[int], test: dict[str, Any]) -> bool:
     """Whether test.json tests the model that the folder's finished runs pick now, by the test's rule."""
     trials = test.get("select_trials", 0)
-    probe = Sweep(sweep.sim, [algo], len(seeds), sweep.budget, sweep.out, select_trials=trials)
+    probe = Sweep(sweep.sim, [algo], len(seeds), sweep.budget, sweep.out, select_trials=trials,
+                  select_final=test.get("select_final", False))
     if seeds != list(range(1, len(seeds) + 1)):  # a gap in the seeds: the pick was not over these runs
         return False
     if trials > 0 and any(current_selection(probe, algo, seed) is None for seed in seeds):
