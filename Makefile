@@ -13,8 +13,10 @@ demo: setup
 
 # One pytest worker per core, each test file whole on one worker (its module fixtures built once);
 # every test that starts ROS holds a ROS domain of its own (conftest.py), so workers never share one.
+# Then the `realtime` tests alone: a realtime world scores late commands, and a loaded CPU makes them late.
 test: setup
-	@$(ENV) && python -m pytest -n auto --dist loadfile
+	@$(ENV) && status=0 && { python -m pytest -n auto --dist loadfile -m "not realtime" || status=$$?; } \
+	  && { python -m pytest -m realtime || status=$$?; } && exit $$status
 
 bench: setup
 	@$(ENV) && tdec bench

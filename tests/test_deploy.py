@@ -132,6 +132,7 @@ def summary(episodes: list[EpisodeStats]) -> str:
             f"(sd {returns.std():.1f})")
 
 
+@pytest.mark.realtime
 @pytest.mark.cross_cpu
 def test_deployed_checkpoint_on_twist_scores_what_tdec_eval_scores_on_either_drive(processes, probe, checkpoint):
     """Holonomic robots, then unicycles steered by the law (both worlds on tdec eval's seeds).
@@ -272,6 +273,7 @@ def deployed_on_both_drives(processes, probe: Probe, pick: Path, label: str) -> 
     return deployed
 
 
+@pytest.mark.realtime
 @pytest.mark.cross_cpu
 @pytest.mark.parametrize(("sim", "algo"), [("C", "madpg_tdec"), ("C_mappo", "mappo_tdec")])
 def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_its_headless_return(
@@ -294,6 +296,7 @@ def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_i
             "the last status line counts the new episodes' target jumps"
 
 
+@pytest.mark.realtime
 @pytest.mark.cross_cpu
 def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_ones(processes, probe):
     """The B pick (7.6 % success over 1,000 trials) on three unicycles and on the holonomic world, same seeds.
@@ -309,6 +312,7 @@ def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_
     assert means["differential"] >= means["holonomic"] - 0.15 * abs(means["holonomic"])
 
 
+@pytest.mark.realtime
 @pytest.mark.cross_cpu
 def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_robots(processes, probe):
     """The README's B pick, the learner beyond the paper (97.0 % success over 1,000 test trials), deployed on
