@@ -180,7 +180,7 @@ def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE,
 def episode_outcome(runner: EnvRunner, seed: int) -> tuple[float, bool | None]:
     """One deterministic episode's holistic return and success, summed as :func:`evaluate` sums them."""
     result = runner.run_episode(seed, explore=False, train=False)
-    return float(np.stack([result.task_returns]).sum(1)[0]), result.success
+    return float(np.asarray(result.task_returns).sum()), result.success
 
 
 def episode_seed(run_seed: int, episode: int) -> int:
