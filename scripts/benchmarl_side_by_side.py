@@ -6,10 +6,12 @@
     python scripts/benchmarl_side_by_side.py plot --world B          # the project venv (matplotlib)
 
 Worlds: B (tdec's ``navigation``), C (``dynamic_targets``) and vmas (VMAS's ``navigation`` through
-scripts/vmas_navigation.py, with the agents' goals as sub-tasks). BenchMARL trains on the tdec world
+scripts/vmas_navigation.py, with the agents' goals as sub-tasks). BenchMARL trains on a tdec world
 through torchrl's PettingZooWrapper (:class:`TdecTask`, every robot in one group: shared parameters, as
-tdec's learner), with BenchMARL's own default hyper-parameters (its yaml files) but for the budget
-(``max_n_frames``), CPU devices, and no evaluation, logging or checkpoints of its own.
+tdec's learner) and on vmas through its own ``VmasTask.NAVIGATION`` (its yaml's settings are the adapter's;
+its envs vectorised in one VMAS batch, as a BenchMARL user runs it), with BenchMARL's own default
+hyper-parameters (its yaml files) but for the budget (``max_n_frames``), CPU devices, and no evaluation,
+logging or checkpoints of its own. Every test runs on the same world object (the adapter for vmas).
 
 Every learner trains in this one process, one after the other, for ``--steps`` environment steps (one
 step of the joint world; BenchMARL's frames with all robots in one group). Whenever a learner's steps
@@ -156,7 +158,12 @@ def train_benchmarl(world: str, algo: str, steps: int, curve: Curve, seed: int, 
 
     from benchmarl_tdec_task import TdecTask, TestCallback
 
-    task = TdecTask(name=f"tdec_{world}".upper(), config={"world": world})
+    if world == "vmas":  # BenchMARL's own VMAS task (its yaml: the adapter's settings), vectorised as its users run it
+        from benchmarl.environments import VmasTask
+
+        task = VmasTask.NAVIGATION.get_from_yaml()
+    else:
+        task = TdecTask(name=f"tdec_{world}".upper(), config={"world": world})
     experiment = Experiment(task=task, algorithm_config=algo_config, model_config=MlpConfig.get_from_yaml(),
                             critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=cfg,
                             callbacks=[TestCallback(curve, steps)])

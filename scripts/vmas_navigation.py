@@ -72,7 +72,10 @@ class VmasNavigation:
         return self._obs(obs), {a: dict(names) for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
-        act = [torch.as_tensor(np.asarray(actions[a], np.float32)).reshape(1, -1) for a in self.possible_agents]
+        # Clipped to the action box as tdec's worlds clip their forces (VMAS asserts the range instead): an
+        # exploring Gaussian policy's samples leave it.
+        act = [torch.as_tensor(np.clip(np.asarray(actions[a], np.float32), self._act_spaces[a].low,
+                                       self._act_spaces[a].high)).reshape(1, -1) for a in self.possible_agents]
         obs, rews, terminated, truncated, _ = self._env.step(act)
         agents = self._env.agents
         n = len(agents)

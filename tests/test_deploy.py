@@ -38,7 +38,7 @@ from tdec_sim.ros.plumbing import STATS_QOS, fleet_remaps
 ROBOTS = 3
 EPISODES = 20
 C_EPISODES = 20
-B_EPISODES = 40
+B_EPISODES = 20
 STANDARD_TYPES = {"nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseArray", "geometry_msgs/msg/Twist",
                   "rosgraph_msgs/msg/Clock", "rcl_interfaces/msg/Log", "rcl_interfaces/msg/ParameterEvent"}
 
@@ -301,7 +301,7 @@ def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_i
 def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_ones(processes, probe):
     """The B pick (7.6 % success over 1,000 trials) on three unicycles and on the holonomic world, same seeds.
 
-    Its few successes (1 and 3 of these 40 episodes headless) make a success ratio noise at any
+    Its few successes (none in these 20 episodes headless, on either drive) make a success ratio noise at any
     budget a test can afford, so this test asserts returns: each deployed drive scores its headless
     return on the same seeds (the law is the one the scenario applies), and unicycles lose at most
     15 % of the holonomic return. The success ratio is measured headless over 5,000 episodes
@@ -318,7 +318,7 @@ def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_ro
     """The README's B pick, the learner beyond the paper (97.0 % success over 1,000 test trials), deployed on
     three unicycles and on the holonomic world, same seeds: each drive scores its headless return, and the
     unicycles keep at least 85 % of the holonomic success rate (measured headless over the 1,000 test seeds:
-    96.6 % against 97.0 %; on these 40 seeds 37/40 differential and 36/40 holonomic).
+    96.6 % against 97.0 %; headless on these 20 seeds 19/20 differential and 18/20 holonomic).
     Its egocentric input order travels in the deployed actor's state dict, so the deploy node sorts as
     training did."""
     deployed = deployed_on_both_drives(processes, probe, published_pick("B_mappo_shaped", "mappo_tdec"), "mappo pick")

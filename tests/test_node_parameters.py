@@ -66,7 +66,9 @@ def test_every_bad_parameter_exits_2_with_one_line_and_no_traceback(ros_domain: 
         shown = " ".join(Path(argv[0]).name if i == 0 else a for i, a in enumerate(argv))
         assert proc.returncode == 2, f"{shown}: exit {proc.returncode}\n{out}{err}"
         assert "Traceback" not in out + err, f"{shown}: traceback\n{err}"
-        # Fast DDS's own shared-memory port log (another suite's participant held the lock) is not the node's
+        # Fast DDS's own shared-memory port log is not the node's: these nodes create their participants at once,
+        # and on a loaded machine Fast DDS's 2 s wait for the SHM port lock times out, logs, and takes another
+        # port (eProsima/Fast-DDS#6117); the node still refuses its parameter as asserted.
         lines = [line for line in (out + err).splitlines() if line.strip() and "RTPS_TRANSPORT_SHM" not in line]
         assert len(lines) == 1 and expected in lines[0], f"{shown}: {lines}"
 

@@ -159,11 +159,10 @@ def estimate(sweep: Sweep, states: list[RunState], refresh: bool = False) -> dic
         to_select = len(selecting)
         models = sum(len(candidates(sweep, algo, s.seed)) if s.finished else 1 + sweep.select_final
                      for s in selecting)
-        done = read_json(sweep.out / algo / "test.json")
-        to_test = (to_select > 0 or any(not s.finished for s in mine) or done is None
-                   or (done["trials"], done.get("select_trials", 0), done.get("select_final", False))
-                   != (sweep.test_trials, sweep.select_trials, sweep.select_final)
-                   or test_needed(sweep, algo, {(s.algo, s.seed): s for s in mine}))  # a test of an earlier pick
+        # once every run is finished and scored, test_needed says whether test.json is missing, of an earlier
+        # pick, or by another rule (trials, selection trials, select_final)
+        to_test = (to_select > 0 or any(not s.finished for s in mine)
+                   or test_needed(sweep, algo, {(s.algo, s.seed): s for s in mine}))
         row["test_steps"] = (models * sweep.select_trials + to_test * sweep.test_trials) * steps_per_episode
         row["cpu_seconds"] += row["test_steps"] * cal["act_s"] + (to_select + to_test) * cal["slice_s"]
         per_algo[algo] = row
