@@ -4,6 +4,7 @@
     nice -n 10 /work/bm-venv/bin/python scripts/benchmarl_side_by_side.py train --world B \\
         --learners tdec mappo maddpg --steps 240000 --eval-every 24000 --test 100
     python scripts/benchmarl_side_by_side.py plot --world B          # the project venv (matplotlib)
+    python scripts/benchmarl_side_by_side.py report --world B        # the tables of docs/benchmarl.md
 
 Worlds: B (tdec's ``navigation``), C (``dynamic_targets``) and vmas (VMAS's ``navigation`` through
 scripts/vmas_navigation.py, with the agents' goals as sub-tasks). BenchMARL trains on a tdec world
@@ -208,7 +209,63 @@ def train(args: argparse.Namespace) -> None:
               f"success {100 * final['success_rate']:.1f} %", flush=True)
 
 
-# ---- the figure ----------------------------------------------------------------------------------------
+# ---- the figure and the tables ------------------------------------------------------------------------
+
+def load_runs(out: Path, world: str) -> dict[str, dict[str, Any]]:
+    """Every learner's curve of ``world`` in ``out`` (a stopped run marked by its ``partial`` flag)."""
+    runs = {learner: json.loads(p.read_text()) for learner in LEARNERS
+            if (p := out / f"{world}_{learner}.json").is_file()}
+    if not runs:
+        raise SystemExit(f"no {world}_*.json in {out}")
+    return runs
+
+
+def at_cpu(curve: list[dict[str, float]], cpu: float) -> dict[str, float] | None:
+    """The learner's last test taken within ``cpu`` training CPU-seconds (None before its first)."""
+    done = [p for p in curve if p["cpu_seconds"] <= cpu]
+    return done[-1] if done else None
+
+
+def lead(tdec: dict[str, float] | None, other: dict[str, float]) -> str:
+    """tdec's test minus the other learner's: return, success points, and the steps tdec's test was at."""
+    if tdec is None:
+        return "no test yet"
+    return (f"{tdec['mean_return'] - other['mean_return']:+.1f}, "
+            f"{100 * (tdec['success_rate'] - other['success_rate']):+.0f} pts ({tdec['env_steps']:,} steps)")
+
+
+def report(args: argparse.Namespace) -> None:
+    """Markdown tables: each learner's speed and tests, and tdec against each BenchMARL learner at the same
+    environment steps and at the same training CPU time."""
+    runs = load_runs(args.out, args.world)
+    print("| learner | env steps | training CPU-s | steps per CPU-s | final test: return (std), success | "
+          "best test: return, success (at steps) |")
+    print("|---|---|---|---|---|---|")
+    for name, run in runs.items():
+        curve, final = run["curve"], run["curve"][-1]
+        best = max(curve, key=lambda p: (p["success_rate"], p["mean_return"]))
+        print(f"| {LABELS[name]}{' (partial)' if run.get('partial') else ''} "
+              f"| {final['env_steps']:,} | {final['cpu_seconds']:.0f} "
+              f"| {final['env_steps'] / final['cpu_seconds']:.0f} "
+              f"| {final['mean_return']:.1f} ({final['std_return']:.1f}), {100 * final['success_rate']:.0f} % "
+              f"| {best['mean_return']:.1f}, {100 * best['success_rate']:.0f} % ({best['env_steps']:,}) |")
+    if "tdec" not in runs:
+        return
+    tdec = runs["tdec"]["curve"]
+    for learner, run in runs.items():
+        if learner == "tdec":
+            continue
+        print(f"\ntdec against {LABELS[learner]}: return and success differences (tdec minus it), "
+              "at the same steps | at the same training CPU time (each learner's last test within it)")
+        print("| its test at steps | CPU-s | its return, success | tdec at the same steps | "
+              "tdec within the same CPU-s |")
+        print("|---|---|---|---|---|")
+        for point in run["curve"]:
+            same_steps = min(tdec, key=lambda p: abs(p["env_steps"] - point["env_steps"]))
+            same_cpu = at_cpu(tdec, point["cpu_seconds"])
+            print(f"| {point['env_steps']:,} | {point['cpu_seconds']:.0f} | {point['mean_return']:.1f}, "
+                  f"{100 * point['success_rate']:.0f} % | {lead(same_steps, point)} | {lead(same_cpu, point)} |")
+
 
 def plot(args: argparse.Namespace) -> None:
     import matplotlib
@@ -216,14 +273,10 @@ def plot(args: argparse.Namespace) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = []
-    for learner in LEARNERS:
-        if (p := args.out / f"{args.world}_{learner}.json").is_file():
-            run = json.loads(p.read_text())
-            run["label"] = LABELS[learner] + (" (stopped before its budget)" if run.get("partial") else "")
-            runs.append(run)
-    if not runs:
-        raise SystemExit(f"no {args.world}_*.json in {args.out}")
+    runs = list(load_runs(args.out, args.world).items())
+    for learner, run in runs:
+        run["label"] = LABELS[learner] + (" (stopped before its budget)" if run.get("partial") else "")
+    runs = [run for _, run in runs]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharey="row")
     for run in runs:
         steps = [p["env_steps"] for p in run["curve"]]
@@ -249,7 +302,7 @@ def plot(args: argparse.Namespace) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("command", choices=("train", "plot"))
+    p.add_argument("command", choices=("train", "plot", "report"))
     p.add_argument("--world", choices=WORLDS, default="B")
     p.add_argument("--learners", nargs="+", choices=LEARNERS, default=["tdec", "mappo", "maddpg"])
     p.add_argument("--steps", type=int, default=240_000, help="environment steps per learner")
@@ -263,7 +316,7 @@ def main() -> None:
     p.add_argument("--runs", type=Path, default=Path("/tmp/benchmarl_runs"),
                    help="BenchMARL's save folders (nothing is kept there)")
     args = p.parse_args()
-    train(args) if args.command == "train" else plot(args)
+    {"train": train, "plot": plot, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":
