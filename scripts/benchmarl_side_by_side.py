@@ -5,6 +5,7 @@
         --learners tdec mappo maddpg --steps 240000 --eval-every 24000 --test 100
     python scripts/benchmarl_side_by_side.py plot --world B          # the project venv (matplotlib)
     python scripts/benchmarl_side_by_side.py report --world B        # the tables of docs/benchmarl.md
+    /work/bm-venv/bin/python scripts/benchmarl_side_by_side.py check --world B --test 20   # the wrapper is faithful
 
 Worlds: B (tdec's ``navigation``), C (``dynamic_targets``) and vmas (VMAS's ``navigation`` through
 scripts/vmas_navigation.py, with the agents' goals as sub-tasks). BenchMARL trains on a tdec world
@@ -300,9 +301,27 @@ def plot(args: argparse.Namespace) -> None:
     print(path)
 
 
+def check(args: argparse.Namespace) -> None:
+    """The wrapper check of docs/benchmarl.md: the steer controller through BenchMARL's task and on tdec's world."""
+    from benchmarl_tdec_task import check_wrapper
+
+    from tdec_policy.core.evaluate import TEST_SEED_BASE
+
+    if args.world not in TDEC_SCENARIOS:  # vmas trains BenchMARL on its own VmasTask, not through this wrapper
+        raise SystemExit(f"check: one of {', '.join(TDEC_SCENARIOS)} (the worlds BenchMARL reaches through TdecTask)")
+    rows = check_wrapper(args.world, args.test, TEST_SEED_BASE)
+    for seed, wrapped, direct, diff in rows:
+        print(f"seed {seed}: through the wrapper {wrapped:9.3f}, tdec's world {direct:9.3f}, "
+              f"largest observation difference {diff:.1e}")
+    worst = max(abs(w - d) for _, w, d, _ in rows)
+    print(f"{args.world}: {len(rows)} episodes, largest return difference {worst:.1e}")
+    if worst > 1e-3:
+        raise SystemExit(1)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("command", choices=("train", "plot", "report"))
+    p.add_argument("command", choices=("train", "plot", "report", "check"))
     p.add_argument("--world", choices=WORLDS, default="B")
     p.add_argument("--learners", nargs="+", choices=LEARNERS, default=["tdec", "mappo", "maddpg"])
     p.add_argument("--steps", type=int, default=240_000, help="environment steps per learner")
@@ -316,7 +335,7 @@ def main() -> None:
     p.add_argument("--runs", type=Path, default=Path("/tmp/benchmarl_runs"),
                    help="BenchMARL's save folders (nothing is kept there)")
     args = p.parse_args()
-    {"train": train, "plot": plot, "report": report}[args.command](args)
+    {"train": train, "plot": plot, "report": report, "check": check}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -147,3 +147,34 @@ class TestCallback(Callback):
         frames = self.experiment.total_frames
         if self.curve.due(frames) or frames >= self.steps:
             self.curve.record(frames, benchmarl_actor(self.experiment))
+
+
+def check_wrapper(world: str, episodes: int, seed_base: int) -> list[tuple[int, float, float, float]]:
+    """The assign-and-steer controller (tdec_policy.core.reference) through :class:`TdecTask`'s env and on the
+    raw world, the same seeds: each episode's (seed, return through the wrapper, raw return, largest
+    observation difference). Equal returns say that BenchMARL sees the observations, applies the actions and
+    collects the rewards of tdec's world."""
+    from tdec_policy.core.reference import steer_policy
+
+    env = TdecTask(name=f"TDEC_{world}", config={"world": world}).get_env_fun(1, True, None, "cpu")()
+    raw = make_world(world)
+    act = steer_policy(raw.observation_layout())
+    (group, agents), = env.group_map.items()
+    rows = []
+    for j in range(episodes):
+        td, (obs, _) = env.reset(seed=seed_base + j), raw.reset(seed=seed_base + j)
+        wrapped = direct = diff = 0.0
+        for _ in range(raw.max_steps):
+            diff = max(diff, float(np.abs(td[group, "observation"].numpy() - np.stack([obs[a] for a in agents])).max()))
+            actions = {a: act(i, obs[a], None) for i, a in enumerate(agents)}
+            td[group, "action"] = torch.as_tensor(np.stack([actions[a] for a in agents]), dtype=torch.float32)
+            td = env.step(td)
+            wrapped += float(td["next", group, "reward"].sum())
+            obs, _, terms, truncs, infos = raw.step(actions)
+            direct += sum(float(np.sum(infos[a]["reward_vector"])) for a in agents)
+            done = bool(td["next", "done"].any())
+            td = td["next"]
+            if done or any(terms.values()) or any(truncs.values()):
+                break
+        rows.append((seed_base + j, wrapped, direct, diff))
+    return rows
