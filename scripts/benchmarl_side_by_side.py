@@ -179,6 +179,13 @@ def train_benchmarl(world: str, algo: str, steps: int, curve: Curve, seed: int, 
             "model": {"num_cells": list(MlpConfig.get_from_yaml().num_cells)}}
 
 
+def mark_stopped(path: Path, reason: str) -> None:
+    """Keep a learner's curve so far (``partial``) with why its training stopped, so the figure and the
+    tables show it and the other learners still run."""
+    run = json.loads(path.read_text()) if path.is_file() else {"partial": True, "curve": []}
+    path.write_text(json.dumps({**run, "partial": True, "stopped": reason}, indent=1) + "\n")
+
+
 def train(args: argparse.Namespace) -> None:
     from tdec_policy.core.evaluate import TEST_SEED_BASE
 
@@ -191,11 +198,17 @@ def train(args: argparse.Namespace) -> None:
         path = args.out / f"{args.world}_{learner}.json"
         curve.partial = path
         start = time.process_time()
-        if learner == "tdec":
-            meta = train_tdec(args.world, args.steps, curve, args.seed, args.set)
-        else:
-            meta = train_benchmarl(args.world, learner, args.steps, curve, args.seed, args.frames_per_batch,
-                                   args.runs / f"{args.world}_{learner}")
+        try:
+            if learner == "tdec":
+                meta = train_tdec(args.world, args.steps, curve, args.seed, args.set)
+            else:
+                meta = train_benchmarl(args.world, learner, args.steps, curve, args.seed, args.frames_per_batch,
+                                       args.runs / f"{args.world}_{learner}")
+        except Exception as error:  # e.g. a diverged policy's NaN actions, which the world refuses
+            mark_stopped(path, f"{type(error).__name__}: {error}")
+            print(f"{path}: stopped before its budget ({type(error).__name__}: {error}); the next learner runs",
+                  flush=True)
+            continue
         final = curve.points[-1]
         summary = {
             "world": args.world, "learner": learner, "label": LABELS[learner], "seed": args.seed,
@@ -243,9 +256,14 @@ def report(args: argparse.Namespace) -> None:
           "best test: return, success (at steps) |")
     print("|---|---|---|---|---|---|")
     for name, run in runs.items():
-        curve, final = run["curve"], run["curve"][-1]
+        curve = run["curve"]
+        if not curve:
+            print(f"| {LABELS[name]} (stopped before its first test: {run.get('stopped', '?')}) | | | | | |")
+            continue
+        final = curve[-1]
         best = max(curve, key=lambda p: (p["success_rate"], p["mean_return"]))
-        print(f"| {LABELS[name]}{' (partial)' if run.get('partial') else ''} "
+        stopped = f" (stopped: {run['stopped'].split(':')[0]})" if run.get("stopped") else ""
+        print(f"| {LABELS[name]}{' (partial)' if run.get('partial') else ''}{stopped} "
               f"| {final['env_steps']:,} | {final['cpu_seconds']:.0f} "
               f"| {final['env_steps'] / final['cpu_seconds']:.0f} "
               f"| {final['mean_return']:.1f} ({final['std_return']:.1f}), {100 * final['success_rate']:.0f} % "
