@@ -2,7 +2,7 @@
 
     export PYTHONPATH=scripts:tdec_policy:tdec_sim OMP_NUM_THREADS=1
     nice -n 10 /work/bm-venv/bin/python scripts/benchmarl_side_by_side.py train --world B \\
-        --learners tdec mappo maddpg --steps 240000 --eval-every 24000 --test 100
+        --learners tdec mappo maddpg --steps 300000 --eval-every 30000 --test 100
     python scripts/benchmarl_side_by_side.py plot --world B          # the project venv (matplotlib)
     python scripts/benchmarl_side_by_side.py report --world B        # the tables of docs/benchmarl.md
     /work/bm-venv/bin/python scripts/benchmarl_side_by_side.py check --world B --test 20   # the wrapper is faithful
@@ -197,6 +197,7 @@ def train(args: argparse.Namespace) -> None:
         curve = Curve(args.world, args.eval_every, args.test, TEST_SEED_BASE)
         path = args.out / f"{args.world}_{learner}.json"
         curve.partial = path
+        path.write_text(json.dumps({"partial": True, "curve": []}) + "\n")  # this run replaces an earlier one
         start = time.process_time()
         try:
             if learner == "tdec":
@@ -292,12 +293,10 @@ def plot(args: argparse.Namespace) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = list(load_runs(args.out, args.world).items())
-    for learner, run in runs:
-        run["label"] = LABELS[learner] + (" (stopped before its budget)" if run.get("partial") else "")
-    runs = [run for _, run in runs]
+    runs = load_runs(args.out, args.world)
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharey="row")
-    for run in runs:
+    for learner, run in runs.items():
+        run["label"] = LABELS[learner] + (" (stopped before its budget)" if run.get("partial") else "")
         steps = [p["env_steps"] for p in run["curve"]]
         cpu = [p["cpu_seconds"] / 60 for p in run["curve"]]
         for row, key, scale in ((0, "mean_return", 1), (1, "success_rate", 100)):
@@ -342,8 +341,8 @@ def main() -> None:
     p.add_argument("command", choices=("train", "plot", "report", "check"))
     p.add_argument("--world", choices=WORLDS, default="B")
     p.add_argument("--learners", nargs="+", choices=LEARNERS, default=["tdec", "mappo", "maddpg"])
-    p.add_argument("--steps", type=int, default=240_000, help="environment steps per learner")
-    p.add_argument("--eval-every", type=int, default=24_000, help="environment steps between tests")
+    p.add_argument("--steps", type=int, default=300_000, help="environment steps per learner")
+    p.add_argument("--eval-every", type=int, default=30_000, help="environment steps between tests")
     p.add_argument("--test", type=int, default=100, help="test episodes (seeds TEST_SEED_BASE + j)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--frames-per-batch", type=int, default=0,
