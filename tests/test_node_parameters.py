@@ -162,6 +162,25 @@ def test_an_agent_for_a_robot_the_world_does_not_have_says_so_and_so_does_the_wo
     assert world.poll() is None and agent.poll() is None
 
 
+def test_a_second_world_on_the_same_graph_is_named_and_the_trainer_says_why_it_refuses_repeats(processes, probe):
+    """A by-hand run once showed the trainer's misaligned count only: a second world on the domain repeated
+    every (episode, step). Each world now names the other, and the trainer names what it refused and why."""
+    worlds = [processes.ros2_run("tdec_sim", "world"),
+              processes.ros2_run("tdec_sim", "world", "--ros-args", "-r", "__node:=world2")]
+    trainer = processes.ros2_run("tdec_policy", "trainer")
+    for world in worlds:
+        probe.spin_until(lambda w=world: "a second world on this graph (same ROS_DOMAIN_ID and namespace)?"
+                         in processes.log_of(w), 60, "each world to name the other")
+    observation = probe.node.create_publisher(Observation, "/robot1/observation", TRAINING_QOS)
+    repeat = Observation(robot_id=1, episode=0, step=0, data=[0.0] * 14)  # navigation's 14 numbers
+
+    def refused() -> bool:
+        observation.publish(repeat)
+        return "the fleet: ignored the obs of robot 1 for episode 0, step 0: a repeat" in processes.log_of(trainer)
+    probe.spin_until(refused, 60, "the trainer to say why it refused the repeated observation")
+    assert all(n.poll() is None for n in (*worlds, trainer)), "refusing foreign data stops no node"
+
+
 def test_a_parameter_a_node_does_not_declare_is_warned_about_with_the_closest_declared_name(processes, probe):
     world = processes.ros2_run("tdec_sim", "world", *p("rat:=20", "wheelbase:=0.16", "max_episodes:=1"))
     agent = processes.ros2_run("tdec_policy", "agent", "--id", "1", *p("explor:=false"))

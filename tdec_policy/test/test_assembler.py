@@ -86,6 +86,7 @@ def test_an_action_the_world_zero_filled_is_stored_as_zero_even_if_it_arrives_la
     np.testing.assert_array_equal(by_step[1].act[1], [0.0, 0.0])
     np.testing.assert_array_equal(by_step[0].next_act[1], [0.0, 0.0])
     assert asm.misaligned == 1, "the late action is refused"
+    assert asm.rejected == {"its step was already assembled or dropped": 1}
 
 
 def test_each_transition_keeps_the_weights_version_and_log_probability_of_every_action() -> None:
@@ -102,8 +103,9 @@ def test_each_transition_keeps_the_weights_version_and_log_probability_of_every_
     assert by_step[2].log_probs[0] == -0.5 and np.isnan(by_step[2].log_probs[1])
 
 
-def test_repeats_wrong_sizes_and_unknown_robots_are_counted_misaligned() -> None:
-    asm = TransitionAssembler(N, D, A, M)
+def test_repeats_wrong_sizes_and_unknown_robots_are_counted_misaligned_with_their_reason() -> None:
+    heard: list[tuple[str, str]] = []
+    asm = TransitionAssembler(N, D, A, M, on_reject=lambda reason, what: heard.append((reason, what)))
     feed(asm, episode_messages(0, 2))
     asm.add_action(1, 0, 0, np.zeros(A))  # step already assembled
     asm.add_observation(3, 0, 5, np.zeros(D))  # no robot 3
@@ -111,3 +113,9 @@ def test_repeats_wrong_sizes_and_unknown_robots_are_counted_misaligned() -> None
     asm.add_observation(1, 1, 0, np.zeros(D))
     asm.add_observation(1, 1, 0, np.zeros(D))  # duplicate
     assert asm.misaligned == 4
+    assert asm.rejected == {"its step was already assembled or dropped": 1, "unknown robot id": 1,
+                            f"size ({M + 1},) instead of ({M},)": 1, "a repeat": 1}
+    assert heard[0] == ("its step was already assembled or dropped", "act of robot 1 for episode 0, step 0")
+    assert [what for _, what in heard[1:]] == ["obs of robot 3 for episode 0, step 5",
+                                               "reward of robot 1 for episode 1, step 0",
+                                               "obs of robot 1 for episode 1, step 0"]

@@ -15,7 +15,8 @@ Accounting, so that loss is visible rather than silent:
   running world (or starts after it) cannot have what was published before it subscribed, and
   its topics match one by one; once one transition is complete, every topic is delivering;
 - ``misaligned``: a message for a step already assembled, a repeated one, one whose robot id or
-  sizes do not fit, is counted and ignored.
+  sizes do not fit, is counted and ignored; ``rejected`` counts them by reason, and ``on_reject``
+  (when given) hears each one, so a node can say what it refused rather than only how many.
 
 Each action keeps the weights version and log-probability it came with (``Action.policy_version``,
 ``Action.log_prob``), so an on-policy trainer can tell which transitions its current policy took; a
@@ -24,7 +25,8 @@ zero-filled action has version ``ZERO_FILLED`` and no log-probability.
 
 from __future__ import annotations
 
-from collections import OrderedDict
+from collections import Counter, OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -69,7 +71,9 @@ class _Slot:
 class TransitionAssembler:
     """Buffers messages per (episode, step) slot and emits transitions as soon as they are complete."""
 
-    def __init__(self, num_agents: int, obs_dim: int, act_dim: int, num_tasks: int, max_lag: int = 5000) -> None:
+    def __init__(self, num_agents: int, obs_dim: int, act_dim: int, num_tasks: int, max_lag: int = 5000,
+                 on_reject: Callable[[str, str], None] | None = None) -> None:
+        """``on_reject(reason, what)`` is called for every message counted misaligned."""
         self.robots = tuple(range(1, num_agents + 1))
         self.obs_dim, self.act_dim, self.num_tasks = obs_dim, act_dim, num_tasks
         self.max_lag = max_lag
@@ -79,6 +83,8 @@ class TransitionAssembler:
         self.missing = 0
         self.skipped = 0
         self.misaligned = 0
+        self.rejected: Counter[str] = Counter()  # misaligned messages by reason
+        self.on_reject = on_reject
         self.emitted = 0
         self.first_emitted: tuple[int, int] | None = None
 
@@ -103,7 +109,7 @@ class TransitionAssembler:
             slot = self.slots.get((episode, step))
             if slot is not None and robot in slot.act:
                 del slot.act[robot]
-                self.misaligned += 1
+                self.reject("overridden by the world's zero action", "act", robot, episode, step)
         return self._add("reward", robot, episode, step, np.asarray(rewards, np.float32), self.num_tasks,
                          ends=(done, terminated), zero_action=action_missing)
 
@@ -113,14 +119,20 @@ class TransitionAssembler:
         self.received += 1
         key = (episode, step)
         slot = self.slots.get(key)
-        if robot not in self.robots or data.shape != (size,) or (slot is None and key in self.assembled):
-            self.misaligned += 1
+        if robot not in self.robots:
+            self.reject("unknown robot id", kind, robot, episode, step)
+            return []
+        if data.shape != (size,):
+            self.reject(f"size {data.shape} instead of ({size},)", kind, robot, episode, step)
+            return []
+        if slot is None and key in self.assembled:
+            self.reject("its step was already assembled or dropped", kind, robot, episode, step)
             return []
         if slot is None:
             slot = self.slots[key] = _Slot(created=self.received, predecessor_emitted=step == 0)
         store = getattr(slot, kind)
         if robot in store:
-            self.misaligned += 1
+            self.reject("a repeat", kind, robot, episode, step)
             return []
         store[robot] = data
         if kind == "act":
@@ -133,6 +145,13 @@ class TransitionAssembler:
         ready = self._emit_ready(episode, step - 1) + self._emit_ready(episode, step)
         self._expire()
         return ready
+
+    def reject(self, reason: str, kind: str, robot: int, episode: int, step: int) -> None:
+        """Count one misaligned message (also for refusals made before intake, such as an invalid action)."""
+        self.misaligned += 1
+        self.rejected[reason] += 1
+        if self.on_reject is not None:
+            self.on_reject(reason, f"{kind} of robot {robot} for episode {episode}, step {step}")
 
     # -- assembly -----------------------------------------------------------------------------
 

@@ -47,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -174,7 +175,11 @@ class Fleet:
 
     @property
     def label(self) -> str:
-        return f"fleet {self.name}" if self.name else "the fleet"
+        return fleet_label(self.name)
+
+
+def fleet_label(name: str) -> str:
+    return f"fleet {name}" if name else "the fleet"
 
 
 class TrainerNode(ManagedNode):
@@ -228,7 +233,8 @@ class TrainerNode(ManagedNode):
         self.robot_ids = tuple(range(1, self.spec.num_agents + 1))
         self.action_space = env.action_space(self.spec.agents[0])
         self.fleets = [Fleet(name, TransitionAssembler(self.spec.num_agents, self.spec.obs_dim, self.spec.act_dim,
-                                                       self.spec.num_tasks, max_lag=p["max_lag"]),
+                                                       self.spec.num_tasks, max_lag=p["max_lag"],
+                                                       on_reject=self._rejection_logger(name)),
                              last_returns=np.zeros(self.spec.num_tasks)) for name in self.fleet_names]
         self.checkpoint_dir = Path(p["checkpoint_dir"]) if p["checkpoint_dir"] else None
         self.train_cfg = TrainConfig(scenario=p["scenario"], algo=self.algo, episodes=self.episodes_planned,
@@ -322,6 +328,14 @@ class TrainerNode(ManagedNode):
 
     # -- experience ---------------------------------------------------------------------------
 
+    def _rejection_logger(self, fleet: str) -> Callable[[str, str], None]:
+        """Each kind of misaligned message logged (rate-limited per kind), so the count comes with its cause."""
+        label = fleet_label(fleet)
+
+        def log(reason: str, what: str) -> None:
+            self.guard.log.warn(f"misaligned {fleet} {reason}", f"{label}: ignored the {what}: {reason}", period=10.0)
+        return log
+
     def _on_observation(self, fleet: Fleet, msg: Observation) -> None:
         self._learn(fleet, fleet.assembler.add_observation(msg.robot_id, msg.episode, msg.step, as_numpy(msg.data)))
 
@@ -329,7 +343,7 @@ class TrainerNode(ManagedNode):
         sent = as_numpy(msg.data)
         action, _ = applied_action(sent, self.action_space)
         if action is None:  # the world refused it too; the robot's valid action may follow
-            fleet.assembler.misaligned += 1
+            fleet.assembler.reject("refused by the action space", "act", msg.robot_id, msg.episode, msg.step)
             return
         # On-policy learners learn from the Gaussian sample itself (its log-probability is of it); the world clips it.
         taken = sent.astype(np.float32) if self.on_policy else action
@@ -606,7 +620,9 @@ class TrainerNode(ManagedNode):
             a = fleet.assembler
             dropped = (f", {fleet.off_policy} not taken by the current policy (dropped), {fleet.short_updates} "
                        f"updates without the rest of its share" if self.on_policy else "")
-            return (f"{a.emitted} transitions, {a.missing} missing, {a.misaligned} misaligned, "
+            why = ", ".join(f"{n} {reason}" for reason, n in a.rejected.most_common())
+            why = f" ({why})" if why else ""
+            return (f"{a.emitted} transitions, {a.missing} missing, {a.misaligned} misaligned{why}, "
                     f"{a.skipped} skipped before its first complete transition{dropped}")
 
         if self.fleet_names == [""]:

@@ -288,7 +288,7 @@ class WorldNode(ManagedNode):
         self.last_marker_wall = 0.0
 
         self._reset_episode(seed=self.seed)
-        wall_timer(self, 2.0, self._check_foreign_robots)
+        wall_timer(self, 2.0, self._check_graph)
         self.get_logger().info(
             f"world: {p['scenario']} with {len(self.robot_ids)} robots, tasks {self.task_names}, mode {self.mode}")
 
@@ -354,6 +354,16 @@ class WorldNode(ManagedNode):
     def _max_action_age(self) -> int | None:
         """Realtime: steps after which an action is stale (one older than the watchdog timeout)."""
         return max(1, int(np.ceil(self.watchdog_timeout * self.rate))) if self.mode == "realtime" else None
+
+    def _check_graph(self) -> None:
+        """Warn about what mixes foreign data into this graph: a wrong agent id, or another world on its topics."""
+        self._check_foreign_robots()
+        shared = [pub.topic_name for pub in self.obs_pubs.values() if self.count_publishers(pub.topic_name) > 1]
+        if shared:
+            self.log.warn("another world", f"another node publishes on {', '.join(shared)}: a second world on this "
+                                           "graph (same ROS_DOMAIN_ID and namespace)? Its episodes mix with this "
+                                           "one's: agents answer both, and the trainer refuses the repeats as "
+                                           "misaligned. Give each world its own domain or namespace", period=30.0)
 
     def _check_foreign_robots(self) -> None:
         """Warn about action publishers for robots this world does not have (an agent with a wrong --id)."""
