@@ -7,7 +7,9 @@ assign-and-steer controller each: success rate, robot contacts per episode (the 
 summed over robots: each contact costs its robot -1 on every sub-task), and over episodes the largest
 final distance from a target to its nearest robot (median and 90th percentile; success needs every one
 <= 0.15 m at the last step), and the share of episodes whose every target ends within 0.2 m and 0.3 m (what
-success would be if "covered" were that loose). Then the failed episodes of the model with their final distances.
+success would be if "covered" were that loose), and the share of episodes that end with an idle robot: one
+that is nobody's nearest robot, because another is the nearest of two targets (an assignment failure, rather
+than a robot short of its own target). Then the failed episodes of the model with their final distances.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def main() -> None:
                 "steer": lambda o: np.stack([steer(i, o[i], np.random.default_rng(0)) for i in range(len(o))])}
     report: dict = {"model": args.model, "episodes": args.episodes}
     for label, act in policies.items():
-        contacts, successes, worst, failed = [], [], [], []
+        contacts, successes, worst, idle, failed = [], [], [], [], []
         for j in range(args.episodes):
             obs, _ = env.reset(seed=TEST_SEED_BASE + j)
             count = 0
@@ -49,17 +51,23 @@ def main() -> None:
                 obs, _, _, _, infos = env.step({name: a[i] for i, name in enumerate(names)})
                 count += sum(int(infos[name][COLLISIONS_KEY]) for name in names)
             snap = env.snapshot()
-            final = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1).min(1)
+            distances = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1)
+            final, nearest = distances.min(1), distances.argmin(1)
             ok = all(bool(infos[name][SUCCESS_KEY]) for name in names)
             contacts.append(count)
             successes.append(ok)
             worst.append(final.max())
+            idle.append(len(set(nearest.tolist())) < len(nearest))
             if not ok and label == "model":
-                failed.append({"seed": TEST_SEED_BASE + j, "final_distances": np.round(final, 3).tolist()})
+                failed.append({"seed": TEST_SEED_BASE + j, "final_distances": np.round(final, 3).tolist(),
+                               "idle_robot": idle[-1]})
         report[label] = {"success_rate": float(np.mean(successes)), "contacts_per_episode": float(np.mean(contacts)),
                          "worst_final_distance_median": float(np.median(worst)),
                          "worst_final_distance_p90": float(np.percentile(worst, 90)),
-                         **{f"within_{d}_m": float(np.mean(np.array(worst) <= d)) for d in LOOSER}}
+                         **{f"within_{d}_m": float(np.mean(np.array(worst) <= d)) for d in LOOSER},
+                         "idle_robot_at_end": float(np.mean(idle)),
+                         "idle_robot_at_end_of_failures": float(np.mean(
+                             [i for i, ok in zip(idle, successes, strict=True) if not ok] or [0.0]))}
         if label == "model":
             report["model_failures"] = failed
         print(label, json.dumps(report[label]))
