@@ -36,6 +36,19 @@ def test_reward_vector_is_eq38_computed_from_the_geometry():
             assert rewards[a] == pytest.approx(-dist.min(axis=1).sum() + env.num_targets * rho, abs=1e-12)
 
 
+def test_cover_bonus_adds_to_each_covered_sub_task_only():
+    """A robot on target 1 (inside success_distance) and none near target 2: only sub-task 1 gets the bonus."""
+    plain, shaped = NavigationEnv(num_agents=2), NavigationEnv(num_agents=2, cover_bonus=0.5)
+    options = {"robot_positions": [[-0.5, 0.0], [0.5, 0.5]], "target_positions": [[-0.45, 0.0], [0.5, -0.5]]}
+    for env in (plain, shaped):
+        env.reset(seed=0, options=options)
+    infos = [env.step(_still(env))[4] for env in (plain, shaped)]
+    for a in plain.possible_agents:
+        np.testing.assert_allclose(infos[1][a][REWARD_VECTOR_KEY] - infos[0][a][REWARD_VECTOR_KEY], [0.5, 0.0])
+    with pytest.raises(ValueError, match="cover_bonus must be finite"):
+        NavigationEnv(cover_bonus=float("nan"))
+
+
 def test_penalty_fires_when_robots_overlap_and_only_for_them():
     env = NavigationEnv(num_agents=3)
     env.reset(options={"robot_positions": [[0.0, 0.0], [2 * R - 0.01, 0.0], [-0.6, -0.6]]})

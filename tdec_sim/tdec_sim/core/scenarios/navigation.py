@@ -15,6 +15,10 @@ the step the contact begins (``collision_rule="onset"``, pymunk's ``begin`` even
 a penalty on every step two robots touch at any substep (``collision_rule="every_step"``), also
 charges robots resting against each other on every step; measured in docs/experiments/
 sim_b_plateau.md, it is what held MADPG(-TDec) at about -200 on B.
+
+``cover_bonus`` (default 0: the paper's reward) adds that much to sub-task k on every step target k has
+a robot within ``success_distance``: a training-time shaping for the last centimetres, which eq. (37)
+prices at 1 per metre while success needs them.
 """
 
 from __future__ import annotations
@@ -273,6 +277,7 @@ class NavigationEnv(TaskDecomposedEnv):
         success_distance: float | None = None,
         collision_penalty: float = -1.0,
         collision_rule: str = "onset",
+        cover_bonus: float = 0.0,
         dt: float = 0.1,
         substeps: int = 4,
         drive: str = "holonomic",
@@ -296,6 +301,9 @@ class NavigationEnv(TaskDecomposedEnv):
             raise ValueError(f"collision_rule must be one of {COLLISION_RULES}, got {collision_rule!r}")
         if drive not in DRIVES:
             raise ValueError(f"drive must be one of {DRIVES}, got {drive!r}")
+        if not math.isfinite(cover_bonus):
+            raise ValueError(f"cover_bonus must be finite, got {cover_bonus}")
+        self.cover_bonus = cover_bonus
         self.drive = drive
         self.unicycle_limits = UnicycleLimits(max_linear_speed, max_angular_speed, heading_gain)
         if render_mode is not None:
@@ -516,7 +524,10 @@ class NavigationEnv(TaskDecomposedEnv):
     def _reward_vectors(self, min_distances: np.ndarray, contacts: np.ndarray) -> np.ndarray:
         """Eq. (38) for every robot at once: [N, M] with r_k^i = -min_j dis(T_k, A_j) + rho^i."""
         rho = np.where(contacts > 0, self.collision_penalty, 0.0)
-        return rho[:, None] - min_distances[None, :]
+        vectors = rho[:, None] - min_distances[None, :]
+        if self.cover_bonus:
+            vectors += np.where(min_distances <= self.success_distance, self.cover_bonus, 0.0)[None, :]
+        return vectors
 
     def _settle_robot_velocities(self) -> None:
         """Clamp to ``max_speed`` and flush idle speeds to zero, writing back only when needed."""
