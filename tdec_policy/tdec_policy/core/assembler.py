@@ -82,11 +82,15 @@ class TransitionAssembler:
         self.received = 0
         self.missing = 0
         self.skipped = 0
-        self.misaligned = 0
         self.rejected: Counter[str] = Counter()  # misaligned messages by reason
         self.on_reject = on_reject
         self.emitted = 0
         self.first_emitted: tuple[int, int] | None = None
+
+    @property
+    def misaligned(self) -> int:
+        """Messages counted and ignored, over every reason."""
+        return self.rejected.total()
 
     # -- intake -------------------------------------------------------------------------------
 
@@ -148,7 +152,6 @@ class TransitionAssembler:
 
     def reject(self, reason: str, kind: str, robot: int, episode: int, step: int) -> None:
         """Count one misaligned message (also for refusals made before intake, such as an invalid action)."""
-        self.misaligned += 1
         self.rejected[reason] += 1
         if self.on_reject is not None:
             self.on_reject(reason, f"{kind} of robot {robot} for episode {episode}, step {step}")
