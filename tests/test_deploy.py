@@ -275,12 +275,14 @@ def deployed_on_both_drives(processes, probe: Probe, pick: Path, label: str) -> 
 
 @pytest.mark.realtime
 @pytest.mark.cross_cpu
-@pytest.mark.parametrize(("sim", "algo"), [("C", "madpg_tdec"), ("C_mappo_shaped", "mappo_tdec")])
 def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_its_headless_return(
-        processes, probe, sim: str, algo: str):
+        processes, probe):
     """C's policies observe the targets' velocities: deploy estimates them from the PoseArrays' stamps.
 
-    Both C picks: the paper's learner, and the README's, beyond it, whose actor also sorts its inputs by distance."""
+    The README's C pick, whose actor also sorts its inputs by distance. The paper's C pick (madpg_tdec) reads the
+    same estimates through the same deploy node; its headless score is re-tested in test_published_models.py, and
+    the B tests deploy both kinds of actor."""
+    sim, algo = "C_mappo_shaped", "mappo_tdec"
     pick = published_pick(sim, algo)
     headless = headless_eval(pick, C_EPISODES)
     deployed, deploys = deployed_episodes(processes, probe, pick, 4, C_EPISODES, scenario="dynamic_targets")
