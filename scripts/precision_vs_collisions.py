@@ -9,7 +9,11 @@ final distance from a target to its nearest robot (median and 90th percentile; s
 <= 0.15 m at the last step), and the share of episodes whose every target ends within 0.2 m and 0.3 m (what
 success would be if "covered" were that loose), and the share of episodes that end with an idle robot: one
 that is nobody's nearest robot, because another is the nearest of two targets (an assignment failure, rather
-than a robot short of its own target). Then the failed episodes of the model with their final distances.
+than a robot short of its own target). How closely the robots follow the targets: each target's distance
+to its nearest robot averaged over all steps (what eq. (37) charges), the step at which every target is
+first covered (median over episodes that get there), and over the last ``TAIL`` steps the share of steps
+with every target covered and the median speed of a target relative to its nearest robot (on C, whether
+a covering robot moves with its target). Then the failed episodes of the model with their final distances.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from tdec_policy.core.train import load_run
 from tdec_sim.core.scenarios import COLLISIONS_KEY, SUCCESS_KEY
 
 LOOSER = (0.2, 0.3)  # metres: "every target within d" for d looser than success's robot radius (0.15)
+TAIL = 10  # the last steps of an episode, over which tracking is measured
 
 
 def main() -> None:
@@ -43,15 +48,26 @@ def main() -> None:
     report: dict = {"model": args.model, "episodes": args.episodes}
     for label, act in policies.items():
         contacts, successes, worst, idle, failed = [], [], [], [], []
+        mean_distance, first_covered, tail_covered, tail_speed = [], [], [], []
         for j in range(args.episodes):
             obs, _ = env.reset(seed=TEST_SEED_BASE + j)
-            count = 0
-            for _ in range(env.max_steps):
+            count, step_distances, covered_at = 0, [], None
+            for t in range(env.max_steps):
                 a = act(np.stack([obs[name] for name in names]))
                 obs, _, _, _, infos = env.step({name: a[i] for i, name in enumerate(names)})
                 count += sum(int(infos[name][COLLISIONS_KEY]) for name in names)
-            snap = env.snapshot()
-            distances = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1)
+                snap = env.snapshot()
+                distances = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1)
+                step_distances.append(distances.min(1))
+                if covered_at is None and bool(infos[names[0]][SUCCESS_KEY]):
+                    covered_at = t + 1
+                if t >= env.max_steps - TAIL:
+                    tail_covered.append(bool(infos[names[0]][SUCCESS_KEY]))
+                    relative = snap.target_velocities - snap.robot_velocities[distances.argmin(1)]
+                    tail_speed.extend(np.linalg.norm(relative, axis=1).tolist())
+            mean_distance.append(float(np.mean(step_distances)))
+            if covered_at is not None:
+                first_covered.append(covered_at)
             final, nearest = distances.min(1), distances.argmin(1)
             ok = all(bool(infos[name][SUCCESS_KEY]) for name in names)
             contacts.append(count)
@@ -67,7 +83,12 @@ def main() -> None:
                          **{f"within_{d}_m": float(np.mean(np.array(worst) <= d)) for d in LOOSER},
                          "idle_robot_at_end": float(np.mean(idle)),
                          "idle_robot_at_end_of_failures": float(np.mean(
-                             [i for i, ok in zip(idle, successes, strict=True) if not ok] or [0.0]))}
+                             [i for i, ok in zip(idle, successes, strict=True) if not ok] or [0.0])),
+                         "mean_target_distance": float(np.mean(mean_distance)),
+                         "first_all_covered_step_median": float(np.median(first_covered)) if first_covered else None,
+                         "ever_all_covered": len(first_covered) / args.episodes,
+                         f"all_covered_last_{TAIL}_steps": float(np.mean(tail_covered)),
+                         f"relative_speed_last_{TAIL}_steps_median": float(np.median(tail_speed))}
         if label == "model":
             report["model_failures"] = failed
         print(label, json.dumps(report[label]))
