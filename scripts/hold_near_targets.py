@@ -8,7 +8,9 @@ every target at some step in 98 % of episodes but its robots slip off the moving
 nearest target is within ``--within`` metres: then it takes ``tdec reference``'s steering law towards that
 target, ``kp (T - A) + kd (v_T - v)`` (no assignment). The model was not trained with the hold, so this is a
 bound from below on what a learner trained with one could do, not a learned result. Prints the model alone
-and with the hold at each distance: success rate, mean return (as ``tdec eval``) and contacts per episode.
+and with the hold at each distance: success rate, mean return (as ``tdec eval``), contacts per episode, and
+the share of the failed episodes that end with an idle robot (as ``precision_vs_collisions.py`` counts it:
+an assignment failure, which a hold cannot fix).
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ def main() -> None:
     fields = field_slices(env.observation_layout())
     report: dict = {"model": args.model, "episodes": args.episodes}
     for within in [0.0, *args.within]:
-        returns, successes, contacts = [], [], []
+        returns, successes, contacts, idle = [], [], [], []
         for j in range(args.episodes):
             obs, _ = env.reset(seed=TEST_SEED_BASE + j)
             total, count = 0.0, 0
@@ -75,9 +77,14 @@ def main() -> None:
             returns.append(total)
             successes.append(all(bool(infos[name][SUCCESS_KEY]) for name in names))
             contacts.append(count)
+            snap = env.snapshot()
+            nearest = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1).argmin(1)
+            idle.append(len(set(nearest.tolist())) < len(nearest))
         label = "model" if within == 0.0 else f"model, hold within {within} m"
         report[label] = {"success_rate": float(np.mean(successes)), "mean_return": float(np.mean(returns)),
-                         "contacts_per_episode": float(np.mean(contacts))}
+                         "contacts_per_episode": float(np.mean(contacts)),
+                         "idle_robot_of_failures": float(np.mean(
+                             [i for i, ok in zip(idle, successes, strict=True) if not ok] or [0.0]))}
         print(label, json.dumps(report[label]), flush=True)
     print(json.dumps(report))
 
