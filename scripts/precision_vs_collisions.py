@@ -1,9 +1,11 @@
-"""Where a B model's episodes fail: final distances to the targets and robot contacts, beside the controller.
+"""Where a B or C model's episodes fail: final distances to the targets and robot contacts, beside the controller.
 
     python scripts/precision_vs_collisions.py results/B_mappo/mappo_tdec/seed_1/best.pt [--episodes 300]
+        [--hold-within 0.15 0.2]
 
 On the first ``--episodes`` test seeds of ``tdec eval``, the model (deterministic) and ``tdec reference``'s
-assign-and-steer controller each: success rate, robot contacts per episode (the ``collisions`` info,
+assign-and-steer controller each: success rate, mean return (as ``tdec eval``), robot contacts per episode
+(the ``collisions`` info,
 summed over robots: each contact costs its robot -1 on every sub-task), and over episodes the largest
 final distance from a target to its nearest robot (median and 90th percentile; success needs every one
 <= 0.15 m at the last step), and the share of episodes whose every target ends within 0.2 m and 0.3 m (what
@@ -14,6 +16,11 @@ to its nearest robot averaged over all steps (what eq. (37) charges), the step a
 first covered (median over episodes that get there), and over the last ``TAIL`` steps the share of steps
 with every target covered and the median speed of a target relative to its nearest robot (on C, whether
 a covering robot moves with its target). Then the failed episodes of the model with their final distances.
+
+``--hold-within D ...`` adds, for each D, the model with a hold: each robot takes the model's action except
+when its nearest target is within D metres, and then the controller's steering law towards that target,
+``kp (T - A) + kd (v_T - v)``, without its assignment. The model was not trained with the hold, so these rows
+say what holding alone would buy at test time (issue 23's C limit), not what a learner does.
 """
 
 from __future__ import annotations
@@ -27,35 +34,66 @@ import torch
 from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.reference import steer_policy
 from tdec_policy.core.train import load_run
-from tdec_sim.core.scenarios import COLLISIONS_KEY, SUCCESS_KEY
+from tdec_sim.core.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY
 
 LOOSER = (0.2, 0.3)  # metres: "every target within d" for d looser than success's robot radius (0.15)
 TAIL = 10  # the last steps of an episode, over which tracking is measured
+KP, KD = 3.0, 1.5  # tdec reference's steer gains (core/reference.py), for --hold-within
+
+
+def field_slices(layout: list[tuple[str, int]]) -> dict[str, slice]:
+    """Where each named block of the observation layout sits."""
+    slices, start = {}, 0
+    for name, size in layout:
+        slices[name] = slice(start, start + size)
+        start += size
+    return slices
+
+
+def hold(obs: np.ndarray, actions: np.ndarray, fields: dict[str, slice], within: float) -> np.ndarray:
+    """``actions`` [N, 2] with the PD law towards the nearest target for every robot within ``within`` of it."""
+    n = len(obs)
+    rel = obs[:, fields["target_relative_positions"]].reshape(n, -1, 2)
+    velocities = (obs[:, fields["target_velocities"]].reshape(n, -1, 2) if "target_velocities" in fields
+                  else np.zeros_like(rel))
+    rows = np.arange(n)
+    nearest = np.linalg.norm(rel, axis=-1).argmin(1)
+    offset = rel[rows, nearest]
+    pd = KP * offset + KD * (velocities[rows, nearest] - obs[:, fields["own_velocity"]])
+    close = np.linalg.norm(offset, axis=-1) < within
+    return np.clip(np.where(close[:, None], pd, actions), -1.0, 1.0)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("model")
     p.add_argument("--episodes", type=int, default=300)
+    p.add_argument("--hold-within", type=float, nargs="*", default=[], metavar="D",
+                   help="also the model with a hold within D metres of its nearest target (test time only)")
     args = p.parse_args()
     torch.set_num_threads(1)
     run, _ = load_run(args.model)
     env, learner = run.eval_runner.env, run.learner
     names = env.possible_agents
+    fields = field_slices(env.observation_layout())
     steer = steer_policy(env.observation_layout())
     policies = {"model": lambda o: learner.act(o, explore=False),
                 "steer": lambda o: np.stack([steer(i, o[i], np.random.default_rng(0)) for i in range(len(o))])}
+    for within in args.hold_within:
+        policies[f"model, hold within {within} m"] = (
+            lambda o, within=within: hold(o, learner.act(o, explore=False), fields, within))
     report: dict = {"model": args.model, "episodes": args.episodes}
     for label, act in policies.items():
-        contacts, successes, worst, idle, failed = [], [], [], [], []
+        contacts, successes, worst, idle, failed, returns = [], [], [], [], [], []
         mean_distance, first_covered, tail_covered, tail_speed = [], [], [], []
         for j in range(args.episodes):
             obs, _ = env.reset(seed=TEST_SEED_BASE + j)
-            count, step_distances, covered_at = 0, [], None
+            count, step_distances, covered_at, total = 0, [], None, 0.0
             for t in range(env.max_steps):
                 a = act(np.stack([obs[name] for name in names]))
                 obs, _, _, _, infos = env.step({name: a[i] for i, name in enumerate(names)})
                 count += sum(int(infos[name][COLLISIONS_KEY]) for name in names)
+                total += sum(float(np.sum(infos[name][REWARD_VECTOR_KEY])) for name in names)
                 snap = env.snapshot()
                 distances = np.linalg.norm(snap.target_positions[:, None] - snap.robot_positions[None], axis=-1)
                 step_distances.append(distances.min(1))
@@ -71,13 +109,15 @@ def main() -> None:
             final, nearest = distances.min(1), distances.argmin(1)
             ok = all(bool(infos[name][SUCCESS_KEY]) for name in names)
             contacts.append(count)
+            returns.append(total)
             successes.append(ok)
             worst.append(final.max())
             idle.append(len(set(nearest.tolist())) < len(nearest))
             if not ok and label == "model":
                 failed.append({"seed": TEST_SEED_BASE + j, "final_distances": np.round(final, 3).tolist(),
                                "idle_robot": idle[-1]})
-        report[label] = {"success_rate": float(np.mean(successes)), "contacts_per_episode": float(np.mean(contacts)),
+        report[label] = {"success_rate": float(np.mean(successes)), "mean_return": float(np.mean(returns)),
+                         "contacts_per_episode": float(np.mean(contacts)),
                          "worst_final_distance_median": float(np.median(worst)),
                          "worst_final_distance_p90": float(np.percentile(worst, 90)),
                          **{f"within_{d}_m": float(np.mean(np.array(worst) <= d)) for d in LOOSER},
