@@ -32,36 +32,25 @@ import numpy as np
 import torch
 
 from tdec_policy.core.evaluate import TEST_SEED_BASE
-from tdec_policy.core.reference import steer_policy
+from tdec_policy.core.reference import observation_fields, steer_policy, steer_to
 from tdec_policy.core.train import load_run
 from tdec_sim.core.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY
 
 LOOSER = (0.2, 0.3)  # metres: "every target within d" for d looser than success's robot radius (0.15)
 TAIL = 10  # the last steps of an episode, over which tracking is measured
-KP, KD = 3.0, 1.5  # tdec reference's steer gains (core/reference.py), for --hold-within
 
 
-def field_slices(layout: list[tuple[str, int]]) -> dict[str, slice]:
-    """Where each named block of the observation layout sits."""
-    slices, start = {}, 0
-    for name, size in layout:
-        slices[name] = slice(start, start + size)
-        start += size
-    return slices
-
-
-def hold(obs: np.ndarray, actions: np.ndarray, fields: dict[str, slice], within: float) -> np.ndarray:
-    """``actions`` [N, 2] with the PD law towards the nearest target for every robot within ``within`` of it."""
-    n = len(obs)
-    rel = obs[:, fields["target_relative_positions"]].reshape(n, -1, 2)
-    velocities = (obs[:, fields["target_velocities"]].reshape(n, -1, 2) if "target_velocities" in fields
-                  else np.zeros_like(rel))
-    rows = np.arange(n)
-    nearest = np.linalg.norm(rel, axis=-1).argmin(1)
-    offset = rel[rows, nearest]
-    pd = KP * offset + KD * (velocities[rows, nearest] - obs[:, fields["own_velocity"]])
-    close = np.linalg.norm(offset, axis=-1) < within
-    return np.clip(np.where(close[:, None], pd, actions), -1.0, 1.0)
+def hold(obs: np.ndarray, actions: np.ndarray, layout: list[tuple[str, int]], within: float) -> np.ndarray:
+    """``actions`` [N, 2] with ``tdec reference``'s PD law towards the nearest target for every robot within
+    ``within`` of it."""
+    held = np.array(actions, dtype=np.float64)
+    for i, robot_obs in enumerate(obs):
+        f = observation_fields(layout, robot_obs)
+        distances = np.linalg.norm(f["target_relative_positions"], axis=-1)
+        k = int(distances.argmin())
+        if distances[k] < within:
+            held[i] = steer_to(f, k)
+    return np.clip(held, -1.0, 1.0)
 
 
 def main() -> None:
@@ -75,13 +64,12 @@ def main() -> None:
     run, _ = load_run(args.model)
     env, learner = run.eval_runner.env, run.learner
     names = env.possible_agents
-    fields = field_slices(env.observation_layout())
     steer = steer_policy(env.observation_layout())
     policies = {"model": lambda o: learner.act(o, explore=False),
                 "steer": lambda o: np.stack([steer(i, o[i], np.random.default_rng(0)) for i in range(len(o))])}
     for within in args.hold_within:
         policies[f"model, hold within {within} m"] = (
-            lambda o, within=within: hold(o, learner.act(o, explore=False), fields, within))
+            lambda o, within=within: hold(o, learner.act(o, explore=False), env.observation_layout(), within))
     report: dict = {"model": args.model, "episodes": args.episodes}
     for label, act in policies.items():
         contacts, successes, worst, idle, failed, returns = [], [], [], [], [], []

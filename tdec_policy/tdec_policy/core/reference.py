@@ -29,7 +29,8 @@ Policy = Callable[[int, np.ndarray, np.random.Generator], np.ndarray]
 REFERENCE_SCENARIOS = ("navigation", "dynamic_targets")
 
 
-def _fields(layout: list[tuple[str, int]], obs: np.ndarray) -> dict[str, np.ndarray]:
+def observation_fields(layout: list[tuple[str, int]], obs: np.ndarray) -> dict[str, np.ndarray]:
+    """One robot's observation [D] split into the layout's named blocks, each as (x, y) rows [K, 2]."""
     out, start = {}, 0
     for name, size in layout:
         out[name] = obs[start:start + size].reshape(-1, 2)
@@ -39,7 +40,7 @@ def _fields(layout: list[tuple[str, int]], obs: np.ndarray) -> dict[str, np.ndar
 
 def assignment(robot: int, obs: np.ndarray, layout: list[tuple[str, int]]) -> np.ndarray:
     """Target of every robot (index by robot id), as robot ``robot`` computes it from its observation."""
-    f = _fields(layout, obs)
+    f = observation_fields(layout, obs)
     others = f["other_robot_relative_positions"]
     robots = np.insert(others, robot, np.zeros(2), axis=0)  # every robot relative to this one, by id
     cost = np.linalg.norm(robots[:, None, :] - f["target_relative_positions"][None, :, :], axis=-1)
@@ -49,16 +50,21 @@ def assignment(robot: int, obs: np.ndarray, layout: list[tuple[str, int]]) -> np
     return target
 
 
+def steer_to(f: dict[str, np.ndarray], k: int, kp: float = 3.0, kd: float = 1.5) -> np.ndarray:
+    """The PD action [2] towards target ``k`` of a robot's :func:`observation_fields` ``f``."""
+    target_velocity = f["target_velocities"][k] if "target_velocities" in f else np.zeros(2)
+    force = kp * f["target_relative_positions"][k] + kd * (target_velocity - f["own_velocity"][0])
+    return np.clip(force, -1.0, 1.0)
+
+
 def steer_policy(layout: list[tuple[str, int]], kp: float = 3.0, kd: float = 1.5) -> Policy:
     """The assign-and-steer controller for an environment with this observation layout."""
     def act(robot: int, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        f = _fields(layout, obs)
+        f = observation_fields(layout, obs)
         k = assignment(robot, obs, layout)[robot]
         if k < 0:  # more robots than targets: this one has none, so it holds still
             return np.clip(-kd * f["own_velocity"][0], -1.0, 1.0)
-        target_velocity = f["target_velocities"][k] if "target_velocities" in f else np.zeros(2)
-        force = kp * f["target_relative_positions"][k] + kd * (target_velocity - f["own_velocity"][0])
-        return np.clip(force, -1.0, 1.0)
+        return steer_to(f, k, kp, kd)
     return act
 
 
