@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import dataclasses
 import math
 
 import numpy as np
@@ -62,6 +63,34 @@ def test_a_mappo_actor_crosses_the_weights_message_with_its_input_order_and_std(
     unsorted = Actor(spec.obs_dim, spec.act_dim, received.hidden_sizes)
     assert "input order" in refused(lambda m: None, expected=unsorted), "the order may not change under an agent"
 
+
+
+def test_a_residual_mappo_actor_crosses_the_weights_message_with_its_hold_term() -> None:
+    """A ``ppo_hold_radius`` policy acts as in training after the message; a hold that does not fit the
+    observation, or that changes under an agent, is refused."""
+    spec = spec_from_env(make_env("dynamic_targets"), seed=1)
+    cfg = dataclasses.replace(online_defaults("dynamic_targets")[1], ppo_hold_radius=1.0)
+    learner = make_algo("mappo_tdec", spec, cfg, 1)
+    msg = pack_actor(learner.export_actors()[0], 1, 3, "mappo_tdec", 0.0, learner.std)
+    received = unpack_actor(msg, 1, None, None)
+    assert received.hold is not None
+    obs = np.random.default_rng(0).normal(scale=0.5, size=(4, spec.obs_dim)).astype(np.float32)
+    assert np.abs(learner.hold(obs)[0]).sum() > 0, "robot 1 holds in this observation"
+    np.testing.assert_allclose(received.act(obs[0]), learner.act(obs, explore=False)[0], rtol=1e-5, atol=1e-6)
+
+    def refused(hold: list[float], expected: Actor | None = None) -> str:
+        bad = pack_actor(learner.export_actors()[0], 1, 4, "mappo_tdec", 0.0, learner.std)
+        next(t for t in bad.tensors if t.name == "hold_term").data = array.array("f", hold)
+        with pytest.raises(WeightsRejected) as why:
+            unpack_actor(bad, 1, None, expected)
+        return str(why.value)
+
+    good = learner.hold.as_tensor().tolist()
+    assert "does not fit" in refused([spec.obs_dim - 2, *good[1:]])
+    assert "7 finite numbers" in refused([*good[:4], float("nan"), *good[5:]])
+    assert "7 finite numbers" in refused(good[:5])
+    assert "positive radius" in refused([*good[:4], -0.1, *good[5:]])
+    assert "hold term" in refused([*good[:4], 0.5, *good[5:]], expected=received), "the hold may not change"
 
 class AgentHarness:
     def __init__(self, probe: Probe) -> None:

@@ -18,10 +18,12 @@ import torch
 from tdec_policy.cli import main
 from tdec_policy.core.algos import MAPPO, make_algo
 from tdec_policy.core.config import AlgoConfig, paper_defaults
-from tdec_policy.core.nets import actor_from_state_dict
+from tdec_policy.core.nets import HoldTerm, actor_from_state_dict
+from tdec_policy.core.reference import STEER_KD, STEER_KP, observation_fields, steer_to
 from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.spec import EnvSpec
 from tdec_policy.core.train import build_run, train
+from tdec_sim.core.scenarios import make_env
 from tdec_sim.core.scenarios.navigation import navigation_observations
 
 N, M, ROLLOUT, EPISODE = 3, 2, 40, 10
@@ -75,11 +77,13 @@ def _assert_same_state(a: MAPPO, b: MAPPO) -> None:
         torch.testing.assert_close(sa[norm]["var"], sb[norm]["var"], rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("central", [False, True])
-@pytest.mark.parametrize("algo", ["mappo_tdec", "mappo"])
-def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, central: bool) -> None:
-    fused, reference = _learner(algo, ppo_central_value=central), _learner(algo, ppo_central_value=central,
-                                                                          update_impl="reference")
+@pytest.mark.parametrize(("algo", "central", "hold"), [("mappo_tdec", False, 0.0), ("mappo_tdec", True, 0.0),
+                                                      ("mappo", False, 0.0), ("mappo", True, 0.0),
+                                                      ("mappo_tdec", False, 1.0)])
+def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, central: bool, hold: float) -> None:
+    """``hold`` 1.0: a residual policy, whose hold term acts on about a third of these random observations."""
+    settings = {"ppo_central_value": central, "ppo_hold_radius": hold}
+    fused, reference = _learner(algo, **settings), _learner(algo, update_impl="reference", **settings)
     for k in range(K):
         _feed_rollout(fused, k)
         _feed_rollout(reference, k)
@@ -109,6 +113,57 @@ def test_exported_actor_is_the_deterministic_policy_with_normaliser_and_id_folde
     np.testing.assert_allclose(learner.act(obs, explore=False), mean, rtol=1e-4, atol=1e-5)
     for i, state in enumerate(learner.export_actors()):
         np.testing.assert_allclose(actor_from_state_dict(state).act(obs[i]), mean[i], rtol=1e-4, atol=1e-5)
+
+
+def test_the_hold_term_is_the_reference_steering_law_towards_the_nearest_target_within_its_radius() -> None:
+    """C's observations along two random episodes, against a per-robot loop over ``tdec reference``'s own law."""
+    env = make_env("dynamic_targets")
+    layout = env.observation_layout()
+    radius = 0.3
+    hold = HoldTerm.from_layout(layout, radius, STEER_KP, STEER_KD)
+    rng = np.random.default_rng(2)
+    held = free = 0
+    for seed in (11, 12):
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            batch = np.stack([obs[a] for a in env.possible_agents]).astype(np.float32)
+            got = hold(batch)
+            for i, robot_obs in enumerate(batch):
+                f = observation_fields(layout, robot_obs.astype(np.float64))
+                distances = np.linalg.norm(f["target_relative_positions"], axis=-1)
+                k = int(distances.argmin())
+                within = distances[k] < radius
+                held, free = held + within, free + (not within)
+                np.testing.assert_allclose(got[i], steer_to(f, k) if within else np.zeros(2), rtol=1e-5, atol=1e-6)
+            obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.possible_agents})
+    assert held > 0 and free > 0  # the comparison covered held and free robots
+
+
+def test_a_residual_policy_acts_and_exports_the_learned_mean_plus_the_hold_clipped() -> None:
+    learner = _learner(ppo_hold_radius=1.0)
+    _feed_rollout(learner, 0)
+    learner.update()
+    obs = np.random.default_rng(7).normal(size=(N, D)).astype(np.float32)
+    x, _ = learner._inputs(torch.from_numpy(obs)[None])
+    with torch.no_grad():
+        learned = torch.tanh(learner.actor(x[0])).numpy()
+    base = learner.hold(obs)
+    assert np.abs(base).sum(-1).min() == 0 and np.abs(base).sum(-1).max() > 0  # held and free robots
+    want = np.clip(learned + base, -1.0, 1.0)
+    np.testing.assert_allclose(learner.act(obs, explore=False), want, rtol=1e-4, atol=1e-5)
+    for i, state in enumerate(learner.export_actors()):
+        actor = actor_from_state_dict(state)
+        np.testing.assert_allclose(actor.act(obs[i]), want[i], rtol=1e-4, atol=1e-5)
+        with torch.no_grad():
+            np.testing.assert_allclose(actor(torch.from_numpy(obs[i])).numpy(), want[i], rtol=1e-4, atol=1e-5)
+
+
+def test_a_hold_needs_targets_and_an_own_velocity_and_says_how_to_turn_it_off() -> None:
+    spec = dataclasses.replace(_spec(), obs_layout=())
+    with pytest.raises(ValueError, match="ppo_hold_radius=0"):
+        make_algo("mappo_tdec", spec, AlgoConfig(ppo_sort_inputs=False, ppo_hold_radius=0.15), seed=0)
+    with pytest.raises(ValueError, match="ppo_hold_radius must be >= 0"):
+        _learner(ppo_hold_radius=-0.1)
 
 
 def test_update_waits_for_a_full_rollout_and_its_episode_end_then_drops_the_rollout() -> None:

@@ -20,6 +20,7 @@ from tdec_policy.core.nets import (
     EgocentricOrder,
     EnsembleLinear,
     EnsembleMLP,
+    HoldTerm,
     actor_forward_numpy,
     actor_from_state_dict,
     actor_state_dict,
@@ -217,3 +218,22 @@ def test_an_actor_with_an_input_order_keeps_it_through_its_state_dict() -> None:
     np.testing.assert_array_equal(loaded.act(obs), plain.act(order(obs)))
     with pytest.raises(ValueError, match="target_relative_positions"):
         EgocentricOrder.from_layout([("own_cell", 2), ("other_cell", 2)])
+
+
+def test_an_actor_with_a_hold_term_keeps_it_through_its_state_dict_and_stays_in_the_action_range() -> None:
+    layout = [("own_position", 2), ("own_velocity", 2), ("target_relative_positions", 6),
+              ("other_robot_relative_positions", 4)]
+    hold = HoldTerm.from_layout(layout, radius=0.3, kp=3.0, kd=1.5)
+    assert hold.spec == (4, 3, -1, 2, 0.3, 3.0, 1.5)
+    actor = Actor(14, 2, (8, 8), hold=hold)
+    loaded = actor_from_state_dict({k: v.clone() for k, v in actor.state_dict().items()})
+    obs = np.random.default_rng(0).normal(scale=0.5, size=(50, 14)).astype(np.float32)
+    plain = Actor(14, 2, (8, 8))
+    plain.load_state_dict({k: v for k, v in actor.state_dict().items() if k != "hold_term"})
+    held = np.abs(hold(obs)).sum(-1) > 0
+    assert held.any() and not held.all()
+    for x, base in zip(obs, hold(obs), strict=True):
+        np.testing.assert_array_equal(loaded.act(x), np.clip(plain.act(x) + base, -1.0, 1.0))
+        assert np.abs(loaded.act(x)).max() <= 1.0
+    with pytest.raises(ValueError, match="own_velocity"):
+        HoldTerm.from_layout([("target_relative_positions", 4)], radius=0.15, kp=3.0, kd=1.5)

@@ -184,6 +184,10 @@ class AlgoConfig:
     """mappo: normalise observations by running mean and std (folded into the exported actors)"""
     ppo_value_norm: bool = True
     """mappo: each value head regresses returns normalised by its own running mean and std"""
+    ppo_hold_radius: float = 0.0
+    """mappo: > 0 makes the policy residual: it acts with clip(tanh(mlp(x)) + hold, -1, 1), where hold is
+    `tdec reference`'s PD law towards the robot's nearest target when that target is nearer than this many
+    metres, else 0 (nets.HoldTerm, also in the exported actors); 0: a plain policy. Needs B's or C's layout"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

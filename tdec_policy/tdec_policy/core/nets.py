@@ -282,18 +282,79 @@ class EgocentricOrder:
         return np.take_along_axis(x, index, axis=1).reshape(shape)
 
 
+class HoldTerm:
+    """``tdec reference``'s PD law ``kp (T - A) + kd (v_T - v)`` towards the observing robot's nearest target,
+    clipped to [-1, 1], when that target is within ``radius`` (zero elsewhere): a residual policy's base term.
+
+    Issue 23's C measurement: the learners reach every target but slip off them, and swapping the pick's action
+    for this hold within 0.15 m lifts its success from 58.7 % to 74.6 % at test time. A residual mappo policy acts
+    with ``clip(tanh(mlp(x)) + hold(obs), -1, 1)``: it learns on top of the hold, and can still push the robot
+    away from it. Nearest is the least float32 ``dx*dx + dy*dy`` (first on ties), as in :class:`EgocentricOrder`.
+
+    ``spec``: start of the target relative positions, number of targets, start of the target velocities (-1:
+    none, v_T = 0), start of the robot's own velocity, radius, kp, kd. Stored as the float64 tensor
+    ``hold_term`` in an :class:`Actor`'s state dict, so a deployed actor holds too.
+    """
+
+    def __init__(self, spec: Sequence[float]) -> None:
+        if len(spec) != 7:
+            raise ValueError(f"a hold term is 7 numbers (targets start, count, velocities start, own velocity "
+                             f"start, radius, kp, kd), got {list(spec)}")
+        t0, count, v0, own = (int(v) for v in spec[:4])
+        if count < 1 or t0 < 0 or own < 0 or float(spec[4]) <= 0:
+            raise ValueError(f"a hold term needs targets, an own velocity and a positive radius, got {list(spec)}")
+        self.spec = (t0, count, v0, own, float(spec[4]), float(spec[5]), float(spec[6]))
+
+    @classmethod
+    def from_layout(cls, layout: Sequence[tuple[str, int]], radius: float, kp: float, kd: float) -> HoldTerm:
+        """The hold for an observation layout with ``target_relative_positions`` and ``own_velocity`` (B, C)."""
+        starts, start = {}, 0
+        for name, size in layout:
+            starts[name] = (start, size)
+            start += size
+        if "target_relative_positions" not in starts or "own_velocity" not in starts:
+            raise ValueError("a hold needs an observation layout with target_relative_positions and own_velocity "
+                             f"(B, C); this one has {[name for name, _ in layout] or 'no layout'}")
+        t0, tsize = starts["target_relative_positions"]
+        return cls((t0, tsize // 2, starts.get("target_velocities", (-1, 0))[0], starts["own_velocity"][0],
+                    radius, kp, kd))
+
+    def as_tensor(self) -> torch.Tensor:
+        return torch.tensor(self.spec, dtype=torch.float64)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The hold action [..., 2] (float32) for observations [..., D]."""
+        x = np.asarray(obs, dtype=np.float32)
+        t0, count, v0, own, radius, kp, kd = self.spec
+        pairs = x[..., t0:t0 + 2 * count].reshape(*x.shape[:-1], count, 2)
+        key = pairs[..., 0] * pairs[..., 0] + pairs[..., 1] * pairs[..., 1]
+        nearest = key.argmin(-1)[..., None]
+        offset = np.take_along_axis(pairs, nearest[..., None], axis=-2)[..., 0, :].astype(np.float64)
+        target_velocity = 0.0
+        if v0 >= 0:
+            velocities = x[..., v0:v0 + 2 * count].reshape(*x.shape[:-1], count, 2)
+            target_velocity = np.take_along_axis(velocities, nearest[..., None], axis=-2)[..., 0, :]
+        force = kp * offset + kd * (target_velocity - x[..., own:own + 2].astype(np.float64))
+        within = np.take_along_axis(key, nearest, axis=-1) < np.float32(radius) * np.float32(radius)
+        return np.where(within, np.clip(force, -1.0, 1.0), 0.0).astype(np.float32)
+
+
 class Actor(nn.Module):
     """One robot's deterministic policy pi_i(s_i): 2 ReLU hidden layers, tanh output in [-1, 1].
 
-    With ``input_order`` the observation is first put in that :class:`EgocentricOrder` (mappo's policies).
+    With ``input_order`` the observation is first put in that :class:`EgocentricOrder` (mappo's policies);
+    with ``hold`` the action is ``clip(tanh(...) + hold(obs), -1, 1)`` (a residual mappo policy, :class:`HoldTerm`).
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64),
-                 input_order: EgocentricOrder | None = None) -> None:
+                 input_order: EgocentricOrder | None = None, hold: HoldTerm | None = None) -> None:
         super().__init__()
         self.order = input_order
         if input_order is not None:
             self.register_buffer("input_order", input_order.as_tensor())
+        self.hold = hold
+        if hold is not None:
+            self.register_buffer("hold_term", hold.as_tensor())
         sizes = [obs_dim, *hidden_sizes, act_dim]
         modules: list[nn.Module] = []
         for j, (a, b) in enumerate(itertools.pairwise(sizes)):
@@ -308,9 +369,11 @@ class Actor(nn.Module):
         self._numpy_layers = numpy_views([(m.weight.t(), m.bias) for m in linears])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.order is not None:
-            obs = torch.from_numpy(self.order(obs.detach().numpy()))
-        return self.layers(obs)
+        x = obs if self.order is None else torch.from_numpy(self.order(obs.detach().numpy()))
+        out = self.layers(x)
+        if self.hold is not None:
+            out = (out + torch.from_numpy(self.hold(obs.detach().numpy()))).clamp(-1.0, 1.0)
+        return out
 
     def act(self, obs: Sequence[float] | np.ndarray) -> np.ndarray:
         """Action [act_dim] for one observation, computed in numpy on zero-copy views of the weights.
@@ -319,10 +382,10 @@ class Actor(nn.Module):
         ~200 us there (cold caches), numpy ~20 us. The views alias the parameters, which
         ``load_state_dict`` overwrites in place, so they always hold the current weights.
         """
-        x = np.asarray(obs, np.float32).reshape(self.obs_dim)
-        if self.order is not None:
-            x = self.order(x)
-        return actor_forward_numpy(self._numpy_layers, x)
+        raw = np.asarray(obs, np.float32).reshape(self.obs_dim)
+        x = raw if self.order is None else self.order(raw)
+        out = actor_forward_numpy(self._numpy_layers, x)
+        return out if self.hold is None else np.clip(out + self.hold(raw), -1.0, 1.0)
 
 
 def actor_state_dict(ensemble: EnsembleMLP, member: int) -> dict[str, torch.Tensor]:
@@ -360,7 +423,8 @@ def actor_from_state_dict(state: dict[str, torch.Tensor]) -> Actor:
     shapes = [tuple(state[k].shape) for k in weights]
     obs_dim, act_dim = shapes[0][1], shapes[-1][0]
     order = EgocentricOrder(state["input_order"].tolist()) if "input_order" in state else None
-    actor = Actor(obs_dim, act_dim, [s[0] for s in shapes[:-1]], input_order=order)
+    hold = HoldTerm(state["hold_term"].tolist()) if "hold_term" in state else None
+    actor = Actor(obs_dim, act_dim, [s[0] for s in shapes[:-1]], input_order=order, hold=hold)
     actor.load_state_dict(state)
     return actor.eval()
 

@@ -27,6 +27,7 @@ from tdec_sim.core.scenarios import make_env
 
 Policy = Callable[[int, np.ndarray, np.random.Generator], np.ndarray]
 REFERENCE_SCENARIOS = ("navigation", "dynamic_targets")
+STEER_KP, STEER_KD = 3.0, 1.5  # the PD gains of the steering law (also a residual mappo policy's hold term)
 
 
 def observation_fields(layout: list[tuple[str, int]], obs: np.ndarray) -> dict[str, np.ndarray]:
@@ -50,14 +51,14 @@ def assignment(robot: int, obs: np.ndarray, layout: list[tuple[str, int]]) -> np
     return target
 
 
-def steer_to(f: dict[str, np.ndarray], k: int, kp: float = 3.0, kd: float = 1.5) -> np.ndarray:
+def steer_to(f: dict[str, np.ndarray], k: int, kp: float = STEER_KP, kd: float = STEER_KD) -> np.ndarray:
     """The PD action [2] towards target ``k`` of a robot's :func:`observation_fields` ``f``."""
     target_velocity = f["target_velocities"][k] if "target_velocities" in f else np.zeros(2)
     force = kp * f["target_relative_positions"][k] + kd * (target_velocity - f["own_velocity"][0])
     return np.clip(force, -1.0, 1.0)
 
 
-def steer_policy(layout: list[tuple[str, int]], kp: float = 3.0, kd: float = 1.5) -> Policy:
+def steer_policy(layout: list[tuple[str, int]], kp: float = STEER_KP, kd: float = STEER_KD) -> Policy:
     """The assign-and-steer controller for an environment with this observation layout."""
     def act(robot: int, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         f = observation_fields(layout, obs)

@@ -2,8 +2,8 @@
 
 The trainer packs each robot's :class:`~tdec_policy.core.nets.Actor` state dict; an agent unpacks
 what it receives and refuses anything it cannot trust -- a wrong architecture, a tensor whose
-data does not fill its shape, a non-finite value, an input order that does not fit the
-observation, a policy std that is not positive, or a version that does not increase -- so a bad
+data does not fill its shape, a non-finite value, an input order or a hold term that does not fit
+the observation, a policy std that is not positive, or a version that does not increase -- so a bad
 message can never replace a working policy.
 """
 
@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from tdec_msgs.msg import ActorWeights, Tensor
-from tdec_policy.core.nets import Actor, EgocentricOrder
+from tdec_policy.core.nets import Actor, EgocentricOrder, HoldTerm
 from tdec_sim.ros.plumbing import as_numpy, to_field
 
 
@@ -26,7 +26,8 @@ def pack_actor(state: dict[str, torch.Tensor], robot_id: int, version: int, algo
     """An ActorWeights message carrying ``state`` (an Actor state dict) as row-major float32 tensors.
 
     The state's ``input_order`` buffer goes into the message's ``input_order``; ``action_std`` (on-policy
-    learners: the policy's Gaussian std per action element) into ``action_std``.
+    learners: the policy's Gaussian std per action element) into ``action_std``. A residual policy's
+    ``hold_term`` travels as a tensor of that name (its integers and gains are exact in float32).
     """
     weights = [k for k in state if k.endswith(".weight")]
     msg = ActorWeights(robot_id=robot_id, version=version, algo=algo,
@@ -71,6 +72,25 @@ def _input_order(msg: ActorWeights) -> EgocentricOrder | None:
     return order
 
 
+def _hold_term(msg: ActorWeights) -> HoldTerm | None:
+    """The actor's hold term (a ``hold_term`` tensor), checked to lie inside the observation."""
+    tensors = [t for t in msg.tensors if t.name == "hold_term"]
+    if not tensors:
+        return None
+    values = as_numpy(tensors[0].data).astype(np.float64)
+    if values.shape != (7,) or not np.isfinite(values).all() or (values[:4] != np.round(values[:4])).any():
+        raise WeightsRejected(f"hold_term {values.tolist()} is not 7 finite numbers, the first 4 integers")
+    try:
+        hold = HoldTerm(values.tolist())
+    except ValueError as err:
+        raise WeightsRejected(f"hold_term: {err}") from None
+    t0, count, v0, own = hold.spec[:4]
+    blocks = [(t0, count), (own, 1), *([(v0, count)] if v0 >= 0 else [])]
+    if any(start + 2 * n > msg.obs_dim for start, n in blocks):
+        raise WeightsRejected(f"hold_term {values.tolist()} does not fit an observation of {msg.obs_dim} values")
+    return hold
+
+
 def unpack_actor(msg: ActorWeights, robot_id: int, current_version: int | None,
                  expected: Actor | None) -> Actor:
     """A ready Actor built from ``msg``, or :class:`WeightsRejected` saying why it is unusable.
@@ -85,7 +105,8 @@ def unpack_actor(msg: ActorWeights, robot_id: int, current_version: int | None,
     if not msg.hidden_sizes or min(msg.obs_dim, msg.act_dim, *msg.hidden_sizes) < 1:
         raise WeightsRejected(f"invalid architecture obs {msg.obs_dim} act {msg.act_dim} hidden {msg.hidden_sizes}")
     action_std_of(msg)
-    actor = Actor(msg.obs_dim, msg.act_dim, list(msg.hidden_sizes), input_order=_input_order(msg))
+    actor = Actor(msg.obs_dim, msg.act_dim, list(msg.hidden_sizes), input_order=_input_order(msg),
+                  hold=_hold_term(msg))
     if expected is not None and (expected.obs_dim, expected.act_dim, expected.hidden_sizes) != (
             actor.obs_dim, actor.act_dim, actor.hidden_sizes):
         raise WeightsRejected(
@@ -93,6 +114,8 @@ def unpack_actor(msg: ActorWeights, robot_id: int, current_version: int | None,
             f"{(expected.obs_dim, expected.act_dim, expected.hidden_sizes)}")
     if expected is not None and _spec(expected) != _spec(actor):
         raise WeightsRejected(f"input order {_spec(actor)} differs from the policy in use's {_spec(expected)}")
+    if expected is not None and _hold_spec(expected) != _hold_spec(actor):
+        raise WeightsRejected(f"hold term {_hold_spec(actor)} differs from the policy in use's {_hold_spec(expected)}")
     wanted = {name: tuple(t.shape) for name, t in actor.state_dict().items() if name != "input_order"}
     received = {t.name: t for t in msg.tensors}
     if set(received) != set(wanted) or len(received) != len(msg.tensors):
@@ -110,9 +133,15 @@ def unpack_actor(msg: ActorWeights, robot_id: int, current_version: int | None,
         state[name] = torch.from_numpy(values.copy()).reshape(shape)
     if actor.order is not None:
         state["input_order"] = actor.order.as_tensor()
+    if actor.hold is not None:
+        state["hold_term"] = actor.hold.as_tensor()
     actor.load_state_dict(state)
     return actor.eval()
 
 
 def _spec(actor: Actor) -> tuple[int, ...] | None:
     return None if actor.order is None else actor.order.spec
+
+
+def _hold_spec(actor: Actor) -> tuple[float, ...] | None:
+    return None if actor.hold is None else actor.hold.spec

@@ -12,7 +12,9 @@ policy acting on their sum) with MAPPO's recipe (Yu et al., 2022):
 * Policy: a Gaussian around ``tanh(mlp(x))`` with a learned state-independent std; the env clips
   the sample to [-1, 1]. Deployed, a robot acts with the mean, i.e. a plain tdec ``Actor``: the
   observation normaliser and the id are folded into the first layer (:meth:`MAPPO.export_actors`),
-  so the agent and deploy nodes run it unchanged.
+  so the agent and deploy nodes run it unchanged. With ``ppo_hold_radius`` > 0 the policy is residual: its mean
+  is ``clip(tanh(mlp(x)) + hold(o), -1, 1)``, ``hold`` the steering law of ``tdec reference`` towards the
+  robot's nearest target within that radius (:class:`~tdec_policy.core.nets.HoldTerm`, exported with the actor).
 * Values: M heads V_k^i (one per sub-task k, trained on r_k^i), each with its own running
   return normaliser (``ppo_value_norm``). The holistic twin has one head on R^i = sum_k r_k^i.
 * Advantage of robot i: A^i = sum_k GAE_k^i, with GAE_k^i = sum_l (gamma lambda)^l delta_k,t+l and
@@ -40,8 +42,9 @@ from torch import nn
 from tdec_policy.core.algos.base import Learner, seeded_torch
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.errors import UserError
-from tdec_policy.core.nets import EgocentricOrder, actor_forward_numpy
+from tdec_policy.core.nets import EgocentricOrder, HoldTerm, actor_forward_numpy
 from tdec_policy.core.optim import flat_adam_state, load_flat_adam_state
+from tdec_policy.core.reference import STEER_KD, STEER_KP
 from tdec_policy.core.replay import ReplayBuffer
 from tdec_policy.core.spec import EnvSpec
 
@@ -50,7 +53,8 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 
 class InputOrderError(UserError, ValueError):
-    """``ppo_sort_inputs`` on a world whose observations name no targets (``tdec`` says it in one line, exit 2)."""
+    """``ppo_sort_inputs`` or ``ppo_hold_radius`` on a world whose observations name no targets (``tdec`` says
+    it in one line, exit 2)."""
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
@@ -108,8 +112,8 @@ def check_config(cfg: AlgoConfig) -> None:
         raise ValueError(f"gae_lambda must be in [0, 1], not {cfg.gae_lambda}")
     if not 0.0 <= cfg.gamma <= 1.0:
         raise ValueError(f"gamma must be in [0, 1], not {cfg.gamma}")
-    if cfg.ppo_entropy < 0.0 or cfg.ppo_max_grad_norm < 0.0:
-        raise ValueError("ppo_entropy and ppo_max_grad_norm must be >= 0")
+    if cfg.ppo_entropy < 0.0 or cfg.ppo_max_grad_norm < 0.0 or cfg.ppo_hold_radius < 0.0:
+        raise ValueError("ppo_entropy, ppo_max_grad_norm and ppo_hold_radius must be >= 0")
     if not cfg.ppo_hidden_sizes or min(cfg.ppo_hidden_sizes) < 1:
         raise ValueError(f"ppo_hidden_sizes must be positive widths, not {cfg.ppo_hidden_sizes}")
 
@@ -122,7 +126,7 @@ class MAPPO(Learner):
         "gamma", "gae_lambda", "bootstrap_truncation", "update_impl", "ppo_lr", "ppo_rollout_steps",
         "ppo_epochs", "ppo_minibatches", "ppo_clip", "ppo_entropy", "ppo_max_grad_norm", "ppo_hidden_sizes",
         "ppo_log_std_init", "ppo_agent_id", "ppo_central_value", "ppo_sort_inputs", "ppo_obs_norm",
-        "ppo_value_norm"})
+        "ppo_value_norm", "ppo_hold_radius"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
@@ -132,6 +136,11 @@ class MAPPO(Learner):
             self.order = EgocentricOrder.from_layout(spec.obs_layout) if cfg.ppo_sort_inputs else None
         except ValueError as exc:
             raise InputOrderError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
+        try:
+            self.hold = (HoldTerm.from_layout(spec.obs_layout, cfg.ppo_hold_radius, STEER_KP, STEER_KD)
+                         if cfg.ppo_hold_radius > 0 else None)
+        except ValueError as exc:
+            raise InputOrderError(f"ppo_hold_radius: {exc}; set ppo_hold_radius=0 for other worlds") from None
         super().__init__(spec, cfg, seed, holistic)
         n, d, a, m = self.num_agents, spec.obs_dim, spec.act_dim, self.num_tasks
         self._ids = np.eye(n, dtype=np.float32) if cfg.ppo_agent_id else np.zeros((n, 0), np.float32)
@@ -183,8 +192,9 @@ class MAPPO(Learner):
         return self.log_std.detach().exp().numpy()
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        """The policy mean tanh(mlp(x)) [N, A]; exploring, a Gaussian sample around it (the env clips it)."""
-        mean = actor_forward_numpy(self._actor_np, self._policy_view(np.asarray(obs, np.float32))[:, None, :])[:, 0]
+        """The policy mean tanh(mlp(x)) [N, A] (plus the hold, clipped); exploring, a Gaussian sample around it
+        (the env clips it)."""
+        mean = self._mean(obs)
         if not explore:
             return mean
         return (mean + self._std * self.rng.standard_normal(mean.shape)).astype(np.float32)
@@ -192,10 +202,16 @@ class MAPPO(Learner):
     def log_prob(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
         """log pi(act | obs) [N] of the current policy (float64) for each robot's observation [N, D] and action
         [N, A], as the agents compute it for their samples: the ROS trainer compares the two."""
-        mean = actor_forward_numpy(self._actor_np, self._policy_view(np.asarray(obs, np.float32))[:, None, :])[:, 0]
+        mean = self._mean(obs)
         std = self._std.astype(np.float64)
         z = (np.asarray(act, np.float64) - mean) / std
         return (-0.5 * z**2 - np.log(std) - 0.5 * _LOG_2PI).sum(-1)
+
+    def _mean(self, obs: np.ndarray) -> np.ndarray:
+        """The policy mean [N, A] for each robot's raw observation [N, D], as the exported actors compute it."""
+        raw = np.asarray(obs, np.float32)
+        mean = actor_forward_numpy(self._actor_np, self._policy_view(raw)[:, None, :])[:, 0]
+        return mean if self.hold is None else np.clip(mean + self.hold(raw), -1.0, 1.0)
 
     def break_rollout(self) -> None:
         """The next transition does not follow the last one stored (the ROS trainer dropped those between):
@@ -271,7 +287,9 @@ class MAPPO(Learner):
         terminated = torch.from_numpy(buf.terminated[:size].copy())
         done = torch.maximum(terminated, torch.from_numpy(self._cut[:size, None].astype(np.float32)))
         done[-1] = 1.0  # the rollout's end: bootstrap from V(s'), never run into the next rollout
-        return {"obs": torch.from_numpy(buf.obs[:size].copy()), "act": torch.from_numpy(buf.act[:size].copy()),
+        obs = buf.obs[:size].copy()
+        hold = None if self.hold is None else torch.from_numpy(self.hold(obs))
+        return {"obs": torch.from_numpy(obs), "act": torch.from_numpy(buf.act[:size].copy()), "hold": hold,
                 "next_obs": torch.from_numpy(buf.next_obs[:size].copy()), "reward": reward,
                 "terminated": terminated, "done": done}
 
@@ -324,7 +342,7 @@ class MAPPO(Learner):
         x_actor, x_critic = self._inputs(data["obs"])
         _, x_critic_next = self._inputs(data["next_obs"])
         with torch.no_grad():
-            old_logp = self._log_prob(x_actor, data["act"])
+            old_logp = self._log_prob(x_actor, data["act"], data["hold"])
             v = self._values(x_critic).double().numpy()  # [T, N, M]
             v_next = self._values(x_critic_next).double().numpy()
         reward = data["reward"].double().numpy()
@@ -344,10 +362,11 @@ class MAPPO(Learner):
         target = torch.from_numpy(self._targets(returns)).float().reshape(t * n, -1)
         x_actor, x_critic = x_actor.reshape(t * n, -1), x_critic.reshape(t * n, -1)
         act, old_logp = data["act"].reshape(t * n, -1), old_logp.reshape(-1)
+        hold = None if data["hold"] is None else data["hold"].reshape(t * n, -1)
         totals, heads = np.zeros(5), np.zeros(self.num_tasks)
         batches = self._minibatches(t * n)
         for idx in batches:
-            logp = self._log_prob(x_actor[idx], act[idx])
+            logp = self._log_prob(x_actor[idx], act[idx], None if hold is None else hold[idx])
             log_ratio = logp - old_logp[idx]
             ratio = log_ratio.exp()
             a = adv[idx]
@@ -375,9 +394,14 @@ class MAPPO(Learner):
         heads, policy = self._last_losses
         return {"critic_losses": heads, "actor_losses": [policy]}
 
-    def _log_prob(self, x_actor: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """log pi(a | x) of the Gaussian around tanh(mlp(x)), summed over action dims."""
+    def _policy_mean(self, x_actor: torch.Tensor, hold: torch.Tensor | None) -> torch.Tensor:
+        """tanh(mlp(x)), plus the hold term and clipped for a residual policy."""
         mean = torch.tanh(self.actor(x_actor))
+        return mean if hold is None else (mean + hold).clamp(-1.0, 1.0)
+
+    def _log_prob(self, x_actor: torch.Tensor, act: torch.Tensor, hold: torch.Tensor | None) -> torch.Tensor:
+        """log pi(a | x) of the Gaussian around the policy mean, summed over action dims."""
+        mean = self._policy_mean(x_actor, hold)
         z = (act - mean) / self.log_std.exp()
         return (-0.5 * z.square() - self.log_std - 0.5 * _LOG_2PI).sum(-1)
 
@@ -390,7 +414,7 @@ class MAPPO(Learner):
         x_actor, x_critic = self._inputs(data["obs"])
         _, x_critic_next = self._inputs(data["next_obs"])
         with torch.no_grad():
-            dist = torch.distributions.Normal(torch.tanh(self.actor(x_actor)), self.log_std.exp())
+            dist = torch.distributions.Normal(self._policy_mean(x_actor, data["hold"]), self.log_std.exp())
             old_logp = dist.log_prob(data["act"]).sum(-1)  # [T, N]
             v = self._values(x_critic).double()
             v_next = self._values(x_critic_next).double()
@@ -413,10 +437,12 @@ class MAPPO(Learner):
         target = torch.from_numpy(self._targets(returns)).float().reshape(t * n, m)
         x_actor, x_critic = x_actor.reshape(t * n, -1), x_critic.reshape(t * n, -1)
         act, old_logp = data["act"].reshape(t * n, -1), old_logp.reshape(-1)
+        hold = None if data["hold"] is None else data["hold"].reshape(t * n, -1)
         totals, heads = np.zeros(5), np.zeros(self.num_tasks)
         batches = self._minibatches(t * n)
         for idx in batches:
-            dist = torch.distributions.Normal(torch.tanh(self.actor(x_actor[idx])), self.log_std.exp())
+            mean = self._policy_mean(x_actor[idx], None if hold is None else hold[idx])
+            dist = torch.distributions.Normal(mean, self.log_std.exp())
             ratio = (dist.log_prob(act[idx]).sum(-1) - old_logp[idx]).exp()
             surrogate = torch.minimum(ratio * adv[idx], ratio.clamp(1 - cfg.ppo_clip, 1 + cfg.ppo_clip) * adv[idx])
             policy_loss = -surrogate.mean()
@@ -443,6 +469,8 @@ class MAPPO(Learner):
                 for kind in ("weight", "bias")}
             if self.order is not None:
                 state["input_order"] = self.order.as_tensor()
+            if self.hold is not None:
+                state["hold_term"] = self.hold.as_tensor()
             out.append(state)
         return out
 
