@@ -32,25 +32,13 @@ import numpy as np
 import torch
 
 from tdec_policy.core.evaluate import TEST_SEED_BASE
-from tdec_policy.core.reference import observation_fields, steer_policy, steer_to
+from tdec_policy.core.nets import HoldTerm
+from tdec_policy.core.reference import STEER_KD, STEER_KP, steer_policy
 from tdec_policy.core.train import load_run
 from tdec_sim.core.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY
 
 LOOSER = (0.2, 0.3)  # metres: "every target within d" for d looser than success's robot radius (0.15)
 TAIL = 10  # the last steps of an episode, over which tracking is measured
-
-
-def hold(obs: np.ndarray, actions: np.ndarray, layout: list[tuple[str, int]], within: float) -> np.ndarray:
-    """``actions`` [N, 2] with ``tdec reference``'s PD law towards the nearest target for every robot within
-    ``within`` of it."""
-    held = np.array(actions, dtype=np.float64)
-    for i, robot_obs in enumerate(obs):
-        f = observation_fields(layout, robot_obs)
-        distances = np.linalg.norm(f["target_relative_positions"], axis=-1)
-        k = int(distances.argmin())
-        if distances[k] < within:
-            held[i] = steer_to(f, k)
-    return np.clip(held, -1.0, 1.0)
 
 
 def main() -> None:
@@ -67,9 +55,13 @@ def main() -> None:
     steer = steer_policy(env.observation_layout())
     policies = {"model": lambda o: learner.act(o, explore=False),
                 "steer": lambda o: np.stack([steer(i, o[i], np.random.default_rng(0)) for i in range(len(o))])}
-    for within in args.hold_within:
-        policies[f"model, hold within {within} m"] = (
-            lambda o, within=within: hold(o, learner.act(o, explore=False), env.observation_layout(), within))
+    for within in args.hold_within:  # the residual policy's hold term, swapped in for the model's action
+        term = HoldTerm.from_layout(env.observation_layout(), within, STEER_KP, STEER_KD)
+
+        def held(o: np.ndarray, term: HoldTerm = term) -> np.ndarray:
+            force, near = term.parts(o)
+            return np.where(near[:, None], force, learner.act(o, explore=False))
+        policies[f"model, hold within {within} m"] = held
     report: dict = {"model": args.model, "episodes": args.episodes}
     for label, act in policies.items():
         contacts, successes, worst, idle, failed, returns = [], [], [], [], [], []

@@ -324,6 +324,12 @@ class HoldTerm:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """The hold action [..., 2] (float32) for observations [..., D]."""
+        force, within = self.parts(obs)
+        return np.where(within[..., None], force, 0.0).astype(np.float32)
+
+    def parts(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The clipped PD force towards the nearest target [..., 2] (float64) and whether that target is within
+        the radius [...]."""
         x = np.asarray(obs, dtype=np.float32)
         t0, count, v0, own, radius, kp, kd = self.spec
         pairs = x[..., t0:t0 + 2 * count].reshape(*x.shape[:-1], count, 2)
@@ -335,8 +341,8 @@ class HoldTerm:
             velocities = x[..., v0:v0 + 2 * count].reshape(*x.shape[:-1], count, 2)
             target_velocity = np.take_along_axis(velocities, nearest[..., None], axis=-2)[..., 0, :]
         force = kp * offset + kd * (target_velocity - x[..., own:own + 2].astype(np.float64))
-        within = np.take_along_axis(key, nearest, axis=-1) < np.float32(radius) * np.float32(radius)
-        return np.where(within, np.clip(force, -1.0, 1.0), 0.0).astype(np.float32)
+        within = np.take_along_axis(key, nearest, axis=-1)[..., 0] < np.float32(radius) * np.float32(radius)
+        return np.clip(force, -1.0, 1.0), within
 
 
 class Actor(nn.Module):
