@@ -158,10 +158,14 @@ def test_a_residual_policy_acts_and_exports_the_learned_mean_plus_the_hold_clipp
             np.testing.assert_allclose(actor(torch.from_numpy(obs[i])).numpy(), want[i], rtol=1e-4, atol=1e-5)
 
 
-def test_a_hold_needs_targets_and_an_own_velocity_and_says_how_to_turn_it_off() -> None:
-    spec = dataclasses.replace(_spec(), obs_layout=())
-    with pytest.raises(ValueError, match="ppo_hold_radius=0"):
-        make_algo("mappo_tdec", spec, AlgoConfig(ppo_sort_inputs=False, ppo_hold_radius=0.15), seed=0)
+def test_a_hold_needs_targets_and_an_own_velocity_and_says_how_to_turn_it_off(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(Path(__file__).parent))
+    command = ["train", "--env", "policy_tiny_env:make", "--algo", "mappo_tdec", "--episodes", "2",
+               "--set", "ppo_sort_inputs=false", "--set", "ppo_hold_radius=0.15", "--out", str(tmp_path)]
+    assert main(command) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "ppo_hold_radius=0" in err, err
     with pytest.raises(ValueError, match="ppo_hold_radius must be >= 0"):
         _learner(ppo_hold_radius=-0.1)
 

@@ -52,7 +52,7 @@ UPDATE_IMPLS = ("fused", "reference")
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-class InputOrderError(UserError, ValueError):
+class LayoutSettingError(UserError, ValueError):
     """``ppo_sort_inputs`` or ``ppo_hold_radius`` on a world whose observations name no targets (``tdec`` says
     it in one line, exit 2)."""
 
@@ -135,12 +135,12 @@ class MAPPO(Learner):
         try:
             self.order = EgocentricOrder.from_layout(spec.obs_layout) if cfg.ppo_sort_inputs else None
         except ValueError as exc:
-            raise InputOrderError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
+            raise LayoutSettingError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
         try:
             self.hold = (HoldTerm.from_layout(spec.obs_layout, cfg.ppo_hold_radius, STEER_KP, STEER_KD)
                          if cfg.ppo_hold_radius > 0 else None)
         except ValueError as exc:
-            raise InputOrderError(f"ppo_hold_radius: {exc}; set ppo_hold_radius=0 for other worlds") from None
+            raise LayoutSettingError(f"ppo_hold_radius: {exc}; set ppo_hold_radius=0 for other worlds") from None
         super().__init__(spec, cfg, seed, holistic)
         n, d, a, m = self.num_agents, spec.obs_dim, spec.act_dim, self.num_tasks
         self._ids = np.eye(n, dtype=np.float32) if cfg.ppo_agent_id else np.zeros((n, 0), np.float32)
