@@ -218,6 +218,15 @@ def actor_forward_numpy(layers: NumpyLayers, obs: np.ndarray) -> np.ndarray:
     return tanh_fixed_order(mlp_forward_numpy(layers, obs))
 
 
+def layout_blocks(layout: Sequence[tuple[str, int]]) -> dict[str, tuple[int, int]]:
+    """Each named block of an observation layout as (start, size)."""
+    starts, start = {}, 0
+    for name, size in layout:
+        starts[name] = (start, size)
+        start += size
+    return starts
+
+
 class EgocentricOrder:
     """Puts an observation's targets and peer robots in order of their distance to the observing robot.
 
@@ -244,10 +253,7 @@ class EgocentricOrder:
     @classmethod
     def from_layout(cls, layout: Sequence[tuple[str, int]]) -> EgocentricOrder:
         """The order for an observation layout with ``target_relative_positions`` (B, C); ValueError otherwise."""
-        starts, start = {}, 0
-        for name, size in layout:
-            starts[name] = (start, size)
-            start += size
+        starts = layout_blocks(layout)
         if "target_relative_positions" not in starts:
             raise ValueError("sorting inputs needs an observation layout with target_relative_positions "
                              f"(B, C); this one has {[name for name, _ in layout] or 'no layout'}")
@@ -308,10 +314,7 @@ class HoldTerm:
     @classmethod
     def from_layout(cls, layout: Sequence[tuple[str, int]], radius: float, kp: float, kd: float) -> HoldTerm:
         """The hold for an observation layout with ``target_relative_positions`` and ``own_velocity`` (B, C)."""
-        starts, start = {}, 0
-        for name, size in layout:
-            starts[name] = (start, size)
-            start += size
+        starts = layout_blocks(layout)
         if "target_relative_positions" not in starts or "own_velocity" not in starts:
             raise ValueError("a hold needs an observation layout with target_relative_positions and own_velocity "
                              f"(B, C); this one has {[name for name, _ in layout] or 'no layout'}")
