@@ -87,10 +87,26 @@ def test_a_residual_mappo_actor_crosses_the_weights_message_with_its_hold_term()
 
     good = learner.hold.as_tensor().tolist()
     assert "does not fit" in refused([spec.obs_dim - 2, *good[1:]])
-    assert "7 finite numbers" in refused([*good[:4], float("nan"), *good[5:]])
-    assert "7 finite numbers" in refused(good[:5])
+    assert "7 or 9 finite numbers" in refused([*good[:4], float("nan"), *good[5:]])
+    assert "7 or 9 finite numbers" in refused(good[:5])
     assert "positive radius" in refused([*good[:4], -0.1, *good[5:]])
     assert "hold term" in refused([*good[:4], 0.5, *good[5:]], expected=received), "the hold may not change"
+
+
+def test_an_assigned_hold_crosses_the_weights_message_and_a_peers_block_outside_the_observation_is_refused() -> None:
+    spec = spec_from_env(make_env("dynamic_targets"), seed=1)
+    cfg = dataclasses.replace(online_defaults("dynamic_targets")[1], ppo_hold_radius=100.0, ppo_hold_target="assigned")
+    learner = make_algo("mappo_tdec", spec, cfg, 1)
+    msg = pack_actor(learner.export_actors()[1], 2, 3, "mappo_tdec", 0.0, learner.std)
+    received = unpack_actor(msg, 2, None, None)
+    assert received.hold is not None and received.hold.assigned and received.hold.spec == learner.hold.spec
+    obs = np.random.default_rng(1).normal(scale=0.5, size=(4, spec.obs_dim)).astype(np.float32)
+    np.testing.assert_allclose(received.act(obs[1]), learner.act(obs, explore=False)[1], rtol=1e-5, atol=1e-6)
+    bad = pack_actor(learner.export_actors()[1], 2, 4, "mappo_tdec", 0.0, learner.std)
+    tensor = next(t for t in bad.tensors if t.name == "hold_term")
+    tensor.data = array.array("f", [*learner.hold.spec[:7], spec.obs_dim - 2, 3])
+    with pytest.raises(WeightsRejected, match="does not fit an observation"):
+        unpack_actor(bad, 2, None, None)
 
 class AgentHarness:
     def __init__(self, probe: Probe) -> None:

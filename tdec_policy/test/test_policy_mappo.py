@@ -19,7 +19,7 @@ from tdec_policy.cli import main
 from tdec_policy.core.algos import MAPPO, make_algo
 from tdec_policy.core.config import AlgoConfig, paper_defaults
 from tdec_policy.core.nets import HoldTerm, actor_from_state_dict
-from tdec_policy.core.reference import STEER_KD, STEER_KP, observation_fields, steer_to
+from tdec_policy.core.reference import STEER_KD, STEER_KP, assignment, observation_fields, steer_policy, steer_to
 from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.spec import EnvSpec
 from tdec_policy.core.train import build_run, train
@@ -77,12 +77,13 @@ def _assert_same_state(a: MAPPO, b: MAPPO) -> None:
         torch.testing.assert_close(sa[norm]["var"], sb[norm]["var"], rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize(("algo", "central", "hold"), [("mappo_tdec", False, 0.0), ("mappo_tdec", True, 0.0),
-                                                      ("mappo", False, 0.0), ("mappo", True, 0.0),
-                                                      ("mappo_tdec", False, 1.0)])
-def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, central: bool, hold: float) -> None:
+@pytest.mark.parametrize(("algo", "central", "hold", "aim"), [
+    ("mappo_tdec", False, 0.0, "nearest"), ("mappo_tdec", True, 0.0, "nearest"), ("mappo", False, 0.0, "nearest"),
+    ("mappo", True, 0.0, "nearest"), ("mappo_tdec", False, 1.0, "nearest"), ("mappo_tdec", False, 1.0, "assigned")])
+def test_fused_update_equals_the_reference_over_consecutive_updates(algo: str, central: bool, hold: float,
+                                                                    aim: str) -> None:
     """``hold`` 1.0: a residual policy, whose hold term acts on about a third of these random observations."""
-    settings = {"ppo_central_value": central, "ppo_hold_radius": hold}
+    settings = {"ppo_central_value": central, "ppo_hold_radius": hold, "ppo_hold_target": aim}
     fused, reference = _learner(algo, **settings), _learner(algo, update_impl="reference", **settings)
     for k in range(K):
         _feed_rollout(fused, k)
@@ -137,6 +138,52 @@ def test_the_hold_term_is_the_reference_steering_law_towards_the_nearest_target_
                 np.testing.assert_allclose(got[i], steer_to(f, k) if within else np.zeros(2), rtol=1e-5, atol=1e-6)
             obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.possible_agents})
     assert held > 0 and free > 0  # the comparison covered held and free robots
+
+
+@pytest.mark.parametrize("radius", [0.3, 100.0])
+def test_the_assigned_hold_steers_to_the_robots_target_in_the_reference_assignment(radius: float) -> None:
+    """C's observations along two random episodes, against ``tdec reference``'s assignment (Hungarian method)
+    and law; at a radius beyond the arena the hold is the assign-and-steer controller itself."""
+    env = make_env("dynamic_targets")
+    layout = env.observation_layout()
+    hold = HoldTerm.from_layout(layout, radius, STEER_KP, STEER_KD, assigned=True)
+    controller = steer_policy(layout)
+    rng = np.random.default_rng(3)
+    held = free = not_nearest = 0
+    for seed in (21, 22):
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            batch = np.stack([obs[a] for a in env.possible_agents]).astype(np.float32)
+            got = hold(batch)
+            for i, robot_obs in enumerate(batch):
+                f = observation_fields(layout, robot_obs.astype(np.float64))
+                k = int(assignment(i, robot_obs.astype(np.float64), layout)[i])
+                distances = np.linalg.norm(f["target_relative_positions"], axis=-1)
+                within = distances[k] < radius
+                held, free, not_nearest = held + within, free + (not within), not_nearest + (k != distances.argmin())
+                np.testing.assert_allclose(got[i], steer_to(f, k) if within else np.zeros(2), rtol=1e-5, atol=1e-6)
+                if radius > 10:
+                    np.testing.assert_allclose(got[i], controller(i, robot_obs, rng), rtol=1e-5, atol=1e-6)
+            obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.possible_agents})
+    assert held > 0 and (free > 0 or radius > 10) and not_nearest > 0  # covered: held, free, not the nearest
+
+
+def test_an_assigned_hold_leaves_the_robot_without_a_target_free_and_refuses_too_many_assignments() -> None:
+    """3 robots and 2 targets (this file's layout): the robot the assignment leaves out is not held."""
+    hold = HoldTerm.from_layout(LAYOUT, 10.0, STEER_KP, STEER_KD, assigned=True)
+    obs = np.zeros((2, D), np.float32)
+    # targets 1 m and 2 m ahead; robot A has two peers sitting on them, robot B one peer on the far target
+    obs[:, 4:8] = [1.0, 0.0, 2.0, 0.0]
+    obs[0, 8:12] = [1.0, 0.0, 2.0, 0.0]
+    obs[1, 8:12] = [2.0, 0.0, -5.0, 0.0]
+    _, within = hold.parts(obs)
+    assert within.tolist() == [False, True]
+    np.testing.assert_allclose(hold(obs), [[0.0, 0.0], [1.0, 0.0]])  # B takes the near target, clipped kp * 1 m
+    big = [("own_velocity", 2), ("target_relative_positions", 16), ("other_robot_relative_positions", 14)]
+    with pytest.raises(ValueError, match="40320, over 5040; hold the nearest target instead"):
+        HoldTerm.from_layout(big, 0.15, STEER_KP, STEER_KD, assigned=True)
+    with pytest.raises(ValueError, match="ppo_hold_target must be one of"):
+        _learner(ppo_hold_radius=0.15, ppo_hold_target="closest")
 
 
 def test_a_residual_policy_acts_and_exports_the_learned_mean_plus_the_hold_clipped() -> None:

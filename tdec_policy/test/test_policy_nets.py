@@ -237,3 +237,9 @@ def test_an_actor_with_a_hold_term_keeps_it_through_its_state_dict_and_stays_in_
         assert np.abs(loaded.act(x)).max() <= 1.0
     with pytest.raises(ValueError, match="own_velocity"):
         HoldTerm.from_layout([("target_relative_positions", 4)], radius=0.15, kp=3.0, kd=1.5)
+    assigned = HoldTerm.from_layout(layout, radius=0.3, kp=3.0, kd=1.5, assigned=True)
+    assert assigned.spec == (4, 3, -1, 2, 0.3, 3.0, 1.5, 10, 2) and assigned.assigned and not hold.assigned
+    reloaded = actor_from_state_dict(Actor(14, 2, (8, 8), hold=assigned).state_dict())
+    assert reloaded.hold is not None and reloaded.hold.spec == assigned.spec
+    with pytest.raises(ValueError, match="other_robot_relative_positions"):
+        HoldTerm.from_layout(layout[:3], radius=0.15, kp=3.0, kd=1.5, assigned=True)

@@ -188,6 +188,10 @@ class AlgoConfig:
     """mappo: > 0 makes the policy residual: it acts with clip(tanh(mlp(x)) + hold, -1, 1), where hold is
     `tdec reference`'s PD law towards the robot's nearest target when that target is nearer than this many
     metres, else 0 (nets.HoldTerm, also in the exported actors); 0: a plain policy. Needs B's or C's layout"""
+    ppo_hold_target: str = "nearest"
+    """mappo: the residual policy's hold aims at the robot's "nearest" target, or at its target in the
+    least-total-distance "assigned" robot-to-target assignment (tdec reference's), rebuilt from its own
+    observation, so that two robots near one target do not both hold on it"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

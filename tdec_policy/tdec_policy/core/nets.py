@@ -288,39 +288,63 @@ class EgocentricOrder:
         return np.take_along_axis(x, index, axis=1).reshape(shape)
 
 
+MAX_ASSIGNMENTS = 5040  # 7 robots on 7 targets: a brute-force assignment stays cheap per step
+
+
 class HoldTerm:
-    """``tdec reference``'s PD law ``kp (T - A) + kd (v_T - v)`` towards the observing robot's nearest target,
+    """``tdec reference``'s PD law ``kp (T - A) + kd (v_T - v)`` towards one target of the observing robot,
     clipped to [-1, 1], when that target is within ``radius`` (zero elsewhere): a residual policy's base term.
 
     Issue 23's C measurement: the learners reach every target but slip off them, and swapping the pick's action
     for this hold within 0.15 m lifts its success from 58.7 % to 74.6 % at test time. A residual mappo policy acts
     with ``clip(tanh(mlp(x)) + hold(obs), -1, 1)``: it learns on top of the hold, and can still push the robot
-    away from it. Nearest is the least float32 ``dx*dx + dy*dy`` (first on ties), as in :class:`EgocentricOrder`.
+    away from it.
+
+    The target is the nearest one (least float32 ``dx*dx + dy*dy``, first on ties, as in
+    :class:`EgocentricOrder`), or, given the peers' block, the robot's target in the least-total-distance
+    assignment of robots to targets that ``tdec reference`` solves, rebuilt from this robot's observation alone:
+    two robots near one target no longer both hold on it. The assignment is a brute-force minimum over every
+    assignment (24 on C's 4 robots and targets), ties to the first, so every machine picks alike; a robot left
+    without a target (more robots than targets) is not held. With a radius beyond the arena the hold is
+    ``tdec reference``'s assign-and-steer controller, and the policy learns a residual on it.
 
     ``spec``: start of the target relative positions, number of targets, start of the target velocities (-1:
-    none, v_T = 0), start of the robot's own velocity, radius, kp, kd. Stored as the float64 tensor
-    ``hold_term`` in an :class:`Actor`'s state dict, so a deployed actor holds too.
+    none, v_T = 0), start of the robot's own velocity, radius, kp, kd; for the assigned target also the start
+    of the peers' relative positions and their number (9 numbers). Stored as the float64 tensor ``hold_term``
+    in an :class:`Actor`'s state dict, so a deployed actor holds too.
     """
 
     def __init__(self, spec: Sequence[float]) -> None:
-        if len(spec) != 7:
+        if len(spec) not in (7, 9):
             raise ValueError(f"a hold term is 7 numbers (targets start, count, velocities start, own velocity "
-                             f"start, radius, kp, kd), got {list(spec)}")
+                             f"start, radius, kp, kd), or 9 with the peers' start and count, got {list(spec)}")
         t0, count, v0, own = (int(v) for v in spec[:4])
         if count < 1 or t0 < 0 or own < 0 or float(spec[4]) <= 0:
             raise ValueError(f"a hold term needs targets, an own velocity and a positive radius, got {list(spec)}")
-        self.spec = (t0, count, v0, own, float(spec[4]), float(spec[5]), float(spec[6]))
+        peers = (int(spec[7]), int(spec[8])) if len(spec) == 9 else ()
+        if peers and (peers[0] < 0 or peers[1] < 0):
+            raise ValueError(f"an assigned hold needs the peers' block, got {list(spec)}")
+        self.spec = (t0, count, v0, own, float(spec[4]), float(spec[5]), float(spec[6]), *peers)
+        self._assignments = _assignments(peers[1] + 1, count) if peers else None
 
     @classmethod
-    def from_layout(cls, layout: Sequence[tuple[str, int]], radius: float, kp: float, kd: float) -> HoldTerm:
-        """The hold for an observation layout with ``target_relative_positions`` and ``own_velocity`` (B, C)."""
+    def from_layout(cls, layout: Sequence[tuple[str, int]], radius: float, kp: float, kd: float,
+                    assigned: bool = False) -> HoldTerm:
+        """The hold for an observation layout with ``target_relative_positions`` and ``own_velocity`` (B, C),
+        and ``other_robot_relative_positions`` if ``assigned``."""
         starts = layout_blocks(layout)
-        if "target_relative_positions" not in starts or "own_velocity" not in starts:
-            raise ValueError("a hold needs an observation layout with target_relative_positions and own_velocity "
+        needed = ["target_relative_positions", "own_velocity", *(["other_robot_relative_positions"] * assigned)]
+        if any(name not in starts for name in needed):
+            raise ValueError(f"a hold needs an observation layout with {' and '.join(needed)} "
                              f"(B, C); this one has {[name for name, _ in layout] or 'no layout'}")
         t0, tsize = starts["target_relative_positions"]
+        peers = starts["other_robot_relative_positions"] if assigned else None
         return cls((t0, tsize // 2, starts.get("target_velocities", (-1, 0))[0], starts["own_velocity"][0],
-                    radius, kp, kd))
+                    radius, kp, kd, *(() if peers is None else (peers[0], peers[1] // 2))))
+
+    @property
+    def assigned(self) -> bool:
+        return self._assignments is not None
 
     def as_tensor(self) -> torch.Tensor:
         return torch.tensor(self.spec, dtype=torch.float64)
@@ -331,21 +355,59 @@ class HoldTerm:
         return np.where(within[..., None], force, 0.0).astype(np.float32)
 
     def parts(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The clipped PD force towards the nearest target [..., 2] (float64) and whether that target is within
-        the radius [...]."""
+        """The clipped PD force towards the robot's target [..., 2] (float64) and whether that target is within
+        the radius [...] (False for a robot that the assignment leaves without one)."""
         x = np.asarray(obs, dtype=np.float32)
-        t0, count, v0, own, radius, kp, kd = self.spec
+        t0, count, v0, own, radius, kp, kd = self.spec[:7]
         pairs = x[..., t0:t0 + 2 * count].reshape(*x.shape[:-1], count, 2)
         key = pairs[..., 0] * pairs[..., 0] + pairs[..., 1] * pairs[..., 1]
-        nearest = key.argmin(-1)[..., None]
-        offset = np.take_along_axis(pairs, nearest[..., None], axis=-2)[..., 0, :].astype(np.float64)
+        if self._assignments is None:
+            chosen = key.argmin(-1)[..., None]
+            has_target = np.ones(x.shape[:-1], bool)
+        else:
+            chosen = self._assigned_target(x, pairs)[..., None]
+            has_target = chosen[..., 0] >= 0
+            chosen = np.maximum(chosen, 0)
+        offset = np.take_along_axis(pairs, chosen[..., None], axis=-2)[..., 0, :].astype(np.float64)
         target_velocity = 0.0
         if v0 >= 0:
             velocities = x[..., v0:v0 + 2 * count].reshape(*x.shape[:-1], count, 2)
-            target_velocity = np.take_along_axis(velocities, nearest[..., None], axis=-2)[..., 0, :]
+            target_velocity = np.take_along_axis(velocities, chosen[..., None], axis=-2)[..., 0, :]
         force = kp * offset + kd * (target_velocity - x[..., own:own + 2].astype(np.float64))
-        within = np.take_along_axis(key, nearest, axis=-1)[..., 0] < np.float32(radius) * np.float32(radius)
+        within = has_target & (np.take_along_axis(key, chosen, axis=-1)[..., 0]
+                               < np.float32(radius) * np.float32(radius))
         return np.clip(force, -1.0, 1.0), within
+
+    def _assigned_target(self, x: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """The observing robot's target index [...] (-1: none) in the least-total-distance assignment."""
+        p0, peers = self.spec[7], self.spec[8]
+        others = x[..., p0:p0 + 2 * peers].reshape(*x.shape[:-1], peers, 2).astype(np.float64)
+        robots = np.concatenate([np.zeros((*x.shape[:-1], 1, 2)), others], axis=-2)  # this robot first
+        gap = robots[..., :, None, :] - targets.astype(np.float64)[..., None, :, :]  # [..., robots, targets, 2]
+        cost = np.sqrt(gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1])
+        table = self._assignments  # [P, robots]: each assignment's target per robot, -1 for none
+        total = np.zeros((*x.shape[:-1], len(table)))
+        for i in range(table.shape[1]):  # robot by robot, so the sums round alike everywhere
+            column = table[:, i]
+            picked = np.take(cost[..., i, :], np.maximum(column, 0), axis=-1)
+            total = total + np.where(column >= 0, picked, 0.0)
+        return table[total.argmin(-1), 0]
+
+
+def _assignments(robots: int, targets: int) -> np.ndarray:
+    """Every one-to-one assignment of robots to targets [P, robots] (-1: the robot gets none), in a fixed order."""
+    count = math.perm(max(robots, targets), min(robots, targets))
+    if count > MAX_ASSIGNMENTS:
+        raise ValueError(f"an assigned hold enumerates every assignment: {robots} robots and {targets} targets make "
+                         f"{count}, over {MAX_ASSIGNMENTS}; hold the nearest target instead")
+    if robots <= targets:
+        return np.array(list(itertools.permutations(range(targets), robots)), dtype=np.int64)
+    rows = []
+    for chosen in itertools.permutations(range(robots), targets):  # the robot of each target
+        row = np.full(robots, -1, np.int64)
+        row[list(chosen)] = np.arange(targets)
+        rows.append(row)
+    return np.array(rows)
 
 
 class Actor(nn.Module):

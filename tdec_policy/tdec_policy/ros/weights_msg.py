@@ -78,14 +78,18 @@ def _hold_term(msg: ActorWeights) -> HoldTerm | None:
     if not tensors:
         return None
     values = as_numpy(tensors[0].data).astype(np.float64)
-    if values.shape != (7,) or not np.isfinite(values).all() or (values[:4] != np.round(values[:4])).any():
-        raise WeightsRejected(f"hold_term {values.tolist()} is not 7 finite numbers, the first 4 integers")
+    integers = np.concatenate([values[:4], values[7:]])
+    if values.shape not in ((7,), (9,)) or not np.isfinite(values).all() or (integers != np.round(integers)).any():
+        raise WeightsRejected(f"hold_term {values.tolist()} is not 7 or 9 finite numbers, all but the 5th to 7th "
+                              "integers")
     try:
         hold = HoldTerm(values.tolist())
     except ValueError as err:
         raise WeightsRejected(f"hold_term: {err}") from None
     t0, count, v0, own = hold.spec[:4]
     blocks = [(t0, count), (own, 1), *([(v0, count)] if v0 >= 0 else [])]
+    if hold.assigned:
+        blocks.append((hold.spec[7], hold.spec[8]))
     if any(start + 2 * n > msg.obs_dim for start, n in blocks):
         raise WeightsRejected(f"hold_term {values.tolist()} does not fit an observation of {msg.obs_dim} values")
     return hold

@@ -14,7 +14,8 @@ policy acting on their sum) with MAPPO's recipe (Yu et al., 2022):
   observation normaliser and the id are folded into the first layer (:meth:`MAPPO.export_actors`),
   so the agent and deploy nodes run it unchanged. With ``ppo_hold_radius`` > 0 the policy is residual: its mean
   is ``clip(tanh(mlp(x)) + hold(o), -1, 1)``, ``hold`` the steering law of ``tdec reference`` towards the
-  robot's nearest target within that radius (:class:`~tdec_policy.core.nets.HoldTerm`, exported with the actor).
+  robot's nearest target (``ppo_hold_target="assigned"``: its target in the reference's robot-to-target
+  assignment) within that radius (:class:`~tdec_policy.core.nets.HoldTerm`, exported with the actor).
 * Values: M heads V_k^i (one per sub-task k, trained on r_k^i), each with its own running
   return normaliser (``ppo_value_norm``). The holistic twin has one head on R^i = sum_k r_k^i.
 * Advantage of robot i: A^i = sum_k GAE_k^i, with GAE_k^i = sum_l (gamma lambda)^l delta_k,t+l and
@@ -49,6 +50,7 @@ from tdec_policy.core.replay import ReplayBuffer
 from tdec_policy.core.spec import EnvSpec
 
 UPDATE_IMPLS = ("fused", "reference")
+HOLD_TARGETS = ("nearest", "assigned")
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -114,6 +116,8 @@ def check_config(cfg: AlgoConfig) -> None:
         raise ValueError(f"gamma must be in [0, 1], not {cfg.gamma}")
     if cfg.ppo_entropy < 0.0 or cfg.ppo_max_grad_norm < 0.0 or cfg.ppo_hold_radius < 0.0:
         raise ValueError("ppo_entropy, ppo_max_grad_norm and ppo_hold_radius must be >= 0")
+    if cfg.ppo_hold_target not in HOLD_TARGETS:
+        raise ValueError(f"ppo_hold_target must be one of {HOLD_TARGETS}, not {cfg.ppo_hold_target!r}")
     if not cfg.ppo_hidden_sizes or min(cfg.ppo_hidden_sizes) < 1:
         raise ValueError(f"ppo_hidden_sizes must be positive widths, not {cfg.ppo_hidden_sizes}")
 
@@ -126,7 +130,7 @@ class MAPPO(Learner):
         "gamma", "gae_lambda", "bootstrap_truncation", "update_impl", "ppo_lr", "ppo_rollout_steps",
         "ppo_epochs", "ppo_minibatches", "ppo_clip", "ppo_entropy", "ppo_max_grad_norm", "ppo_hidden_sizes",
         "ppo_log_std_init", "ppo_agent_id", "ppo_central_value", "ppo_sort_inputs", "ppo_obs_norm",
-        "ppo_value_norm", "ppo_hold_radius"})
+        "ppo_value_norm", "ppo_hold_radius", "ppo_hold_target"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
@@ -137,7 +141,8 @@ class MAPPO(Learner):
         except ValueError as exc:
             raise LayoutSettingError(f"ppo_sort_inputs: {exc}; set ppo_sort_inputs=false for other worlds") from None
         try:
-            self.hold = (HoldTerm.from_layout(spec.obs_layout, cfg.ppo_hold_radius, STEER_KP, STEER_KD)
+            self.hold = (HoldTerm.from_layout(spec.obs_layout, cfg.ppo_hold_radius, STEER_KP, STEER_KD,
+                                              assigned=cfg.ppo_hold_target == "assigned")
                          if cfg.ppo_hold_radius > 0 else None)
         except ValueError as exc:
             raise LayoutSettingError(f"ppo_hold_radius: {exc}; set ppo_hold_radius=0 for other worlds") from None
