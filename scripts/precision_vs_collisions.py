@@ -1,7 +1,7 @@
 """Where a B or C model's episodes fail: final distances to the targets and robot contacts, beside the controller.
 
     python scripts/precision_vs_collisions.py results/B_mappo/mappo_tdec/seed_1/best.pt [--episodes 300]
-        [--hold-within 0.15 0.2]
+        [--hold-within 0.15 0.2] [--assigned-hold]
 
 On the first ``--episodes`` test seeds of ``tdec eval``, the model (deterministic) and ``tdec reference``'s
 assign-and-steer controller each: success rate, mean return (as ``tdec eval``), robot contacts per episode
@@ -21,6 +21,10 @@ a covering robot moves with its target). Then the failed episodes of the model w
 when its nearest target is within D metres, and then the controller's steering law towards that target,
 ``kp (T - A) + kd (v_T - v)``, without its assignment. The model was not trained with the hold, so these rows
 say what holding alone would buy at test time (issue 23's C limit), not what a learner does.
+
+``--assigned-hold`` adds, for a residual model (``ppo_hold_radius`` > 0), the model with its hold aimed at the
+robot's target in the controller's assignment (``ppo_hold_target=assigned``) instead of the one it was trained
+with: what the assigned hold buys the trained learned part at test time.
 """
 
 from __future__ import annotations
@@ -47,6 +51,8 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=300)
     p.add_argument("--hold-within", type=float, nargs="*", default=[], metavar="D",
                    help="also the model with a hold within D metres of its nearest target (test time only)")
+    p.add_argument("--assigned-hold", action="store_true",
+                   help="also the residual model with its hold aimed at the assigned target (test time only)")
     args = p.parse_args()
     torch.set_num_threads(1)
     run, _ = load_run(args.model)
@@ -62,6 +68,20 @@ def main() -> None:
             force, near = term.parts(o)
             return np.where(near[:, None], force, learner.act(o, explore=False))
         policies[f"model, hold within {within} m"] = held
+    if args.assigned_hold:
+        hold = getattr(learner, "hold", None)
+        if hold is None:
+            raise SystemExit("--assigned-hold needs a residual model (trained with ppo_hold_radius > 0)")
+        radius, kp, kd = hold.spec[4:7]
+        assigned = HoldTerm.from_layout(env.observation_layout(), radius, kp, kd, assigned=True)
+
+        def reaimed(o: np.ndarray) -> np.ndarray:
+            learner.hold = assigned
+            try:
+                return learner.act(o, explore=False)
+            finally:
+                learner.hold = hold
+        policies[f"model, hold on the assigned target ({radius} m)"] = reaimed
     report: dict = {"model": args.model, "episodes": args.episodes}
     for label, act in policies.items():
         contacts, successes, worst, idle, failed, returns = [], [], [], [], [], []

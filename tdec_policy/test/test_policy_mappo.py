@@ -116,14 +116,18 @@ def test_exported_actor_is_the_deterministic_policy_with_normaliser_and_id_folde
         np.testing.assert_allclose(actor_from_state_dict(state).act(obs[i]), mean[i], rtol=1e-4, atol=1e-5)
 
 
-def test_the_hold_term_is_the_reference_steering_law_towards_the_nearest_target_within_its_radius() -> None:
-    """C's observations along two random episodes, against a per-robot loop over ``tdec reference``'s own law."""
+@pytest.mark.parametrize(("aim", "radius"), [("nearest", 0.3), ("assigned", 0.3), ("assigned", 100.0)])
+def test_the_hold_term_is_the_reference_steering_law_towards_its_target_within_its_radius(aim: str,
+                                                                                       radius: float) -> None:
+    """C's observations along two random episodes, against a per-robot loop over ``tdec reference``'s own law
+    towards the nearest target, or the robot's target in the reference's assignment (Hungarian method); at a
+    radius beyond the arena the assigned hold is the assign-and-steer controller itself."""
     env = make_env("dynamic_targets")
     layout = env.observation_layout()
-    radius = 0.3
-    hold = HoldTerm.from_layout(layout, radius, STEER_KP, STEER_KD)
+    hold = HoldTerm.from_layout(layout, radius, STEER_KP, STEER_KD, assigned=aim == "assigned")
+    controller = steer_policy(layout)
     rng = np.random.default_rng(2)
-    held = free = 0
+    held = free = not_nearest = 0
     for seed in (11, 12):
         obs, _ = env.reset(seed=seed)
         while env.agents:
@@ -132,40 +136,16 @@ def test_the_hold_term_is_the_reference_steering_law_towards_the_nearest_target_
             for i, robot_obs in enumerate(batch):
                 f = observation_fields(layout, robot_obs.astype(np.float64))
                 distances = np.linalg.norm(f["target_relative_positions"], axis=-1)
-                k = int(distances.argmin())
-                within = distances[k] < radius
-                held, free = held + within, free + (not within)
-                np.testing.assert_allclose(got[i], steer_to(f, k) if within else np.zeros(2), rtol=1e-5, atol=1e-6)
-            obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.possible_agents})
-    assert held > 0 and free > 0  # the comparison covered held and free robots
-
-
-@pytest.mark.parametrize("radius", [0.3, 100.0])
-def test_the_assigned_hold_steers_to_the_robots_target_in_the_reference_assignment(radius: float) -> None:
-    """C's observations along two random episodes, against ``tdec reference``'s assignment (Hungarian method)
-    and law; at a radius beyond the arena the hold is the assign-and-steer controller itself."""
-    env = make_env("dynamic_targets")
-    layout = env.observation_layout()
-    hold = HoldTerm.from_layout(layout, radius, STEER_KP, STEER_KD, assigned=True)
-    controller = steer_policy(layout)
-    rng = np.random.default_rng(3)
-    held = free = not_nearest = 0
-    for seed in (21, 22):
-        obs, _ = env.reset(seed=seed)
-        while env.agents:
-            batch = np.stack([obs[a] for a in env.possible_agents]).astype(np.float32)
-            got = hold(batch)
-            for i, robot_obs in enumerate(batch):
-                f = observation_fields(layout, robot_obs.astype(np.float64))
-                k = int(assignment(i, robot_obs.astype(np.float64), layout)[i])
-                distances = np.linalg.norm(f["target_relative_positions"], axis=-1)
+                k = int(distances.argmin() if aim == "nearest" else assignment(i, robot_obs.astype(np.float64),
+                                                                                  layout)[i])
                 within = distances[k] < radius
                 held, free, not_nearest = held + within, free + (not within), not_nearest + (k != distances.argmin())
                 np.testing.assert_allclose(got[i], steer_to(f, k) if within else np.zeros(2), rtol=1e-5, atol=1e-6)
                 if radius > 10:
                     np.testing.assert_allclose(got[i], controller(i, robot_obs, rng), rtol=1e-5, atol=1e-6)
             obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.possible_agents})
-    assert held > 0 and (free > 0 or radius > 10) and not_nearest > 0  # covered: held, free, not the nearest
+    assert held > 0 and (free > 0 or radius > 10)  # the comparison covered held and free robots
+    assert (not_nearest > 0) == (aim == "assigned")  # and assigned targets that are not the nearest
 
 
 def test_an_assigned_hold_leaves_the_robot_without_a_target_free_and_refuses_too_many_assignments() -> None:
