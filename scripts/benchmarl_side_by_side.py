@@ -23,6 +23,8 @@ Gaussians, MADDPG's actor without its noise), on the raw tdec world, episodes se
 return = sum over robots, sub-tasks and steps, success = the world's flag at the last step. The CPU
 time of the curve is the process time spent training (environment steps included), the tests excluded.
 Each learner's curve goes to ``--out/{world}_{learner}.json``; ``plot`` draws ``--out/{world}.png``.
+``--variant NAME --label TEXT`` keeps a second tdec curve beside the first (``{world}_tdec-NAME.json``), e.g.
+tdec's learner with ``--set`` overrides; ``plot`` and ``report`` take every curve in ``--out``.
 """
 
 from __future__ import annotations
@@ -195,7 +197,8 @@ def train(args: argparse.Namespace) -> None:
         print(f"{args.world} {learner}: {args.steps} env steps, a test of {args.test} episodes every "
               f"{args.eval_every}", flush=True)
         curve = Curve(args.world, args.eval_every, args.test, TEST_SEED_BASE)
-        path = args.out / f"{args.world}_{learner}.json"
+        name = f"{learner}-{args.variant}" if args.variant else learner
+        path = args.out / f"{args.world}_{name}.json"
         curve.partial = path
         path.write_text(json.dumps({"partial": True, "curve": []}) + "\n")  # this run replaces an earlier one
         start = time.process_time()
@@ -212,7 +215,7 @@ def train(args: argparse.Namespace) -> None:
             continue
         final = curve.points[-1]
         summary = {
-            "world": args.world, "learner": learner, "label": LABELS[learner], "seed": args.seed,
+            "world": args.world, "learner": learner, "label": args.label or LABELS[learner], "seed": args.seed,
             "steps_budget": args.steps, "test_episodes": args.test, "test_seed_base": TEST_SEED_BASE,
             "cpu_seconds_train": curve.cpu, "cpu_seconds_total": time.process_time() - start,
             "steps_per_cpu_second": final["env_steps"] / curve.cpu, "final": final, "curve": curve.points,
@@ -227,12 +230,19 @@ def train(args: argparse.Namespace) -> None:
 # ---- the figure and the tables ------------------------------------------------------------------------
 
 def load_runs(out: Path, world: str) -> dict[str, dict[str, Any]]:
-    """Every learner's curve of ``world`` in ``out`` (a stopped run marked by its ``partial`` flag)."""
-    runs = {learner: json.loads(p.read_text()) for learner in LEARNERS
-            if (p := out / f"{world}_{learner}.json").is_file()}
+    """Every curve of ``world`` in ``out`` by name (``tdec``, ``tdec-<variant>``, ``mappo``...; a stopped run
+    marked by its ``partial`` flag), each with its ``label``."""
+    runs = {}
+    for path in sorted(out.glob(f"{world}_*.json")):
+        name = path.stem.removeprefix(f"{world}_")
+        if name.split("-")[0] not in LEARNERS:
+            continue
+        run = json.loads(path.read_text())
+        run.setdefault("label", LABELS.get(name, name))
+        runs[name] = run
     if not runs:
         raise SystemExit(f"no {world}_*.json in {out}")
-    return runs
+    return dict(sorted(runs.items(), key=lambda item: LEARNERS.index(item[0].split("-")[0])))
 
 
 def at_cpu(curve: list[dict[str, float]], cpu: float) -> dict[str, float] | None:
@@ -256,35 +266,34 @@ def report(args: argparse.Namespace) -> None:
     print("| learner | env steps | training CPU-s | steps per CPU-s | final test: return (std), success | "
           "best test: return, success (at steps) |")
     print("|---|---|---|---|---|---|")
-    for name, run in runs.items():
+    for run in runs.values():
         curve = run["curve"]
         if not curve:
-            print(f"| {LABELS[name]} (stopped before its first test: {run.get('stopped', '?')}) | | | | | |")
+            print(f"| {run['label']} (stopped before its first test: {run.get('stopped', '?')}) | | | | | |")
             continue
         final = curve[-1]
         best = max(curve, key=lambda p: (p["success_rate"], p["mean_return"]))
         stopped = f" (stopped: {run['stopped'].split(':')[0]})" if run.get("stopped") else ""
-        print(f"| {LABELS[name]}{' (partial)' if run.get('partial') else ''}{stopped} "
+        print(f"| {run['label']}{' (partial)' if run.get('partial') else ''}{stopped} "
               f"| {final['env_steps']:,} | {final['cpu_seconds']:.0f} "
               f"| {final['env_steps'] / final['cpu_seconds']:.0f} "
               f"| {final['mean_return']:.1f} ({final['std_return']:.1f}), {100 * final['success_rate']:.0f} % "
               f"| {best['mean_return']:.1f}, {100 * best['success_rate']:.0f} % ({best['env_steps']:,}) |")
-    if "tdec" not in runs:
-        return
-    tdec = runs["tdec"]["curve"]
-    for learner, run in runs.items():
-        if learner == "tdec":
-            continue
-        print(f"\ntdec against {LABELS[learner]}: return and success differences (tdec minus it), "
-              "at the same steps | at the same training CPU time (each learner's last test within it)")
-        print("| its test at steps | CPU-s | its return, success | tdec at the same steps | "
-              "tdec within the same CPU-s |")
-        print("|---|---|---|---|---|")
-        for point in run["curve"]:
-            same_steps = min(tdec, key=lambda p: abs(p["env_steps"] - point["env_steps"]))
-            same_cpu = at_cpu(tdec, point["cpu_seconds"])
-            print(f"| {point['env_steps']:,} | {point['cpu_seconds']:.0f} | {point['mean_return']:.1f}, "
-                  f"{100 * point['success_rate']:.0f} % | {lead(same_steps, point)} | {lead(same_cpu, point)} |")
+    for ours in [name for name in runs if name.split("-")[0] == "tdec"]:
+        tdec = runs[ours]["curve"]
+        for learner, run in runs.items():
+            if learner.split("-")[0] == "tdec":
+                continue
+            print(f"\n{runs[ours]['label']} against {run['label']}: return and success differences (tdec minus "
+                  "it), at the same steps | at the same training CPU time (each learner's last test within it)")
+            print("| its test at steps | CPU-s | its return, success | tdec at the same steps | "
+                  "tdec within the same CPU-s |")
+            print("|---|---|---|---|---|")
+            for point in run["curve"]:
+                same_steps = min(tdec, key=lambda p: abs(p["env_steps"] - point["env_steps"]))
+                same_cpu = at_cpu(tdec, point["cpu_seconds"])
+                print(f"| {point['env_steps']:,} | {point['cpu_seconds']:.0f} | {point['mean_return']:.1f}, "
+                      f"{100 * point['success_rate']:.0f} % | {lead(same_steps, point)} | {lead(same_cpu, point)} |")
 
 
 def plot(args: argparse.Namespace) -> None:
@@ -295,8 +304,8 @@ def plot(args: argparse.Namespace) -> None:
 
     runs = load_runs(args.out, args.world)
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharey="row")
-    for learner, run in runs.items():
-        run["label"] = LABELS[learner] + (" (stopped before its budget)" if run.get("partial") else "")
+    for run in runs.values():
+        run["label"] += " (stopped before its budget)" if run.get("partial") else ""
         steps = [p["env_steps"] for p in run["curve"]]
         cpu = [p["cpu_seconds"] / 60 for p in run["curve"]]
         for row, key, scale in ((0, "mean_return", 1), (1, "success_rate", 100)):
@@ -348,10 +357,14 @@ def main() -> None:
     p.add_argument("--frames-per-batch", type=int, default=0,
                    help="BenchMARL's collected frames per batch (0: its default, 6000)")
     p.add_argument("--set", action="append", default=[], help="mappo_tdec override KEY=VALUE")
+    p.add_argument("--variant", default="", help="a second tdec curve's name: writes {world}_tdec-VARIANT.json")
+    p.add_argument("--label", default="", help="the legend's label for this curve (default: the learner's)")
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--runs", type=Path, default=Path("/tmp/benchmarl_runs"),
                    help="BenchMARL's save folders (nothing is kept there)")
     args = p.parse_args()
+    if args.variant and (args.learners != ["tdec"] or "-" in args.variant or "/" in args.variant):
+        p.error("--variant names a second tdec curve: use it with --learners tdec and a name without '-' or '/'")
     {"train": train, "plot": plot, "report": report, "check": check}[args.command](args)
 
 

@@ -279,11 +279,11 @@ def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_i
         processes, probe):
     """C's policies observe the targets' velocities: deploy estimates them from the PoseArrays' stamps.
 
-    The README's C pick, a residual policy: its actor sorts its inputs by distance and adds a PD hold on the nearest
-    target, which reads the estimated target velocity too. The paper's C pick (madpg_tdec) reads the same estimates
-    through the same deploy node; its headless score is re-tested in test_published_models.py, and the B tests
-    deploy both kinds of actor."""
-    sim, algo = "C_mappo_hold", "mappo_tdec"
+    The README's C pick, a residual policy on the assign-and-steer controller: its actor sorts its inputs by distance
+    and adds the controller's PD law towards the robot's assigned target, which reads the estimated target velocity
+    too. The paper's C pick (madpg_tdec) reads the same estimates through the same deploy node; its headless score is
+    re-tested in test_published_models.py, and the B tests deploy both kinds of actor."""
+    sim, algo = "C_residual_controller", "mappo_tdec"
     pick = published_pick(sim, algo)
     headless = headless_eval(pick, C_EPISODES)
     deployed, deploys = deployed_episodes(processes, probe, pick, 4, C_EPISODES, scenario="dynamic_targets")
