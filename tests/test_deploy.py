@@ -318,13 +318,14 @@ def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_
 @pytest.mark.realtime
 @pytest.mark.cross_cpu
 def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_robots(processes, probe):
-    """The README's B pick, the learner beyond the paper (97.0 % success over 1,000 test trials), deployed on
-    three unicycles and on the holonomic world, same seeds: each drive scores its headless return, and the
-    unicycles keep at least 85 % of the holonomic success rate (measured headless over the 1,000 test seeds:
-    96.6 % against 97.0 %; headless on these 20 seeds 19/20 differential and 18/20 holonomic).
-    Its egocentric input order travels in the deployed actor's state dict, so the deploy node sorts as
-    training did."""
-    deployed = deployed_on_both_drives(processes, probe, published_pick("B_mappo_shaped", "mappo_tdec"), "mappo pick")
+    """The README's B pick, the learner beyond the paper as a residual policy on the assign-and-steer controller
+    (98.3 % success over 1,000 test trials), deployed on three unicycles and on the holonomic world, same seeds:
+    each drive scores its headless return, and the unicycles keep at least 85 % of the holonomic success rate
+    (measured headless over the 1,000 test seeds: 98.4 % against 98.3 %; headless on these 20 seeds 19/20
+    differential and 20/20 holonomic). Its egocentric input order and the controller's law travel in the deployed
+    actor's state dict, so the deploy node acts as training did."""
+    deployed = deployed_on_both_drives(processes, probe, published_pick("B_residual_controller", "mappo_tdec"),
+                                       "mappo pick")
     success = {drive: np.mean([e.success for e in episodes]) for drive, episodes in deployed.items()}
     assert success["holonomic"] >= 0.75, success
     assert success["differential"] >= 0.85 * success["holonomic"], success
