@@ -304,7 +304,9 @@ class HoldTerm:
     :class:`EgocentricOrder`), or, given the peers' block, the robot's target in the least-total-distance
     assignment of robots to targets that ``tdec reference`` solves, rebuilt from this robot's observation alone:
     two robots near one target no longer both hold on it. The assignment is a brute-force minimum over every
-    assignment (24 on C's 4 robots and targets), ties to the first, so every machine picks alike; a robot left
+    assignment (24 on C's 4 robots and targets), ties to the first, so every machine picks alike (not
+    ``reference.assignment``'s Hungarian solve, which takes one observation at a time: the PPO update evaluates the
+    hold on whole batches, and a test holds the two to the same actions along C episodes); a robot left
     without a target (more robots than targets) is not held. With a radius beyond the arena the hold is
     ``tdec reference``'s assign-and-steer controller, and the policy learns a residual on it.
 
