@@ -189,7 +189,7 @@ def mark_stopped(path: Path, reason: str) -> None:
 
 
 def train(args: argparse.Namespace) -> None:
-    from tdec_policy.core.evaluate import TEST_SEED_BASE
+    from tdec_policy.core.seeds import TEST_SEED_BASE
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     args.out.mkdir(parents=True, exist_ok=True)
@@ -331,7 +331,7 @@ def check(args: argparse.Namespace) -> None:
     """The wrapper check of docs/benchmarl.md: the steer controller through BenchMARL's task and on tdec's world."""
     from benchmarl_tdec_task import check_wrapper
 
-    from tdec_policy.core.evaluate import TEST_SEED_BASE
+    from tdec_policy.core.seeds import TEST_SEED_BASE
 
     if args.world not in TDEC_SCENARIOS:  # vmas trains BenchMARL on its own VmasTask, not through this wrapper
         raise SystemExit(f"check: one of {', '.join(TDEC_SCENARIOS)} (the worlds BenchMARL reaches through TdecTask)")

@@ -35,9 +35,10 @@ import json
 import numpy as np
 import torch
 
-from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.nets import HoldTerm
-from tdec_policy.core.reference import STEER_KD, STEER_KP, steer_policy
+from tdec_policy.core.reference import steer_policy
+from tdec_policy.core.seeds import TEST_SEED_BASE
+from tdec_policy.core.steering import STEER_KD, STEER_KP
 from tdec_policy.core.train import load_run
 from tdec_sim.core.scenarios import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY
 

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from tdec_policy.core.algos.ppo import RunningMoments
-from tdec_policy.core.evaluate import TEST_SEED_BASE
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_sim.core.scenarios import REWARD_VECTOR_KEY, make_env
 
 torch.set_num_threads(1)

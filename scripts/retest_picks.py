@@ -23,7 +23,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.reproduce import (
     TEST_TRIALS_CSV,
     Sweep,
@@ -35,6 +34,7 @@ from tdec_policy.core.reproduce import (
     write_json,
     write_trials,
 )
+from tdec_policy.core.seeds import TEST_SEED_BASE
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -23,7 +23,8 @@ from pathlib import Path
 import torch
 
 from tdec_policy.core.config import apply_overrides, paper_defaults, parse_assignments, to_dict
-from tdec_policy.core.evaluate import TEST_SEED_BASE, evaluate_checkpoint
+from tdec_policy.core.evaluate import evaluate_checkpoint
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_policy.core.train import train
 
 

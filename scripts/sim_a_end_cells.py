@@ -20,7 +20,7 @@ import torch
 
 from tdec_policy.core.algos.base import Learner
 from tdec_policy.core.algos.distillation import Distillation
-from tdec_policy.core.evaluate import SELECT_SEED_BASE
+from tdec_policy.core.seeds import SELECT_SEED_BASE
 from tdec_policy.core.train import load_run
 
 TAIL = 6  # steps looked at for an agent that shuttles between two cells instead of holding one

@@ -29,7 +29,7 @@ from tdec_msgs.msg import EpisodeStats
 from tdec_msgs.srv import ResetSimulation
 from tdec_policy.core.checkpoint import save_learner
 from tdec_policy.core.config import paper_defaults
-from tdec_policy.core.evaluate import TEST_SEED_BASE
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_policy.core.train import load_run, train
 from tdec_policy.ros.launching import executable_path
 from tdec_sim.core.dynamics import DRIVES

@@ -110,3 +110,58 @@ def test_the_import_check_sees_lazy_relative_and_importlib_imports_of_ros():
     assert sorted(found) == sorted(f"tdec_policy.core.example:{line} imports {name}" for line, name in [
         (5, "tdec_policy.ros.bench"), (5, "tdec_policy.ros.bench.soak"), (7, "tdec_policy.ros"),
         (7, "tdec_policy.ros.graph"), (10, "tdec_sim.ros.plumbing"), (12, "tdec_policy.ros")])
+
+
+def import_graph(modules: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
+    """Module -> the core modules it imports anywhere (top level or lazily), from ``{name: (source, is_package)}``.
+
+    ``from pkg import name`` counts as an import of ``pkg.name`` when that is a module, else of ``pkg``.
+    """
+    graph: dict[str, set[str]] = {}
+    for name, (source, is_package) in modules.items():
+        edges = set()
+        for _, imported in imported_names(source, name, is_package):
+            while imported and imported not in modules:
+                imported = imported.rpartition(".")[0]
+            if imported and imported != name:
+                edges.add(imported)
+        graph[name] = edges
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every strongly connected group of more than one module (each one holds at least one cycle), sorted."""
+    import networkx as nx
+
+    return sorted(sorted(group) for group in nx.strongly_connected_components(nx.DiGraph(
+        [(a, b) for a, targets in graph.items() for b in targets])) if len(group) > 1)
+
+
+def _core_sources() -> dict[str, tuple[str, bool]]:
+    sources = {}
+    for package in CORE_PACKAGES:
+        spec = importlib.util.find_spec(package.__name__)
+        sources[package.__name__] = (Path(spec.origin).read_text(), True)
+        for info in pkgutil.walk_packages(package.__path__, prefix=f"{package.__name__}."):
+            sources[info.name] = (Path(importlib.util.find_spec(info.name).origin).read_text(), info.ispkg)
+    return sources
+
+
+def test_no_import_cycle_among_core_modules():
+    sources = _core_sources()
+    assert len(sources) > 20
+    assert import_cycles(import_graph(sources)) == []
+
+
+def test_the_cycle_check_sees_a_cycle_through_a_lazy_import_and_a_package():
+    modules = {
+        "pkg": ("", True),
+        "pkg.algos": ("from pkg.algos import ppo", True),
+        "pkg.algos.ppo": ("from pkg.reference import GAIN", False),
+        "pkg.reference": ("def f():\n    from pkg.evaluate import SEEDS", False),
+        "pkg.evaluate": ("from pkg import train", False),
+        "pkg.train": ("import pkg.algos", False),
+        "pkg.leaf": ("import numpy", False),
+    }
+    assert import_cycles(import_graph(modules)) == [
+        ["pkg.algos", "pkg.algos.ppo", "pkg.evaluate", "pkg.reference", "pkg.train"]]

@@ -20,9 +20,9 @@ import pytest
 from harness import Probe
 from tdec_msgs.msg import Action, Observation
 from tdec_policy.core.algos import algo_info
-from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.nets import load_actor
 from tdec_policy.core.reproduce import TEST_TRIALS_CSV, read_trials
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_sim.ros.plumbing import TRAINING_QOS
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"

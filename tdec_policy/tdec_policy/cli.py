@@ -178,8 +178,8 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from tdec_policy.core.evaluate import TEST_SEED_BASE
     from tdec_policy.core.render import render
+    from tdec_policy.core.seeds import TEST_SEED_BASE
 
     print(render(args.path, args.out, TEST_SEED_BASE if args.seed is None else args.seed, args.fps))
     return 0

@@ -19,9 +19,10 @@ from tdec_policy.cli import main
 from tdec_policy.core.algos import MAPPO, make_algo
 from tdec_policy.core.config import AlgoConfig, paper_defaults
 from tdec_policy.core.nets import HoldTerm, actor_from_state_dict
-from tdec_policy.core.reference import STEER_KD, STEER_KP, assignment, observation_fields, steer_policy, steer_to
+from tdec_policy.core.reference import steer_policy
 from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.spec import EnvSpec
+from tdec_policy.core.steering import STEER_KD, STEER_KP, assignment, observation_fields, steer_to
 from tdec_policy.core.train import build_run, train
 from tdec_sim.core.scenarios import make_env
 from tdec_sim.core.scenarios.navigation import navigation_observations

@@ -12,7 +12,8 @@ from tdec_policy.cli import main
 from tdec_policy.core import reproduce
 from tdec_policy.core.algos import ALGORITHMS
 from tdec_policy.core.checkpoint import is_better
-from tdec_policy.core.evaluate import SELECT_SEED_BASE, evaluate_checkpoint
+from tdec_policy.core.evaluate import evaluate_checkpoint
+from tdec_policy.core.seeds import SELECT_SEED_BASE
 
 TINY = ["--sim", "A", "--algos", "maq_tdec", "--runs", "2", "--budget", "0.004", "--test-trials", "10",
         "--select-trials", "10", "--workers", "0"]

@@ -9,9 +9,9 @@ import pytest
 from PIL import Image
 
 from tdec_policy.cli import main
-from tdec_policy.core.evaluate import TEST_SEED_BASE
 from tdec_policy.core.render import trace_episode
 from tdec_policy.core.rollout import evaluate
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_policy.core.train import load_run
 
 

@@ -12,11 +12,8 @@ import numpy as np
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint
 from tdec_policy.core.config import TrainConfig, from_dict
 from tdec_policy.core.rollout import evaluate
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_policy.core.train import load_run
-
-TEST_SEED_BASE = 20_000_000  # `tdec eval` seeds: disjoint from the evaluation seeds used in training
-# `tdec reproduce` picks the best model on these (disjoint from both), so its test stays unbiased.
-SELECT_SEED_BASE = 30_000_000
 
 
 def run_dirs(path: str | Path) -> list[Path]:

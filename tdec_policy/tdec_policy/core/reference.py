@@ -20,42 +20,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from tdec_policy.core.spec import REWARD_VECTOR_KEY
+from tdec_policy.core.steering import STEER_KD, STEER_KP, assignment, observation_fields, steer_to
 from tdec_sim.core.scenarios import make_env
 
 Policy = Callable[[int, np.ndarray, np.random.Generator], np.ndarray]
 REFERENCE_SCENARIOS = ("navigation", "dynamic_targets")
-STEER_KP, STEER_KD = 3.0, 1.5  # the PD gains of the steering law (also a residual mappo policy's hold term)
-
-
-def observation_fields(layout: list[tuple[str, int]], obs: np.ndarray) -> dict[str, np.ndarray]:
-    """One robot's observation [D] split into the layout's named blocks, each as (x, y) rows [K, 2]."""
-    out, start = {}, 0
-    for name, size in layout:
-        out[name] = obs[start:start + size].reshape(-1, 2)
-        start += size
-    return out
-
-
-def assignment(robot: int, obs: np.ndarray, layout: list[tuple[str, int]]) -> np.ndarray:
-    """Target of every robot (index by robot id), as robot ``robot`` computes it from its observation."""
-    f = observation_fields(layout, obs)
-    others = f["other_robot_relative_positions"]
-    robots = np.insert(others, robot, np.zeros(2), axis=0)  # every robot relative to this one, by id
-    cost = np.linalg.norm(robots[:, None, :] - f["target_relative_positions"][None, :, :], axis=-1)
-    rows, cols = linear_sum_assignment(cost)
-    target = np.full(len(robots), -1)
-    target[rows] = cols
-    return target
-
-
-def steer_to(f: dict[str, np.ndarray], k: int, kp: float = STEER_KP, kd: float = STEER_KD) -> np.ndarray:
-    """The PD action [2] towards target ``k`` of a robot's :func:`observation_fields` ``f``."""
-    target_velocity = f["target_velocities"][k] if "target_velocities" in f else np.zeros(2)
-    force = kp * f["target_relative_positions"][k] + kd * (target_velocity - f["own_velocity"][0])
-    return np.clip(force, -1.0, 1.0)
 
 
 def steer_policy(layout: list[tuple[str, int]], kp: float = STEER_KP, kd: float = STEER_KD) -> Policy:
@@ -82,7 +53,7 @@ def evaluate_reference(scenario: str, policy: str, episodes: int, seed_base: int
                        **env_kwargs: Any) -> dict[str, Any]:
     """Mean return (summed over robots and tasks, as ``tdec eval``), per-task returns and success rate
     of a reference policy over ``episodes`` episodes on seeds ``seed_base + j`` (default: the test seeds)."""
-    from tdec_policy.core.evaluate import TEST_SEED_BASE
+    from tdec_policy.core.seeds import TEST_SEED_BASE
 
     if scenario not in REFERENCE_SCENARIOS:
         raise ValueError(f"reference policies need robots and targets: {', '.join(REFERENCE_SCENARIOS)}")

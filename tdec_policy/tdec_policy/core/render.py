@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tdec_policy.core.evaluate import TEST_SEED_BASE
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_policy.core.train import load_run
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, WorldSnapshot
 

@@ -22,10 +22,9 @@ import numpy as np
 from tdec_policy.core.algos.base import Learner
 from tdec_policy.core.config import json_object
 from tdec_policy.core.errors import UserError
+from tdec_policy.core.seeds import EVAL_SEED_BASE
 from tdec_policy.core.spec import REWARD_VECTOR_KEY, ActionAdapter, EnvSpec
 from tdec_sim.core.scenarios.base import SUCCESS_KEY
-
-EVAL_SEED_BASE = 10_000_000  # evaluation episodes use seeds EVAL_SEED_BASE + j in every run
 
 
 class EnvImportError(UserError, ImportError):

@@ -45,9 +45,9 @@ from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.errors import UserError
 from tdec_policy.core.nets import EgocentricOrder, HoldTerm, actor_forward_numpy
 from tdec_policy.core.optim import flat_adam_state, load_flat_adam_state
-from tdec_policy.core.reference import STEER_KD, STEER_KP
 from tdec_policy.core.replay import ReplayBuffer
 from tdec_policy.core.spec import EnvSpec
+from tdec_policy.core.steering import STEER_KD, STEER_KP
 
 UPDATE_IMPLS = ("fused", "reference")
 HOLD_TARGETS = ("nearest", "assigned")

@@ -1,4 +1,48 @@
-"""``tdec reproduce``'s command line: the parser, the sweep it describes, and the command."""
+"""``tdec reproduce``: the paper's experimental protocol as one command, run serially or on Ray.
+
+The protocol (Sec. VI of the paper): for each algorithm, E independent runs (seeds 1..E) of a fraction
+F of the paper's episodes (Tables I, III, IV); every run evaluated on the paper's schedule (every 50
+episodes on A, 100 on B and C, 10 deterministic trials on fixed seeds: what :func:`train` does with
+the paper's defaults); each run keeps its best checkpoint beside its last; the best of these best
+models is tested over 1,000 trials (Table II, Figs. 5, 8, 11).
+
+Which best model is "the best of the 15" the paper leaves to its 10-trial evaluations, and on A those
+tie: several runs score 10/10, and 10 trials cannot tell a 95 % model from a 99 % one (a 94.7 %
+model passes 10/10 with probability 0.58), and best.pt keeps the earliest of a run's tied evaluations.
+So each finished run's candidates, its best model and (when its last evaluation ties the best one)
+its final model, are scored again over ``--select-trials`` episodes on seeds of their own
+(``SELECT_SEED_BASE``, disjoint from the training evaluations and from the test); the best of those
+scores picks the model, and the test then runs on the test seeds, so it stays an unbiased estimate
+of the picked model. ``--select-trials 0`` is the literal rule: best.pt of the best 10-trial
+evaluation, the lowest seed on ties. ``--select-final`` scores every run's final model as well, not
+only on a tie: a 10/10 evaluation early in a run otherwise keeps a later, better model out (issue 23);
+each test.json records the rule that picked it, and the paper's sweeps keep the default.
+
+Output directory (every file names the budget fraction)::
+
+    sweep.json                 what the sweep is (simulation, budget, overrides); checked on resume
+    <algo>/seed_<k>/           one run: train.csv, eval.csv, checkpoint.pt, best.pt, best.json,
+                               replay.pt (uncommitted), slices.json (each slice's cost and result),
+                               summary.json (written last: the run is finished),
+                               selection.json (its candidates over --select-trials episodes)
+    <algo>/test.json           the picked best model over --test-trials episodes
+    <algo>/test_trials.csv     that test's record: each trial's seed, holistic return and success
+    results.json               every number, per algorithm and run, and the cost
+    results.md                 the table beside the paper's (Table II on A, the rankings on B and C)
+    curves.png                 learning curves, mean and 95 % band over runs, holistic and per task
+
+How it runs: a run is trained in slices of about 1/``slices`` of its episodes (a multiple of the
+evaluation interval, so slicing adds no evaluation), each one call of :func:`run_slice`. That call
+receives the run's files as bytes, continues the run exactly (``train(..., resume=True,
+stop_after=K)``) in a scratch directory and returns the new files; the driver commits them into the
+run directory (:func:`commit`, journaled). Nothing stays on a worker's disk and a worker that dies
+costs one slice. With Ray each call is a task of 1 CPU (torch at 1 thread) that Ray retries when
+its worker dies; with ``--workers 0`` the same calls run one after another in this process, with
+the same results. An interrupted sweep started again keeps its finished runs (summary.json) and
+continues the others from their last committed slice. A run's next slice goes to the front of the
+queue, so W workers train W runs to the end before starting others: finished runs (and their files
+to commit) arrive all along a long sweep, not all at its end.
+"""
 
 from __future__ import annotations
 
@@ -20,10 +64,8 @@ from tdec_policy.core.reproduce.report import write_outputs
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from tdec_policy.core import reproduce  # the package's docstring describes the command
-
     p = sub.add_parser("reproduce", help="the paper's protocol: E runs per algorithm, best models, 1,000-trial tests",
-                       description=reproduce.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sim", required=True, choices=sorted(SIMS), help="A (treasure_hunt), B (navigation), "
                    "C (dynamic_targets)")
     p.add_argument("--algos", required=True, help="comma-separated algorithms, e.g. maq_tdec,maq")

@@ -32,7 +32,7 @@ def run_sweep(sweep: Sweep, pool: SerialPool | RayPool, estimated_cpu_hours: flo
 
     ``start`` (a ``time.perf_counter()``) is when the sweep began, Ray's start-up included.
     """
-    from tdec_policy.core.evaluate import SELECT_SEED_BASE, TEST_SEED_BASE
+    from tdec_policy.core.seeds import SELECT_SEED_BASE, TEST_SEED_BASE
 
     start = time.perf_counter() if start is None else start
     states = {(s.algo, s.seed): s for s in run_states(sweep)}

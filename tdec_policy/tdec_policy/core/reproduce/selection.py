@@ -27,7 +27,7 @@ def candidates(sweep: Sweep, algo: str, seed: int) -> list[tuple[str, dict[str, 
 def current_selection(sweep: Sweep, algo: str, seed: int) -> dict[str, Any] | None:
     """The run's selection.json if it scores the run's present candidates over ``select_trials`` on the
     selection seeds."""
-    from tdec_policy.core.evaluate import SELECT_SEED_BASE
+    from tdec_policy.core.seeds import SELECT_SEED_BASE
 
     run_dir = sweep.run_dir(algo, seed)
     selection = read_json(run_dir / SELECTION)
