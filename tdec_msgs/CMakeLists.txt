@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/SimulationResult.msg"
   "msg/Tensor.msg"
   "msg/TrainingStats.msg"
+  "msg/WorldStatus.msg"
   "srv/ResetSimulation.srv"
   "srv/StepSimulation.srv"
   DEPENDENCIES std_msgs

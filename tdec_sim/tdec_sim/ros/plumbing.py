@@ -55,6 +55,7 @@ TF = "/tf"
 TF_STATIC = "/tf_static"
 MARKERS = "world/markers"
 EPISODE_STATS = "world/episode_stats"
+WORLD_STATUS = "world/status"  # tdec_msgs/WorldStatus, on every change of the world's state
 RESET_SERVICE = "world/reset"
 STEP_SERVICE = "world/step"
 TRAINER_STATS = "trainer/stats"
@@ -183,6 +184,10 @@ MARKER_QOS = QoSProfile(
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 STATS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The world's status changes: latched, so a late subscriber learns the current state at once, and deep enough that
+# one that keeps up sees every change (a hold, a release, the next hold) in order.
+STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Actor weights: the newest version is all that matters, and a late or restarted agent must get it at once.
 WEIGHTS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,

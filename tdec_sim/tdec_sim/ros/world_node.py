@@ -32,7 +32,6 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import dataclass
-from enum import Enum
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -45,12 +44,13 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt64
 from visualization_msgs.msg import Marker, MarkerArray
 
-from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult
+from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult, WorldStatus
 from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.dynamics import DRIVES, UnicycleLimits
 from tdec_sim.core.scenarios import SCENARIOS, make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
+from tdec_sim.core.stepping import FlowControl, StepDeadline, WorldState
 from tdec_sim.ros.frames import TfBroadcaster, odometry, yaw_quaternion
 from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
@@ -65,6 +65,7 @@ from tdec_sim.ros.plumbing import (
     RESET_SERVICE,
     STATE_QOS,
     STATS_QOS,
+    STATUS_QOS,
     STEP_SERVICE,
     TARGETS,
     TARGETS_QOS,
@@ -72,6 +73,7 @@ from tdec_sim.ros.plumbing import (
     TRAINER_PROGRESS,
     TRAINING_QOS,
     WORLD_FRAME,
+    WORLD_STATUS,
     OneOf,
     Param,
     PublishGuard,
@@ -156,15 +158,6 @@ PARAMETERS: dict[str, Param] = {
 }
 
 
-class WorldState(Enum):
-    """Where the world is in its life; exactly one at a time."""
-
-    WAITING = "waiting for the graph"  # lockstep: agents or required subscribers not matched yet
-    STEPPING = "stepping"  # collecting actions / stepping at the rate
-    HELD = "held for the trainer"  # lockstep: the next observations wait until the trainer catches up
-    FINISHED = "finished"  # max_episodes done; the node exits
-
-
 @dataclass
 class EpisodeTally:
     """Running sums for the episode's EpisodeStats message."""
@@ -209,22 +202,34 @@ class WorldNode(ManagedNode):
         self.min_obs_subscribers: int = p["min_observation_subscribers"]
         self.min_reward_subscribers: int = p["min_reward_subscribers"]
         self.min_stats_subscribers: int = p["min_stats_subscribers"]
-        self.max_trainer_lag: int = p["max_trainer_lag"]
-        self.trainer_transitions = 0  # as the connected trainer reports them since it started
-        self.trainer_baseline = 0  # steps_done from which that count runs: its connection, then its first report
-        self.trainer_publishers = 0  # publishers of trainer/progress, as last seen
-        self.trainer_reported = False  # the newest trainer has sent its first count (at its join)
-        self.granted_until: int | None = None  # steps_done at which an on-policy trainer's latest grant runs out
+        self.flow = FlowControl(p["max_trainer_lag"])
+        self.held_by: str | None = None
+        self.last_stepped: tuple[int, int] = (-1, -1)  # (episode, step) of the newest step simulated
         self.rate: float = p["rate"]
         self.marker_period: float = p["marker_period"]
         self.odom_period: float = p["odom_period"]
         self.params = p
-        self.state = WorldState.WAITING
+        self._state = WorldState.WAITING
+        self.status_pub = None
         self.log = RateLimitedLog(self)
         self.guard = PublishGuard(self.log)
         self.running_timers: list = []  # while active
         self.tick_timer = self.timeout_timer = None
         self.gate: ActionGate | None = None
+
+    @property
+    def state(self) -> WorldState:
+        return self._state
+
+    @state.setter
+    def state(self, value: WorldState) -> None:
+        """Every change of state goes out on world/status (what a test or monitor waits on, never a silence)."""
+        changed = value is not self._state or (value is WorldState.HELD) != (self.held_by is not None)
+        self._state = value
+        if value is not WorldState.HELD:
+            self.held_by = None
+        if changed:
+            self._publish_status()
 
     @staticmethod
     def _scenario_kwargs(p: dict) -> dict:
@@ -251,6 +256,8 @@ class WorldNode(ManagedNode):
         self.clock_pub = self.create_publisher(Clock, CLOCK, STATE_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS, MARKER_QOS)
         self.stats_pub = self.create_publisher(EpisodeStats, EPISODE_STATS, STATS_QOS)
+        self.status_pub = self.create_publisher(WorldStatus, WORLD_STATUS, STATUS_QOS)
+        self.deadline = StepDeadline(self._timeout_check_period())
         self.targets_pub = self.create_publisher(PoseArray, TARGETS, TARGETS_QOS)
         self.tf = TfBroadcaster(self, self.robot_ids)
         self.velocity_commands: dict[int, np.ndarray] = {}  # realtime: robots driven by cmd_vel
@@ -279,28 +286,28 @@ class WorldNode(ManagedNode):
         self.episodes_done = 0
         self.sim_time = 0.0  # seconds since the world started, across episodes
         self.episode_start_time = 0.0
-        self.state = WorldState.WAITING
         self.last_action_wall: dict[int, float] = {}
-        self.step_opened_wall = time.monotonic()
         self.observations: dict[str, np.ndarray] = {}
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
         self.last_odom_wall = 0.0
         self.last_marker_wall = 0.0
 
         self._reset_episode(seed=self.seed)
+        self._publish_status()
         wall_timer(self, 2.0, self._check_graph)
         self.get_logger().info(
             f"world: {p['scenario']} with {len(self.robot_ids)} robots, tasks {self.task_names}, mode {self.mode}")
 
     def activate(self) -> None:
         """Step: lockstep waits for the graph (or resumes the step it paused in), realtime runs at the rate."""
-        self.step_opened_wall = time.monotonic()
+        self.deadline.open(time.monotonic())
+        self._publish_status()
         # Timers run on the steady clock: the world is the /clock source, never its follower.
         if self.mode == "lockstep":
             if self.state is WorldState.WAITING:
                 self.start_timer = wall_timer(self, 0.05, self._try_start)
                 self.running_timers.append(self.start_timer)
-            self.timeout_timer = wall_timer(self, self._timeout_check_period(), self._check_timeout)
+            self.timeout_timer = wall_timer(self, self.deadline.period, self._check_timeout)
             self.running_timers.append(self.timeout_timer)
             if self.state is WorldState.STEPPING and self.gate.complete:  # actions that came while inactive
                 self._advance()
@@ -317,6 +324,7 @@ class WorldNode(ManagedNode):
             self.destroy_timer(timer)
         self.running_timers = []
         self.tick_timer = self.timeout_timer = None
+        self._publish_status()
 
     def cleanup(self) -> None:
         self.env = None
@@ -337,13 +345,16 @@ class WorldNode(ManagedNode):
                 self.tick_timer.timer_period_ns = int(1e9 / self.rate)
         elif name in ("action_timeout", "first_action_timeout"):
             setattr(self, name, float(value))
+            self.deadline.period = self._timeout_check_period()
             if self.timeout_timer is not None:
-                self.timeout_timer.timer_period_ns = int(1e9 * self._timeout_check_period())
+                self.timeout_timer.timer_period_ns = int(1e9 * self.deadline.period)
         elif name in ("watchdog_timeout", "odom_period", "marker_period"):
             setattr(self, name, float(value))
-        elif name in ("max_trainer_lag", "max_episodes"):
-            setattr(self, name, int(value))
-            if name == "max_trainer_lag" and self.state is WorldState.HELD:
+        elif name == "max_episodes":
+            self.max_episodes = int(value)
+        elif name == "max_trainer_lag":
+            self.flow.max_lag = int(value)
+            if self.state is WorldState.HELD:
                 self._offer_next_step()
         if name in ("rate", "watchdog_timeout") and self.gate is not None:
             self.gate.max_age = self._max_action_age()
@@ -387,7 +398,7 @@ class WorldNode(ManagedNode):
         self.episode_start_time = self.sim_time
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
         self.gate.open(self.episode, 0)
-        self.step_opened_wall = time.monotonic()
+        self.deadline.open(time.monotonic())
 
     @property
     def running(self) -> bool:
@@ -412,7 +423,7 @@ class WorldNode(ManagedNode):
             return
         self.start_timer.cancel()
         self.state = WorldState.STEPPING
-        self.step_opened_wall = time.monotonic()
+        self.deadline.open(time.monotonic())
         self.get_logger().info("all robots matched: lockstep starts")
         self._publish_observations(done=False)
 
@@ -443,6 +454,7 @@ class WorldNode(ManagedNode):
             self.tally.task_returns += info[REWARD_VECTOR_KEY]
             self.tally.collisions += int(info[COLLISIONS_KEY])
         step = self.step_index
+        self.last_stepped = (self.episode, step)
         self.step_index += 1
         # The next observations go out first: agents compute while the rewards are being published.
         if done:
@@ -455,68 +467,36 @@ class WorldNode(ManagedNode):
             self._publish_rewards(step, infos, done, terminated, missing)
 
     def _offer_next_step(self) -> None:
-        """Publish the observations that ask for the next actions, unless the trainer has fallen behind or
-        holds the world."""
-        if self.mode == "lockstep" and self.max_trainer_lag > 0:
-            if self._trainer_lag() > self.max_trainer_lag:
-                self.state = WorldState.HELD
-                self.log.warn("held", f"holding step {self.step_index}: the trainer is {self._trainer_lag()} steps "
-                                      "behind", period=10.0)
-                return
-            if self._grant_used_up():
-                self.state = WorldState.HELD
+        """Publish the observations that ask for the next actions, unless the flow control holds the world
+        (``tdec_sim.core.stepping.FlowControl``: the trainer has fallen behind, or its grant is used up)."""
+        if self.mode == "lockstep":
+            self.flow.watch(self.progress_sub.get_publisher_count(), self.grant_sub.get_publisher_count(),
+                            self.steps_done)
+            reason = self.flow.hold_reason(self.steps_done)
+            if reason is not None:
+                if reason == "trainer_lag":
+                    self.log.warn("held", f"holding step {self.step_index}: the trainer is "
+                                          f"{self.flow.lag(self.steps_done)} steps behind", period=10.0)
+                changed = self.held_by != reason
+                self._state, self.held_by = WorldState.HELD, reason
+                if changed:
+                    self._publish_status()
                 return
         self.state = WorldState.STEPPING
-        self.step_opened_wall = time.monotonic()
+        self.deadline.open(time.monotonic())
         self._publish_observations(done=False)
 
-    def _trainer_lag(self) -> int:
-        """Steps the connected trainer has not learned from yet (0 without a trainer).
-
-        A (re)started trainer counts from the step at which it connected, until its first report
-        (sent when it joins, once its experience topics are matched): the count runs from that report
-        on, so steps taken while its subscriptions were still matching, which it never received, do
-        not hold the world for ever. While no trainer is connected the world does not wait. A trainer
-        that stops (SIGSTOP) counts as connected until DDS declares it gone (the participant lease,
-        20 s by default in Fast DDS), so it holds the world that long, then the world runs free. A
-        trainer restarted within that lease adds a publisher (see :meth:`_watch_trainers`).
-        """
-        self._watch_trainers()
-        return self.steps_done - self.trainer_baseline - self.trainer_transitions if self.trainer_publishers else 0
-
-    def _watch_trainers(self) -> None:
-        """Count from now when a trainer joins: the progress topic gained a publisher (the old trainer's may
-        still be there, within its lease)."""
-        publishers = self.progress_sub.get_publisher_count()
-        if publishers > self.trainer_publishers:
-            self.trainer_baseline, self.trainer_transitions, self.trainer_reported = self.steps_done, 0, False
-        self.trainer_publishers = publishers
-
-    def _grant_used_up(self) -> bool:
-        """This world has taken the steps an on-policy trainer granted it: its share of the trainer's
-        rollout. Steps taken beyond it, while the trainer updates, would be off-policy and wasted, so
-        the world holds until the next grant (sent with the new weights). A grant counts from the
-        world's own step count when it arrives, so no count has to agree with the trainer's; a
-        trainer that dies stops counting once DDS declares it gone, as for the lag, and its grant is
-        forgotten: only a trainer that grants again holds the world again."""
-        if self.grant_sub.get_publisher_count() == 0:
-            self.granted_until = None
-        return self.granted_until is not None and self.steps_done >= self.granted_until
-
     def _on_trainer_grant(self, msg: UInt64) -> None:
-        self.granted_until = self.steps_done + msg.data
+        self.flow.on_grant(msg.data, self.steps_done)
         if self.state is WorldState.HELD and self.is_active:
             self._offer_next_step()
 
     def _on_trainer_progress(self, msg: UInt64) -> None:
-        self._watch_trainers()
-        # Its first count, or a count that fell (a new trainer whose publisher replaced the old one's between two
-        # looks): the trainer counts from its join, which is now.
-        if not self.trainer_reported or msg.data < self.trainer_transitions:
-            self.trainer_baseline = self.steps_done - msg.data
+        self.flow.watch(self.progress_sub.get_publisher_count(), self.grant_sub.get_publisher_count(),
+                        self.steps_done)
+        if self.flow.on_progress(msg.data, self.steps_done):
             self.get_logger().info(f"a trainer joins with {msg.data} transitions learned: the flow control counts "
                                    "from now")
-        self.trainer_transitions, self.trainer_reported = msg.data, True
         if self.state is WorldState.HELD and self.is_active:
             self._offer_next_step()
 
@@ -583,7 +563,7 @@ class WorldNode(ManagedNode):
             self._offer_next_step()
             return
         timeout = self.action_timeout if self.steps_done else self.first_action_timeout
-        if self.state is WorldState.STEPPING and time.monotonic() - self.step_opened_wall > timeout:
+        if self.deadline.check(time.monotonic(), timeout) and self.state is WorldState.STEPPING:
             self._advance()
 
     def _realtime_tick(self) -> None:
@@ -649,6 +629,18 @@ class WorldNode(ManagedNode):
         return response
 
     # -- outputs ------------------------------------------------------------------------------
+
+    def _publish_status(self) -> None:
+        """The world's state on world/status (lifecycle-inactive shows as inactive; the state under it is kept)."""
+        if self.status_pub is None:
+            return
+        state = self._state if self.is_active or self._state is WorldState.FINISHED else WorldState.INACTIVE
+        msg = WorldStatus(state=state.value, held_by=self.held_by or "", steps_done=self.steps_done,
+                          last_episode=self.last_stepped[0], last_step=self.last_stepped[1],
+                          trainer_transitions=self.flow.transitions, trainer_lag=self.flow.lag(self.steps_done),
+                          max_trainer_lag=self.flow.max_lag, stalled_seconds=self.deadline.stalled)
+        msg.header.stamp = _stamp(self.sim_time)
+        self.guard.publish(self.status_pub, msg)
 
     def _publish_observations(self, done: bool) -> None:
         """Every robot's observation; with them odometry, targets, TF and the clock (the physical state).
