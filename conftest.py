@@ -15,6 +15,10 @@ from pathlib import Path
 import pytest
 
 from tdec_policy.ros.launching import ProcessGroup, acquire_domain
+from tdec_sim.ros.plumbing import use_dds_profile
+
+# This process's probes and every process a test starts use the Fast DDS profile the nodes use.
+use_dds_profile()
 
 
 @pytest.fixture

@@ -114,3 +114,39 @@ def stock_graph(processes, trainer: list[str] | None = None, bag: Path | None = 
 def ended(nodes: dict) -> list[str]:
     """The names of ``nodes`` whose process has ended."""
     return [name for name, proc in nodes.items() if proc.poll() is not None]
+
+
+def last_step_of(rewards: list) -> tuple[int, int]:
+    """(episode, step) of the newest RewardVector in ``rewards``, (-1, -1) if none."""
+    return (rewards[-1].episode, rewards[-1].step) if rewards else (-1, -1)
+
+
+def settled_hold(probe: Probe, statuses: list, rewards: list, mark: int, timeout: float, quiet: float = 1.0):
+    """The hold the world reports (world/status) after index ``mark`` of ``statuses``, once it stays put for
+    ``quiet`` seconds with every reward of its steps in ``rewards`` (one robot's RewardVectors).
+
+    Nothing here is read from a silence alone: the world says when it holds and when it steps again. A
+    hold can be released by trainer progress sent before the trainer stopped and still in flight (a
+    loaded machine delivers it seconds late): the world then steps on, says so, and holds again; each
+    such release must come with a larger trainer count, or the world stepped without cause.
+    """
+    deadline = time.monotonic() + timeout
+
+    def remaining() -> float:
+        return max(deadline - time.monotonic(), 0.0)
+
+    probe.spin_until(lambda: any(s.state == "held" for s in statuses[mark:]), remaining(), "the world to hold")
+    while True:
+        probe.spin_until(lambda: statuses[-1].state == "held", remaining(), "the world to hold again")
+        held, seen = statuses[-1], len(statuses)
+        step = (held.last_episode, held.last_step)
+        probe.spin_until(lambda s=step: last_step_of(rewards) == s, remaining(), f"the rewards up to {step}")
+        count = len(rewards)
+        probe.spin_for(quiet)
+        if len(statuses) == seen and len(rewards) == count:
+            return held
+        # It stepped again: the world says why before it steps (its status goes out first).
+        probe.spin_until(lambda n=seen: len(statuses) > n, remaining(), "the status of the world that stepped on")
+        release = statuses[seen]
+        assert release.state == "stepping" and release.trainer_transitions > held.trainer_transitions, \
+            f"the world stepped on from its hold at {step} without trainer progress: {release}"

@@ -1,7 +1,11 @@
-"""Stalled peers: a stopped agent takes the world's timeout path, a stopped trainer holds the world, a killed one not.
+"""Stalled peers on one stock graph: a paused world blames no agent, a stopped agent takes the world's timeout
+path, a stopped trainer holds the world, a killed one not.
 
-The README's stock commands with default parameters; agents and the trainer are suspended with
-SIGSTOP (shorter than Fast DDS's 20 s participant lease, so DDS still counts them as alive) or killed.
+The README's stock commands with default parameters; the world, an agent and the trainer are suspended
+with SIGSTOP (shorter than Fast DDS's 20 s participant lease, so DDS still counts them as alive) or
+killed. What each phase concludes comes from what the nodes state (world/status, EpisodeStats, the
+trainer's stats, /rosout), never from a silence: this probe itself is stalled on purpose below, as
+a loaded machine stalls it.
 """
 
 from __future__ import annotations
@@ -14,45 +18,16 @@ import pytest
 from rcl_interfaces.msg import Log
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from harness import Probe, ended, stock_graph
-from tdec_msgs.msg import EpisodeStats, RewardVector, TrainingStats
-from tdec_sim.ros.plumbing import STATS_QOS
+from harness import Probe, ended, last_step_of, settled_hold, stock_graph
+from tdec_msgs.msg import EpisodeStats, RewardVector, TrainingStats, WorldStatus
+from tdec_sim.ros.plumbing import STATS_QOS, STATUS_QOS
 from tdec_sim.ros.world_node import PARAMETERS
 
-AGENT_STOP = 4.0  # seconds: four lockstep timeouts of the default action_timeout (1 s)
+WORLD_STALL = 1.5  # seconds: longer than the default action_timeout (1 s) the world must not charge to the agents
+AGENT_STOP = 4.0  # seconds: four lockstep timeouts of the default action_timeout
+PROBE_STALL = 1.5  # seconds this probe does not spin right after the trainer stops (CI once saw 1.5 s)
 MAX_TRAINER_LAG = PARAMETERS["max_trainer_lag"].default  # the world holds while the trainer is more steps behind
-QUIET = 1.0  # seconds without a step after the world said it holds: nothing is in flight any more
-LONG_QUIET = 4.0  # seconds without a step that count as a hold the world did not log (its log is rate-limited)
 ROSOUT_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)  # every node's log lines
-HOLD_CHECK = 3.0  # seconds the held world must stay held (stop in all well below the 20 s lease)
-
-
-def _steps_when_held(probe: Probe, since: float, timeout: float) -> int:
-    """The number of robot 2's rewards once the world is held after the wall time ``since``.
-
-    Silence alone does not show a hold: a world or probe can pause for over a second on a loaded
-    machine (CI once saw 1.5 s without a step 6 steps after the trainer stopped, 200 steps short of
-    the window). Held means the world said so on /rosout ("holding step ..."), then nothing arrived
-    for ``QUIET`` (steps still in flight). The world logs its hold at most every 10 s, so a hold it
-    did not log counts once nothing has arrived for ``LONG_QUIET``.
-    """
-    deadline = time.monotonic() + timeout
-    count, since_step = len(probe.rewards), time.monotonic()
-    while time.monotonic() < deadline:
-        probe.spin_for(0.05)
-        if len(probe.rewards) != count:
-            count, since_step = len(probe.rewards), time.monotonic()
-            continue
-        quiet = time.monotonic() - since_step
-        said_held = any(log.name == "world" and log.msg.startswith("holding step") and _stamp(log) >= since
-                        for log in probe.rosout)
-        if (said_held and quiet >= QUIET) or quiet >= LONG_QUIET:
-            return count
-    raise AssertionError(f"the world still stepped {timeout:.0f}s after the trainer stopped")
-
-
-def _stamp(log: Log) -> float:
-    return log.stamp.sec + log.stamp.nanosec * 1e-9
 
 
 @pytest.fixture
@@ -61,44 +36,64 @@ def probe(ros_domain: int):
     p.episodes = p.collect(EpisodeStats, "/world/episode_stats", STATS_QOS)
     p.stats = p.collect(TrainingStats, "/trainer/stats", STATS_QOS)
     p.rewards = p.collect(RewardVector, "/robot2/reward")
+    p.status = p.collect(WorldStatus, "/world/status", STATUS_QOS)
     p.rosout = p.collect(Log, "/rosout", ROSOUT_QOS)
     yield p
     p.close()
 
 
-def test_stopped_agent_and_trainer_then_a_killed_trainer(processes, probe):
+def test_a_paused_world_a_stopped_agent_a_stopped_then_a_killed_trainer(processes, probe):
     nodes = stock_graph(processes)
     probe.spin_until(lambda: len(probe.episodes) >= 2, 90, "two episodes")
+
+    # The world itself pauses past the action timeout while robot 2's answer is on its way: the answer waits
+    # in its queue (or, lost on the way to a process that was not running, is repaired by the writer's next
+    # heartbeat: tdec's Fast DDS profile), and the world reads it rather than zero-fill a robot that was never late.
+    before = len(probe.episodes)
+    os.kill(nodes["agent2"].pid, signal.SIGSTOP)
+    time.sleep(0.2)  # well within the timeout: the world waits for robot 2
+    os.kill(nodes["world"].pid, signal.SIGSTOP)
+    os.kill(nodes["agent2"].pid, signal.SIGCONT)  # it answers into the stopped world
+    try:
+        time.sleep(WORLD_STALL)
+    finally:
+        os.kill(nodes["world"].pid, signal.SIGCONT)
+    probe.spin_until(lambda: len(probe.episodes) >= before + 1, 60, "the episode across the pause")
+    spanning = probe.episodes[before]
+    assert spanning.missing_actions == 0, "the world's own pause was charged to the agents as missing actions"
 
     # A stopped agent: the world zero-fills its actions after each timeout and goes on.
     os.kill(nodes["agent2"].pid, signal.SIGSTOP)
     stopped = len(probe.rewards)
     try:
-        probe.spin_for(AGENT_STOP)
+        probe.spin_until(lambda: sum(r.action_missing for r in probe.rewards[stopped:]) >= 2, 30,
+                         "the world to zero-fill the stopped robot 2 twice")
+        probe.spin_for(AGENT_STOP)  # the scenario: a stop of several timeouts, the world stepping on its own
     finally:
         os.kill(nodes["agent2"].pid, signal.SIGCONT)
-    during = probe.rewards[stopped:]
-    assert len(during) >= 2, "the world must keep stepping (on timeouts) while an agent is stopped"
-    assert sum(r.action_missing for r in during) >= 2, "robot 2 was zero-filled while stopped"
-    # After SIGCONT it acts again: a step of robot 2 with its own action. What it sends for the
-    # steps it slept through is stale and refused (EpisodeStats.rejected_actions), never taken.
-    resumed = len(probe.rewards)
+    # After SIGCONT it acts again: a step of robot 2 with its own action. What it sends for the steps it slept
+    # through arrives after their timeout: stale, refused and counted (EpisodeStats.rejected_actions), never taken.
+    resumed, episodes_then = len(probe.rewards), len(probe.episodes)
     probe.spin_until(lambda: any(not r.action_missing for r in probe.rewards[resumed:]), 30,
                      "robot 2 to act again after SIGCONT")
+    probe.spin_until(lambda: len(probe.episodes) > episodes_then, 60, "the episode of the late actions to end")
+    assert sum(e.rejected_actions for e in probe.episodes[episodes_then - 1:]) >= 1, \
+        "the actions robot 2 sent for steps that had timed out must be refused and counted"
 
     # A stopped trainer holds the world within the flow-control window; continued, it loses nothing.
-    # How fast the world reaches the window depends on the machine's load, so wait for the hold.
+    mark = len(probe.status)
     os.kill(nodes["trainer"].pid, signal.SIGSTOP)
     try:
-        at_stop = len(probe.rewards)
-        held = _steps_when_held(probe, since=time.time(), timeout=12.0)
-        # The window counts from the trainer's last reported step; allow for the steps in flight.
-        assert held - at_stop <= MAX_TRAINER_LAG + 20, "the world ran past the flow-control window"
-        probe.spin_for(HOLD_CHECK)
-        assert len(probe.rewards) == held, "the world must be held while the trainer is stopped"
+        time.sleep(PROBE_STALL)  # this probe stalls too: nothing below may depend on its timing
+        held = settled_hold(probe, probe.status, probe.rewards, mark, timeout=60.0)
+        during = probe.status[mark:]
+        assert held.held_by == "trainer_lag", held
+        assert all(s.trainer_lag <= MAX_TRAINER_LAG + 1 for s in during if s.state == "held"), \
+            "the world ran past the flow-control window"
     finally:
         os.kill(nodes["trainer"].pid, signal.SIGCONT)
-    probe.spin_until(lambda: len(probe.rewards) > held + 50, 30, "the world to go on once the trainer continues")
+    probe.spin_until(lambda: last_step_of(probe.rewards) != (held.last_episode, held.last_step), 30,
+                     "the world to go on once the trainer continues")
     steps = sum(e.steps for e in probe.episodes)
     probe.spin_until(lambda: probe.stats and probe.stats[-1].transitions >= steps - 1, 60,
                      "the continued trainer to learn every step")

@@ -12,8 +12,8 @@ from ament_index_python.packages import get_package_share_directory
 from nav_msgs.msg import Odometry
 
 from harness import Probe
-from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector
-from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TRAINING_QOS
+from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, WorldStatus
+from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, STATUS_QOS, TRAINING_QOS
 
 
 def world_args(config: str, **overrides: object) -> list[str]:
@@ -42,6 +42,7 @@ class FakeAgents:
             probe.collect(RewardVector, f"/robot{rid}/reward")
             probe.collect(Odometry, f"/robot{rid}/odom", qos=STATE_QOS)
         self.stats = probe.collect(EpisodeStats, "/world/episode_stats", qos=STATS_QOS)
+        self.status = probe.collect(WorldStatus, "/world/status", qos=STATUS_QOS)
 
     def _on_observation(self, obs: Observation) -> None:
         if obs.done:
@@ -213,21 +214,40 @@ def test_step_and_reset_services_control_the_world(processes, probe):
     assert (agents.rewards(1)[-1].episode, agents.rewards(1)[-1].step) == (0, 0), "SCOPE_ALL restarts at episode 0"
 
 
-def held_steps(probe, agents: FakeAgents, why: str) -> int:
-    """The steps a held world has taken, checked to stay put for a second."""
-    probe.spin_for(1.0)
-    held = len(agents.rewards(1))
-    probe.spin_for(1.0)
-    assert len(agents.rewards(1)) == held, why
+def next_hold(probe, agents: FakeAgents, mark: int, why: str) -> WorldStatus:
+    """The first held status the world published after index ``mark`` of its status list that follows a
+    stepping one (the hold after a release), once every reward of the steps it says it took has arrived."""
+    def found() -> WorldStatus | None:
+        stepping = False
+        for status in agents.status[mark:]:
+            stepping = stepping or status.state == "stepping"
+            if stepping and status.state == "held":
+                return status
+        return None
+
+    probe.spin_until(lambda: found() is not None, 30, why)
+    held = found()
+    last = (held.last_episode, held.last_step)
+    probe.spin_until(lambda: bool(agents.rewards(1)) and (agents.rewards(1)[-1].episode, agents.rewards(1)[-1].step)
+                     == last, 10, f"the rewards of every step up to {last}")
     return held
 
 
-def assert_released_for_exactly(probe, agents: FakeAgents, held: int, steps: int, release, why: str) -> None:
-    """After ``release()`` the held world takes exactly ``steps`` more steps, then holds again."""
-    release()
-    probe.spin_until(lambda: len(agents.rewards(1)) >= held + steps, 10, "the world to resume")
+def held_steps(probe, agents: FakeAgents, why: str, mark: int = 0) -> int:
+    """The steps a world that says it holds has taken; checked to stay put (a world that stepped on while
+    saying it holds would be lying: nothing of its own is in flight once the last step's rewards are in)."""
+    held = next_hold(probe, agents, mark, why)
+    received = len(agents.rewards(1))
     probe.spin_for(1.0)
-    assert len(agents.rewards(1)) == held + steps, why
+    assert agents.status[-1].state == "held" and len(agents.rewards(1)) == received, why
+    return held.steps_done
+
+
+def assert_released_for_exactly(probe, agents: FakeAgents, held: int, steps: int, release, why: str) -> None:
+    """After ``release()`` the held world takes exactly ``steps`` more steps, then says it holds again."""
+    mark = len(agents.status)
+    release()
+    assert held_steps(probe, agents, why, mark) == held + steps, why
 
 
 def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it_catches_up(processes, probe):

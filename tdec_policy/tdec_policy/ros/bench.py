@@ -74,7 +74,10 @@ class _BenchNode:
         from rclpy.context import Context
         from rclpy.experimental import EventsExecutor
 
+        from tdec_sim.ros.plumbing import use_dds_profile
+
         self.context = Context()
+        use_dds_profile()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("bench", context=self.context)
         self.executor = EventsExecutor(context=self.context)
@@ -314,7 +317,9 @@ def _bystander(topic: str) -> None:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     from tdec_msgs.msg import Observation
+    from tdec_sim.ros.plumbing import use_dds_profile
 
+    use_dds_profile()
     rclpy.init()
     node = rclpy.create_node("bystander")
     count = [0]

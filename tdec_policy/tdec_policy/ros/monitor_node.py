@@ -18,7 +18,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 
 from tdec_msgs.msg import EpisodeStats, TrainingStats
-from tdec_sim.ros.plumbing import EPISODE_STATS, STATS_QOS, TRAINER_STATS
+from tdec_sim.ros.plumbing import EPISODE_STATS, STATS_QOS, TRAINER_STATS, use_dds_profile
 
 
 class Monitor:
@@ -26,6 +26,7 @@ class Monitor:
 
     def __init__(self, out: Path, namespace: str = "", fleets: list[str] = ("",)) -> None:
         self.context = Context()
+        use_dds_profile()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node("graph_monitor", namespace="/" + namespace.strip("/"), context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import difflib
+import os
 import re
 import signal
 import sys
@@ -32,6 +33,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -464,8 +466,34 @@ class PublishGuard:
 _stop_requested = threading.Event()
 
 
+DDS_PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def use_dds_profile() -> str | None:
+    """Make this process's Fast DDS participants use tdec's profile (``config/fastdds_profiles.xml``), unless the
+    user names a profile file of their own or another RMW; returns the file in use. Call before the first node.
+
+    Fast DDS repairs a lost reliable sample only when its writer's next heartbeat comes, 3 s by default: a
+    lockstep world zero-fills after 1 s, so one action lost to a stalled process (shared memory whose reader
+    was not running) cost a whole step. tdec's profile sends those heartbeats every 0.1 s.
+    """
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return None
+    if DDS_PROFILES_VARIABLE not in os.environ:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        try:
+            profile = Path(get_package_share_directory("tdec_sim")) / "config" / "fastdds_profiles.xml"
+        except PackageNotFoundError:
+            return None
+        if profile.is_file():
+            os.environ[DDS_PROFILES_VARIABLE] = str(profile)
+    return os.environ.get(DDS_PROFILES_VARIABLE)
+
+
 def init(args: list[str] | None = None) -> None:
     """``rclpy.init`` for a node process whose SIGINT/SIGTERM only ask :func:`run_node` to stop."""
+    use_dds_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     _stop_requested.clear()
     for signum in (signal.SIGINT, signal.SIGTERM):

@@ -563,7 +563,13 @@ class WorldNode(ManagedNode):
             self._offer_next_step()
             return
         timeout = self.action_timeout if self.steps_done else self.first_action_timeout
-        if self.deadline.check(time.monotonic(), timeout) and self.state is WorldState.STEPPING:
+        stalled = self.deadline.stalled
+        due = self.deadline.check(time.monotonic(), timeout)
+        if self.deadline.stalled > stalled:
+            self.log.warn("stalled", f"the world itself did not run for {self.deadline.stalled - stalled:.1f} s "
+                                     "(a loaded CPU, a stop): not counted against the agents' action timeout",
+                          period=10.0)
+        if due and self.state is WorldState.STEPPING:
             self._advance()
 
     def _realtime_tick(self) -> None:
