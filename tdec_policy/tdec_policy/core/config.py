@@ -33,6 +33,11 @@ class TrainConfig:
     """constructor arguments of the training env alone, merged over env_kwargs (a JSON object): shapes what the
     learner trains on, while its evaluations, the pick, the test and `tdec eval` keep env_kwargs' reward,
     e.g. '{"collision_penalty": -0.25}'"""
+    env_mix: str = ""
+    """a mix of teams (a JSON list of objects, each merged over env_kwargs, and over train_env_kwargs in
+    training): every episode, training's and the evaluations', runs in member seed % len(list), e.g.
+    '[{"num_agents": 2, "half_extent": 0.8165}, {"num_agents": 5, "half_extent": 1.291}]' (learners that take any
+    team size: eppo, eppo_tdec); "" for one team. The per-task columns then sum each kind of sub-task"""
     algo: str = "madpg_tdec"
     """learner name, see `tdec_policy.core.algos.ALGORITHMS`"""
     episodes: int = 20_000
@@ -192,6 +197,17 @@ class AlgoConfig:
     """mappo: the residual policy's hold aims at the robot's "nearest" target, or at its target in the
     least-total-distance "assigned" robot-to-target assignment (tdec reference's), rebuilt from its own
     observation, so that two robots near one target do not both hold on it"""
+
+    # ---- eppo / eppo_tdec (not in the paper; core/algos/entity_ppo.py, issue 40): entity networks for a team of
+    # any size. They also read the mappo fields above but the egocentric order, the id, the hold and obs_norm.
+    eppo_width: int = 32
+    """eppo: width of each entity kind's encoder (self, targets, peers: two ReLU layers each)"""
+    eppo_heads: int = 2
+    """eppo: attention heads pooling the targets and the peers (each pools its slice of the embeddings)"""
+    eppo_key_dim: int = 16
+    """eppo: query and key size of each attention head"""
+    eppo_own_position: bool = False
+    """eppo: the robot's own position is an input (off: the arena's walls move with its size, unseen)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
@@ -356,6 +372,17 @@ def json_object(name: str, text: str) -> dict[str, typing.Any]:
     return value
 
 
+def json_objects(name: str, text: str) -> list[dict[str, typing.Any]]:
+    """``text`` read as a non-empty JSON list of objects ("" is an empty list); anything else is a ValueError."""
+    try:
+        value = json.loads(text) if text else []
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{name} must be a JSON list of objects, got {text!r} ({exc})") from None
+    if not isinstance(value, list) or (text and not value) or not all(isinstance(v, dict) for v in value):
+        raise ValueError(f"{name} must be a non-empty JSON list of objects, got {text!r}")
+    return value
+
+
 def apply_overrides(
     train: TrainConfig, algo: AlgoConfig, overrides: dict[str, str]
 ) -> tuple[TrainConfig, AlgoConfig]:
@@ -373,6 +400,7 @@ def apply_overrides(
     t_changes = typed_overrides(TrainConfig, {k: v for k, v in named.items() if k in train_fields})
     for name in ("env_kwargs", "train_env_kwargs"):  # refused here, in one line, not by the env's constructor
         json_object(name, str(t_changes.get(name, "")))
+    json_objects("env_mix", str(t_changes.get("env_mix", "")))
     a_changes = typed_overrides(AlgoConfig, {k: v for k, v in named.items() if k in algo_fields})
     return replace(train, **t_changes), replace(algo, **a_changes)
 

@@ -518,3 +518,6 @@ def load_actor(checkpoint: str | Path, robot_id: int) -> Actor:
     if not 1 <= robot_id <= len(actors):
         raise ValueError(f"robot_id {robot_id} out of range 1..{len(actors)}")
     return actor_from_state_dict(actors[robot_id - 1])
+    if "entity_actor" in actors[0]:  # without importing entity_nets, which imports this module
+        raise ValueError(f"{checkpoint}: an {ckpt['meta'].get('algo')} model serves teams of any size: load it with "
+                         "tdec_policy.core.entity_nets.load_team_actor(checkpoint, layout)")

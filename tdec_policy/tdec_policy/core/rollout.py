@@ -23,7 +23,7 @@ from tdec_policy.core.algos.base import Learner
 from tdec_policy.core.config import json_object
 from tdec_policy.core.errors import UserError
 from tdec_policy.core.seeds import EVAL_SEED_BASE
-from tdec_policy.core.spec import REWARD_VECTOR_KEY, ActionAdapter, EnvSpec
+from tdec_policy.core.spec import REWARD_VECTOR_KEY, ActionAdapter, EnvSpec, task_kind
 from tdec_sim.core.scenarios.base import SUCCESS_KEY
 
 
@@ -100,6 +100,11 @@ class EnvRunner:
         self.max_steps = max_steps if max_steps > 0 else (spec.max_steps or 10**9)
         self.adapter = ActionAdapter(spec, discrete_learner=learner.discrete)
         self.agents = spec.agents
+        self.task_names = spec.task_names
+
+    def runner_for(self, seed: int) -> EnvRunner:
+        """The runner that plays the episode of ``seed`` (this one; a :class:`MixedRunner` picks a member)."""
+        return self
 
     def _observe(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if self.learner.uses_state_index:
@@ -119,6 +124,9 @@ class EnvRunner:
         every step t with that step's infos.
         """
         learner = self.learner
+        bind = getattr(learner, "bind_team", None)
+        if bind is not None:  # a learner for teams of any size acts in this runner's team from now on
+            bind(self.spec)
         obs_dict, _ = self.env.reset(seed=seed)
         if on_step is not None:
             on_step(0, {})
@@ -154,7 +162,52 @@ class EnvRunner:
         return EpisodeResult(returns, steps, success)
 
 
-def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE,
+class MixedRunner:
+    """Episodes in a mix of teams (``TrainConfig.env_mix``): the episode of seed s runs in member s % K.
+
+    Teams of different sizes have different sub-tasks (B's one per target), so an episode's per-task
+    returns are summed by kind of sub-task ("target1", "target2", ... -> "target"), in the order the kinds
+    first appear; the holistic return and success are the member's.
+    """
+
+    def __init__(self, runners: list[EnvRunner]) -> None:
+        if not runners:
+            raise ValueError("a mix of teams needs at least one member")
+        self.runners = runners
+        kinds: list[str] = []
+        for r in runners:
+            for k in map(task_kind, r.spec.task_names):
+                if k not in kinds:
+                    kinds.append(k)
+        self.task_names = tuple(kinds)
+        self._index = [np.array([kinds.index(task_kind(n)) for n in r.spec.task_names]) for r in runners]
+
+    @property
+    def learner(self) -> Learner:
+        return self.runners[0].learner
+
+    @property
+    def env(self) -> Any:
+        """The first member's env (a renderer asks :meth:`runner_for` for the env of its episode)."""
+        return self.runners[0].env
+
+    @property
+    def spec(self) -> EnvSpec:
+        return self.runners[0].spec
+
+    def runner_for(self, seed: int) -> EnvRunner:
+        return self.runners[seed % len(self.runners)]
+
+    def run_episode(self, seed: int, explore: bool, train: bool,
+                    on_step: Callable[[int, dict[str, dict]], None] | None = None) -> EpisodeResult:
+        member = seed % len(self.runners)
+        result = self.runners[member].run_episode(seed, explore, train, on_step)
+        kinds = np.zeros(len(self.task_names))
+        np.add.at(kinds, self._index[member], result.task_returns)
+        return EpisodeResult(kinds, result.steps, result.success)
+
+
+def evaluate(runner: EnvRunner | MixedRunner, episodes: int, seed_base: int = EVAL_SEED_BASE,
              per_episode: bool = False) -> dict[str, Any]:
     """Deterministic episodes on fixed seeds ``seed_base + j``; means under the reward convention.
     ``per_episode`` adds each episode's holistic return and success (a published test's trial record,
@@ -176,7 +229,7 @@ def evaluate(runner: EnvRunner, episodes: int, seed_base: int = EVAL_SEED_BASE,
     return out
 
 
-def episode_outcome(runner: EnvRunner, seed: int) -> tuple[float, bool | None]:
+def episode_outcome(runner: EnvRunner | MixedRunner, seed: int) -> tuple[float, bool | None]:
     """One deterministic episode's holistic return and success, summed as :func:`evaluate` sums them."""
     result = runner.run_episode(seed, explore=False, train=False)
     return float(np.asarray(result.task_returns).sum()), result.success

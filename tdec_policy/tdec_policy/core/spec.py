@@ -12,6 +12,7 @@ the holistic one, so users' own envs train through exactly the same code path.
 from __future__ import annotations
 
 import itertools
+import re
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -53,6 +54,12 @@ class EnvSpec:
             d[key] = tuple(d[key])
         d["obs_layout"] = tuple((str(name), int(size)) for name, size in d.get("obs_layout", ()))
         return cls(**d)
+
+
+def task_kind(name: str) -> str:
+    """A sub-task's kind: its name without the trailing index ("target3" -> "target"), so that teams with
+    different numbers of targets have the same kinds of sub-task."""
+    return re.sub(r"\d+$", "", name) or name
 
 
 def spec_from_env(env, seed: int = 0) -> EnvSpec:

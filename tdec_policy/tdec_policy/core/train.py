@@ -23,6 +23,7 @@ so it continues exactly where the interrupted one stopped.
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import time
 from collections import deque
@@ -34,7 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from tdec_policy.core.algos import make_algo
+from tdec_policy.core.algos import ALGORITHMS, algo_info, make_algo
 from tdec_policy.core.algos.base import Learner
 from tdec_policy.core.checkpoint import (
     BEST_NAME,
@@ -53,10 +54,19 @@ from tdec_policy.core.checkpoint import (
     save_model,
     write_best,
 )
-from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict
+from tdec_policy.core.config import AlgoConfig, TrainConfig, from_dict, json_objects
+from tdec_policy.core.errors import UserError
 from tdec_policy.core.logs import Logger
-from tdec_policy.core.rollout import EnvRunner, EpisodeResult, env_factory, episode_seed, evaluate, merge_env_kwargs
-from tdec_policy.core.spec import EnvSpec, spec_from_env
+from tdec_policy.core.rollout import (
+    EnvRunner,
+    EpisodeResult,
+    MixedRunner,
+    env_factory,
+    episode_seed,
+    evaluate,
+    merge_env_kwargs,
+)
+from tdec_policy.core.spec import EnvSpec, spec_from_env, task_kind
 
 log = logging.getLogger(__name__)
 # value_ratio beyond which training warns: with clip_targets the raw targets sit at about 1.00 once
@@ -72,27 +82,51 @@ class Run:
     algo_cfg: AlgoConfig
     spec: EnvSpec
     learner: Learner
-    runner: EnvRunner
-    eval_runner: EnvRunner
+    runner: EnvRunner | MixedRunner
+    eval_runner: EnvRunner | MixedRunner
     episode: int = 0  # episodes completed
     wall_time: float = 0.0  # seconds trained, summed over resumes
 
 
 def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
-    """Construct envs, probe their spec and build the learner, all seeded from ``train_cfg.seed``."""
+    """Construct envs, probe their spec and build the learner, all seeded from ``train_cfg.seed``.
+
+    With ``env_mix`` every member is a team of its own (an env and its spec, for training and for the
+    evaluations); the run's spec is the first member's, and the learner, which must take any team
+    (``any_team``), acts in each episode's."""
     where = (train_cfg.scenario, train_cfg.env, train_cfg.num_agents, train_cfg.max_steps)
-    env = env_factory(*where, merge_env_kwargs(train_cfg.env_kwargs, train_cfg.train_env_kwargs))()
-    eval_env = env_factory(*where, train_cfg.env_kwargs)()  # evaluations score the unshaped reward
-    spec = spec_from_env(env, seed=train_cfg.seed)
-    learner = make_algo(train_cfg.algo, spec, algo_cfg, seed=train_cfg.seed)
-    return Run(
-        train_cfg,
-        algo_cfg,
-        spec,
-        learner,
-        EnvRunner(env, spec, learner, train_cfg.max_steps),
-        EnvRunner(eval_env, spec, learner, train_cfg.max_steps),
-    )
+    members = env_mix(train_cfg.env_mix)
+    if members and not algo_info(train_cfg.algo).any_team:
+        raise MixError(f"env_mix trains one model for several teams; {train_cfg.algo} drives one team only "
+                         f"(choose one of {', '.join(n for n, i in ALGORITHMS.items() if i.any_team)})")
+    train_kwargs = merge_env_kwargs(train_cfg.env_kwargs, train_cfg.train_env_kwargs)
+    envs = [(env_factory(*where, merge_env_kwargs(train_kwargs, m))(), env_factory(*where, merge_env_kwargs(
+        train_cfg.env_kwargs, m))()) for m in members or [""]]  # evaluations score the unshaped reward
+    specs = [spec_from_env(env, seed=train_cfg.seed) for env, _ in envs]
+    learner = make_algo(train_cfg.algo, specs[0], algo_cfg, seed=train_cfg.seed)
+    runners = [EnvRunner(env, spec, learner, train_cfg.max_steps) for (env, _), spec in zip(envs, specs, strict=True)]
+    evals = [EnvRunner(ev, spec, learner, train_cfg.max_steps) for (_, ev), spec in zip(envs, specs, strict=True)]
+    if not members:
+        return Run(train_cfg, algo_cfg, specs[0], learner, runners[0], evals[0])
+    return Run(train_cfg, algo_cfg, specs[0], learner, MixedRunner(runners), MixedRunner(evals))
+
+
+class MixError(UserError, ValueError):
+    """A mix of teams for a learner that drives one team only (``tdec`` says it in one line, exit 2)."""
+
+
+def env_mix(text: str) -> list[str]:
+    """``TrainConfig.env_mix`` as one JSON object (text) per member; [] for one team."""
+    return [json.dumps(m) for m in json_objects("env_mix", text)]
+
+
+def same_team_kind(saved: EnvSpec, now: EnvSpec) -> bool:
+    """Whether a model of a learner for any team, saved for ``saved``, can act in ``now``: the same blocks of
+    observation (their sizes may differ), actions and kinds of sub-task."""
+    def kind(spec: EnvSpec) -> tuple:
+        return ([name for name, _ in spec.obs_layout], spec.continuous, spec.act_dim, spec.act_low, spec.act_high,
+                spec.reward_vector, sorted({task_kind(n) for n in spec.task_names}))
+    return kind(saved) == kind(now)
 
 
 def save_run(run: Run, out_dir: Path, with_replay: bool) -> None:
@@ -124,7 +158,7 @@ def load_run(path: str | Path, overrides: TrainConfig | None = None,
     saved_spec = EnvSpec.from_dict(meta["spec"])
     if not saved_spec.obs_layout:  # saved before specs carried the layout: nothing to compare it with
         saved_spec = dataclasses.replace(saved_spec, obs_layout=run.spec.obs_layout)
-    if saved_spec != run.spec:
+    if saved_spec != run.spec and not (algo_info(train_cfg.algo).any_team and same_team_kind(saved_spec, run.spec)):
         raise CheckpointError(f"{path}: the environment changed since the checkpoint ({saved_spec} vs {run.spec})")
     if with_replay:
         restore_learner(run.learner, ckpt, path)
@@ -190,7 +224,7 @@ def train(
 
     learner = run.learner
     best = read_best(out) if run.episode > 0 else None
-    logger = Logger(out, run.spec.task_names, train_cfg.tensorboard, after=run.episode)
+    logger = Logger(out, run.runner.task_names, train_cfg.tensorboard, after=run.episode)
     recent: deque[EpisodeResult] = deque(maxlen=50)
     stats: dict[str, Any] | None = None
     bar = tqdm(total=train_cfg.episodes, initial=run.episode, disable=not train_cfg.progress,

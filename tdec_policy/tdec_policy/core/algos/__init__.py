@@ -13,9 +13,12 @@
 | distillation | task teachers -> student (KL)  | M teachers, 1 student      | r_k, then KL         |
 | mappo_tdec   | on-policy PPO, shared networks | M value heads              | r_k per task         |
 | mappo        | on-policy PPO, shared networks | 1 value head               | holistic R = sum r_k |
+| eppo_tdec    | PPO on entities, any team size | 1 head per target (shared) | r_k per task         |
+| eppo         | PPO on entities, any team size | 1 value head               | holistic R = sum r_k |
 
-``maq``/``maq_tdec`` use exact Q-tables when ``config.tabular`` is set (simulation A). ``mappo(_tdec)`` are not
-in the paper (core/algos/ppo.py); the others are its algorithms and baselines.
+``maq``/``maq_tdec`` use exact Q-tables when ``config.tabular`` is set (simulation A). ``mappo(_tdec)`` and
+``eppo(_tdec)`` are not in the paper (core/algos/ppo.py, core/algos/entity_ppo.py); the others are its algorithms
+and baselines.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from dataclasses import dataclass
 from tdec_policy.core.algos.actor_critic import ActorCritic
 from tdec_policy.core.algos.base import Learner, LearnerFactory
 from tdec_policy.core.algos.distillation import Distillation
+from tdec_policy.core.algos.entity_ppo import EntityPPO
+from tdec_policy.core.algos.entity_ppo import check_config as check_eppo
 from tdec_policy.core.algos.ppo import MAPPO
 from tdec_policy.core.algos.ppo import check_config as check_mappo
 from tdec_policy.core.algos.value import AgentwiseQ, JointActionQ, TabularMAQ, ValueLearner
@@ -44,6 +49,7 @@ class AlgoInfo:
     reads: frozenset[str]  # the AlgoConfig fields it uses; `--set` refuses the others
     on_policy: bool = False  # learns only from its current policy's transitions (the ROS trainer drops the others)
     check: Callable[[AlgoConfig], None] | None = None  # raises ValueError on a setting it cannot run with
+    any_team: bool = False  # one model acts in teams of any size (its networks take any number of robots, targets)
 
 
 def _actor_critic(holistic: bool) -> LearnerFactory:
@@ -52,6 +58,10 @@ def _actor_critic(holistic: bool) -> LearnerFactory:
 
 def _mappo(holistic: bool) -> LearnerFactory:
     return lambda spec, cfg, seed: MAPPO(spec, cfg, seed, holistic)
+
+
+def _eppo(holistic: bool) -> LearnerFactory:
+    return lambda spec, cfg, seed: EntityPPO(spec, cfg, seed, holistic)
 
 
 def _maq(holistic: bool) -> LearnerFactory:
@@ -76,6 +86,11 @@ ALGORITHMS: dict[str, AlgoInfo] = {
     "distillation": AlgoInfo(Distillation, False, False, False, Distillation.reads),
     "mappo_tdec": AlgoInfo(_mappo(False), True, True, False, MAPPO.reads, on_policy=True, check=check_mappo),
     "mappo": AlgoInfo(_mappo(True), True, True, False, MAPPO.reads, on_policy=True, check=check_mappo),
+    # exports_actors is False until the ROS trainer packs entity actors into ActorWeights (issue 40, point 4)
+    "eppo_tdec": AlgoInfo(_eppo(False), True, False, False, EntityPPO.reads, on_policy=True, check=check_eppo,
+                          any_team=True),
+    "eppo": AlgoInfo(_eppo(True), True, False, False, EntityPPO.reads, on_policy=True, check=check_eppo,
+                     any_team=True),
 }
 # The ROS trainer learns off-policy from the agents' messages; on-policy learners need the weights version
 # and log-probability in them first (issue 23, point 4), so they train headless only for now.
@@ -120,6 +135,7 @@ __all__ = [
     "AgentwiseQ",
     "AlgoInfo",
     "Distillation",
+    "EntityPPO",
     "JointActionQ",
     "Learner",
     "TabularMAQ",
