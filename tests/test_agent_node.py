@@ -225,9 +225,10 @@ def test_the_first_action_waits_until_the_world_that_observed_reads_actions(proc
     """A reliable volatile writer gives a reader it matches late nothing: the first action waits until the
     observation's publisher (the world) is matched as a reader of the actions, as it is at once on a graph
     whose world reads actions before it observes (an agent answering at once would lose step 0 here)."""
-    _, obs_pub = _checkpoint_agent(processes, probe, tmp_path)
+    agent, obs_pub = _checkpoint_agent(processes, probe, tmp_path)
     obs_pub.publish(_observation(0, np.full(OBS_DIM, 0.2)))
-    probe.spin_for(0.5)  # the agent has step 0, and this world does not read actions yet
+    probe.spin_until(lambda: "holding step 0: the action writer has matched 0 of the 0 readers" in
+                     processes.log_of(agent), 30, "the agent to hold step 0 for the world that reads no actions yet")
     actions = probe.collect(Action, "/robot1/action", TRAINING_QOS)
     probe.spin_until(lambda: len(actions) == 1, 30, "step 0's action to reach the world that began reading late")
     assert (actions[0].episode, actions[0].step) == (0, 0)

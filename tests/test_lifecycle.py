@@ -10,9 +10,9 @@ from nav_msgs.msg import Odometry
 from test_world_node import world_args
 
 from harness import Probe
-from tdec_msgs.msg import Observation, RewardVector, TrainingStats
+from tdec_msgs.msg import Observation, RewardVector, TrainingStats, WorldStatus
 from tdec_msgs.srv import StepSimulation
-from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, TRAINING_QOS
+from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, STATUS_QOS, TRAINING_QOS
 
 
 class Lifecycle:
@@ -35,6 +35,7 @@ def test_the_world_configures_activates_pauses_resumes_cleans_up_and_shuts_down(
     try:
         odom = probe.collect(Odometry, "/robot1/odom", STATE_QOS)
         obs = probe.collect(Observation, "/robot1/observation", TRAINING_QOS)
+        status = probe.collect(WorldStatus, "/world/status", STATUS_QOS)
         world = processes.ros2_run("tdec_sim", "world", *world_args(
             "navigation_realtime.yaml", num_agents=1, rate=50.0, episode_length=100_000, autostart=False))
         life = Lifecycle(probe, "world")
@@ -54,7 +55,13 @@ def test_the_world_configures_activates_pauses_resumes_cleans_up_and_shuts_down(
         assert life.set(Transition.TRANSITION_ACTIVATE) and life.state() == "active"
         probe.spin_until(lambda: len(obs) > 20, 30, "the active world to step")
         assert life.set(Transition.TRANSITION_DEACTIVATE) and life.state() == "inactive"
-        probe.spin_for(0.3)  # what was on its way before the pause
+        # The world says where it paused; once that step's observation (the one after its last step) is in,
+        # nothing of its own is in flight, so anything that still came would be a step taken while inactive.
+        probe.spin_until(lambda: status and status[-1].state == "inactive", 30, "the world to say it is inactive")
+        paused = status[-1]
+        after_last = {(paused.last_episode, paused.last_step + 1), (paused.last_episode + 1, 0)}
+        probe.spin_until(lambda: (obs[-1].episode, obs[-1].step) in after_last, 30,
+                         f"the observation after the last step {paused.last_episode, paused.last_step}")
         paused_at = len(obs)
         probe.spin_for(0.5)
         assert len(obs) == paused_at, "deactivated: no step"

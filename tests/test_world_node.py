@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import array
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import pytest
 from ament_index_python.packages import get_package_share_directory
 from nav_msgs.msg import Odometry
 
-from harness import Probe
+from harness import Probe, settled_hold
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, WorldStatus
 from tdec_sim.ros.plumbing import STATE_QOS, STATS_QOS, STATUS_QOS, TRAINING_QOS
 
@@ -121,6 +122,28 @@ def test_lockstep_timeout_zero_fills_a_silent_robot_and_counts_it(processes, pro
     assert [s.missing_actions for s in agents.stats] == [5, 5]
     assert [s.steps for s in agents.stats] == [5, 5]
     assert world.wait(10) == 0, "the world should exit cleanly after max_episodes"
+
+
+def test_an_action_that_arrives_after_its_step_timed_out_is_refused_as_stale_and_counted(processes, probe):
+    """Provoked: robot 2 answers each step only once the world has zero-filled it. The late action must never
+    move the robot (the step is taken), is refused as stale, counted in EpisodeStats, and the world steps on."""
+    agents = FakeAgents(probe, 3, [0.3, 0.3])
+    agents.answering.discard(2)
+    length = 4
+    world = processes.ros2_run("tdec_sim", "world", *world_args(
+        "navigation.yaml", action_timeout=0.2, first_action_timeout=0.2, episode_length=length, max_episodes=1))
+    for step in range(length):
+        probe.spin_until(lambda s=step: any(r.step == s and r.action_missing for r in agents.rewards(2)), 30,
+                         f"the world to zero-fill robot 2 at step {step}")
+        agents.send(2, 0, step, [1.0, 1.0])  # after its step: too late
+    probe.spin_until(lambda: len(agents.stats) >= 1, 30, "the episode's statistics")
+    stats = agents.stats[0]
+    assert (stats.steps, stats.missing_actions) == (length, length), "every step of robot 2 was zero-filled"
+    # The last late action may reach a world that has finished its one episode: it counts the ones it saw.
+    assert stats.rejected_actions >= length - 1, f"the late actions must be refused and counted: {stats}"
+    assert world.wait(10) == 0
+    assert re.search(r"rejected action of robot 2 \(episode 0 step 0; collecting episode 0 step [1-9]\): stale",
+                     processes.log_of(world)), "the world says why it refused the late action"
 
 
 def test_bad_actions_are_rejected_counted_and_the_world_keeps_stepping(processes, probe):
@@ -271,6 +294,38 @@ def test_flow_control_holds_the_world_while_the_trainer_lags_and_resumes_when_it
                                 "4 transitions learned: exactly 4 more steps allowed")
     probe.node.destroy_publisher(progress)
     probe.spin_until(lambda: len(agents.rewards(1)) >= 30, 20, "the world to run on once no trainer is connected")
+
+
+def test_trainer_progress_that_reaches_a_held_world_late_releases_exactly_its_steps_and_the_hold_is_followed(
+        processes, probe):
+    """What CI saw under load, provoked: the stopped trainer's last progress report, sent before the stop, reaches
+    the world only after it said it holds. The world steps exactly the steps that report allows, says so, and holds
+    again; ``settled_hold`` (what test_stalled_peers judges a stopped trainer's hold by) follows it there."""
+    from std_msgs.msg import UInt64
+
+    from tdec_sim.ros.plumbing import PROGRESS_QOS
+
+    agents = FakeAgents(probe, 2, [0.1, 0.1])
+    progress = probe.node.create_publisher(UInt64, "/trainer/progress", PROGRESS_QOS)
+    processes.ros2_run("tdec_sim", "world", *world_args("navigation.yaml", num_agents=2, max_trainer_lag=5,
+                                                        episode_length=50))
+    probe.spin_until(lambda: len(agents.rewards(1)) >= 1, 30, "the first steps")
+    progress.publish(UInt64(data=0))  # the trainer joins: the count runs from here
+    first = next_hold(probe, agents, 0, "the world to hold 5 steps ahead of the trainer")
+    late: list[int] = []
+
+    def deliver_late() -> None:  # the report in flight, delivered once the world has said it holds
+        if not late and agents.status[-1].state == "held":
+            late.append(first.trainer_transitions + 3)
+            progress.publish(UInt64(data=late[0]))
+
+    timer = probe.node.create_timer(0.05, deliver_late)
+    mark = len(agents.status) - 1
+    held = settled_hold(probe, agents.status, agents.rewards(1), mark, timeout=30.0)
+    probe.node.destroy_timer(timer)
+    assert late, "the late report was delivered"
+    assert (held.trainer_transitions, held.steps_done) == (late[0], first.steps_done + 3), held
+    assert held.state == "held" and held.held_by == "trainer_lag"
 
 
 def test_a_grant_of_steps_holds_the_world_after_exactly_those_steps_until_the_next(processes, probe):

@@ -134,6 +134,7 @@ class AgentNode(Node):
         self.min_action_subscribers: int = p["min_action_subscribers"]
         self.observers_ready = False
         self.observers_since: float | None = None  # when the first action began to wait for its readers
+        self.said_holding = False  # the first action's wait for its readers was logged
         self.observers_timer = wall_timer(self, 0.02, self._release_held)
         self.started = time.monotonic()
         self.served_timer = wall_timer(self, 1.0, self._check_served)
@@ -198,6 +199,12 @@ class AgentNode(Node):
             return False
         if not (worlds <= readers and matched >= len(listed)):
             if now - self.observers_since < UNMATCHED_READER_WAIT:
+                if self.held is not None and not self.said_holding:
+                    self.said_holding = True
+                    self.get_logger().info(f"holding step {self.held.step}: the action writer has matched {matched} "
+                                           f"of the {len(listed)} readers the graph lists (the world's "
+                                           f"{'among them' if worlds <= readers else 'not yet'}); it acts once "
+                                           "they are matched")
                 return False
             no_world = "" if worlds <= readers else "; the observation's publisher reads no actions"
             self.log.warn("unmatched", f"acting after {UNMATCHED_READER_WAIT:.0f} s with {matched} of the "
