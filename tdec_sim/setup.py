@@ -12,6 +12,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.xml")),
+        (f"share/{package_name}/maps", glob("maps/*.yaml") + glob("maps/*.pgm")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -37,8 +37,8 @@ def _random_rollout(env, seed: int, steps: int):
     return history
 
 
-def test_registry_lists_the_three_paper_scenarios():
-    assert set(SCENARIOS) == {"navigation", "dynamic_targets", "treasure_hunt"}
+def test_registry_lists_the_three_paper_scenarios_and_obstacles():
+    assert set(SCENARIOS) == {"navigation", "dynamic_targets", "treasure_hunt", "obstacles"}
     for name in NAMES:
         env = make_env(name)
         assert env.metadata["name"]

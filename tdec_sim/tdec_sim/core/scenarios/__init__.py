@@ -3,6 +3,8 @@
 * ``treasure_hunt`` -- simulation A, 2 agents on a grid, Discrete(5) actions (``TreasureHuntEnv``).
 * ``navigation`` -- simulation B, N robots and N static targets, force actions (``NavigationEnv``).
 * ``dynamic_targets`` -- simulation C, N robots and N bouncing targets (``DynamicTargetsEnv``).
+* ``obstacles`` -- beyond the paper: N robots and M targets among walls from a map, with a laser scan
+  (``ObstacleEnv``).
 
 Nothing here imports rclpy; the ROS world node wraps these classes.
 """
@@ -23,12 +25,14 @@ from tdec_sim.core.scenarios.base import (
 )
 from tdec_sim.core.scenarios.dynamic_targets import DynamicTargetsEnv
 from tdec_sim.core.scenarios.navigation import NavigationEnv
+from tdec_sim.core.scenarios.obstacles import ObstacleEnv
 from tdec_sim.core.scenarios.treasure_hunt import TreasureHuntEnv
 
 SCENARIOS: dict[str, type[TaskDecomposedEnv]] = {
     "treasure_hunt": TreasureHuntEnv,
     "navigation": NavigationEnv,
     "dynamic_targets": DynamicTargetsEnv,
+    "obstacles": ObstacleEnv,
 }
 
 
@@ -72,6 +76,7 @@ __all__ = [
     "TASK_NAMES_KEY",
     "DynamicTargetsEnv",
     "NavigationEnv",
+    "ObstacleEnv",
     "TaskDecomposedEnv",
     "TreasureHuntEnv",
     "WorldSnapshot",

@@ -16,10 +16,13 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pettingzoo import ParallelEnv
+
+if TYPE_CHECKING:
+    from tdec_sim.core.maps import OccupancyMap
 
 REWARD_VECTOR_KEY = "reward_vector"
 TASK_NAMES_KEY = "task_names"
@@ -55,6 +58,8 @@ class WorldSnapshot:
     # Differential drive: headings [N] (rad) and turn rates [N] (rad/s); None: robots never rotate.
     robot_headings: np.ndarray | None = None
     robot_angular_velocities: np.ndarray | None = None
+    # A world with walls (obstacles): the episode's map; everything in it that is not free is wall.
+    occupancy: OccupancyMap | None = None
 
 
 class TaskDecomposedEnv(ParallelEnv, ABC):

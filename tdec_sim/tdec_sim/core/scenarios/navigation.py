@@ -460,6 +460,17 @@ class NavigationEnv(TaskDecomposedEnv):
         self._space.step(h)
 
     def step(self, actions: dict[str, np.ndarray]) -> StepResult:
+        self._apply_actions(actions)
+        rel_targets = self._target_pos[None, :, :] - self._robot_pos[:, None, :]
+        obs = self._observe(rel_targets)
+        min_distances = np.hypot(rel_targets[..., 0], rel_targets[..., 1]).min(axis=0)
+        contacts = self._touched.sum(axis=1)
+        vectors = self._reward_vectors(min_distances, contacts)
+        success = bool((min_distances <= self.success_distance).all())
+        return self._pack(obs, vectors, contacts, success, False, self._steps >= self.max_steps)
+
+    def _apply_actions(self, actions: dict[str, np.ndarray]) -> None:
+        """One world step of physics under every robot's action (clipped to [-1, 1]); contacts land in ``_touched``."""
         self._require_episode()
         act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
         if act.shape != (self.num_robots, 2) or not np.isfinite(act).all():
@@ -471,14 +482,6 @@ class NavigationEnv(TaskDecomposedEnv):
         else:
             self._push_discs(act)
         self._steps += 1
-
-        rel_targets = self._target_pos[None, :, :] - self._robot_pos[:, None, :]
-        obs = self._observe(rel_targets)
-        min_distances = np.hypot(rel_targets[..., 0], rel_targets[..., 1]).min(axis=0)
-        contacts = self._touched.sum(axis=1)
-        vectors = self._reward_vectors(min_distances, contacts)
-        success = bool((min_distances <= self.success_distance).all())
-        return self._pack(obs, vectors, contacts, success, False, self._steps >= self.max_steps)
 
     def _push_discs(self, act: np.ndarray) -> None:
         """Holonomic robots: the force ``force_gain * act`` held over the step's substeps."""

@@ -1,0 +1,7 @@
+image: rooms.pgm
+mode: trinary
+resolution: 0.05
+origin: [-0.4, -0.4, 0]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
