@@ -244,30 +244,34 @@ def test_a_fleet_that_stalls_then_dies_costs_only_its_own_transitions(processes,
 def test_an_on_policy_trainer_updates_without_a_stopped_fleet_and_takes_it_back_when_it_resumes(
         processes, ros_domain, tmp_path: Path):
     """mappo_tdec waits for every fleet's share of the rollout, but not for a stopped world: after share_timeout
-    it updates on what came (and says so), and the world, continued, is granted shares again."""
+    it updates on what came, counts each such update against the stopped fleet (its TrainingStats'
+    short_updates) and says so, and the world, continued, is granted shares again."""
     graph = SharedTrainerGraph(processes, tmp_path, {"fleet1": 1000, "fleet2": 1000}, algo="mappo_tdec")
     try:
         def updates() -> int:
             return graph.total[-1].updates if graph.total else 0
 
+        def short(ns: str) -> int:
+            return graph.stats[ns][-1].short_updates if graph.stats[ns] else 0
+
         graph.spin_until(lambda: updates() >= 2 and graph.learned("fleet1") > 0, 120, "2 updates on both fleets")
         stopped = graph.worlds["fleet1"]
         os.kill(stopped.pid, signal.SIGSTOP)
         try:
-            graph.probe.spin_for(1.0)  # fleet1's last messages
-            at_stop, learned2 = updates(), graph.learned("fleet2")
-            graph.spin_until(lambda: updates() >= at_stop + 3, 60, "3 updates while fleet1 is stopped")
+            short_at_stop, learned2 = {ns: short(ns) for ns in SHARED}, graph.learned("fleet2")
+            graph.spin_until(lambda: short("fleet1") >= short_at_stop["fleet1"] + 2, 120,
+                             "2 updates without the stopped fleet1's share, as the trainer counts them")
             assert graph.learned("fleet2") > learned2, "fleet2 goes on"
+            assert short("fleet2") - short_at_stop["fleet2"] < short("fleet1") - short_at_stop["fleet1"], \
+                "the stopped fleet, not the running one, was updated without"
             frozen = graph.learned("fleet1")
         finally:
             os.kill(stopped.pid, signal.SIGCONT)
         graph.spin_until(lambda: graph.learned("fleet1") >= frozen + 60, 60, "fleet1, continued, to be learned from")
         assert processes.stop(graph.trainer) == 0
         log = processes.log_of(graph.trainer)
-        short = re.search(r"fleet fleet1: .*?, (\d+) updates without the rest of its share", log)
-        assert short, "the trainer reports fleet1's short updates when it stops"
-        # Of the 3 updates while fleet1 was stopped, at most the first found its share complete.
-        assert int(short.group(1)) >= 2, f"only {short.group(1)} updates went on without the stopped fleet1"
+        assert re.search(r"fleet fleet1: .*?, (\d+) updates without the rest of its share", log), \
+            "the trainer reports fleet1's short updates when it stops"
         assert "fleet fleet1: updating without the last" in log, "it says so (at most once per 10 s per fleet)"
     finally:
         graph.probe.close()

@@ -29,6 +29,10 @@ uint64 skipped_at_join
 # before every agent had the new weights are dropped so. Learned from: transitions - off_policy_dropped.
 uint64 off_policy_dropped
 
+# On-policy learners: updates made without the rest of this fleet's granted share of the rollout (the fleet
+# sent nothing for share_timeout seconds, or the rollout store was full).
+uint64 short_updates
+
 # Mean critic loss per sub-task (one entry for madpg), and the actor loss, of the last round.
 float64[] critic_losses
 float64 actor_loss

@@ -61,6 +61,7 @@ from tdec_policy.core.algos import ROS_TRAINABLE, algo_info, check_reads, make_a
 from tdec_policy.core.assembler import ZERO_FILLED, Transition, TransitionAssembler
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, load_checkpoint, restore_learner, save_learner
 from tdec_policy.core.config import AlgoConfig, TrainConfig, field_docs, online_defaults
+from tdec_policy.core.shares import RolloutShares, Verdict
 from tdec_policy.core.spec import spec_from_env
 from tdec_policy.ros.weights_msg import pack_actor
 from tdec_sim.core.action_gate import applied_action
@@ -157,9 +158,6 @@ class Fleet:
     learned: int = 0  # this fleet's transitions processed (learned from or dropped), as trainer/progress reports
     off_policy: int = 0  # on-policy learners: this fleet's transitions dropped as not taken by the current policy
     segment: list[Transition] = dataclasses.field(default_factory=list)  # on-policy: this fleet's steps not yet learned
-    share_left: int = 0  # on-policy: transitions of this fleet's granted share not received yet
-    short_updates: int = 0  # on-policy: updates made without the rest of this fleet's share (share_timeout, full store)
-    last_heard: float = 0.0  # time.monotonic() of this fleet's latest message, or of its latest grant
     progress_sent: int = 0
     episodes_seen: int = 0
     joined: bool = False
@@ -216,8 +214,7 @@ class TrainerNode(ManagedNode):
         self.episodes_planned: int = max(int(p["episodes"]), 1)
         self.cfg = self._declare_algo_config(online_defaults(p["scenario"])[1], algo_info(self.algo).reads)
         # On-policy: each fleet's share of a rollout, granted to its world (see the module docstring).
-        self.share = math.ceil(self.cfg.ppo_rollout_steps / len(self.fleet_names))
-        self.share_timeout: float = p["share_timeout"]
+        self.shares = RolloutShares(math.ceil(self.cfg.ppo_rollout_steps / len(self.fleet_names)), p["share_timeout"])
         self.params = p
         self.working: list = []  # subscriptions and the timer, while active
         self.guard = PublishGuard(RateLimitedLog(self))
@@ -321,7 +318,7 @@ class TrainerNode(ManagedNode):
     def _on_parameter(self, name: str, value: object) -> None:
         """Apply a runtime parameter change (already validated against PARAMETERS)."""
         if name == "share_timeout":
-            self.share_timeout = float(value)
+            self.shares.timeout = float(value)
         kind = name.removesuffix("_period")
         if kind in self.periods and (kind != "checkpoint" or self.checkpoint_dir is not None):
             self.periods[kind] = float(value)
@@ -439,33 +436,35 @@ class TrainerNode(ManagedNode):
     def _grant(self, fleet: Fleet) -> None:
         """Let the fleet's world take its share of the next rollout (and tell it all it has learned from, so
         its max_trainer_lag does not hold it instead)."""
-        fleet.share_left, fleet.last_heard = self.share, time.monotonic()
+        steps = self.shares.grant(fleet.name, time.monotonic())
         self.guard.publish(fleet.progress_pub, UInt64(data=fleet.learned))
         fleet.progress_sent = fleet.learned
-        self.guard.publish(fleet.grant_pub, UInt64(data=self.share))
+        self.guard.publish(fleet.grant_pub, UInt64(data=steps))
 
     def _update_when_shares_are_in(self) -> None:
-        """Update once every joined fleet has sent its share or been silent for share_timeout seconds since its
-        latest message or grant; then the new weights, then the next shares. A full store cannot wait; with
-        nothing collected there is no update, but the silent fleets are granted again (a world that took
-        its share without the trainer seeing it would otherwise hold for ever)."""
+        """Update when ``RolloutShares.decide`` says so (every joined fleet's share is in, or a pending one has been
+        silent for share_timeout seconds, or the store is full); then the new weights, then the next shares. With
+        nothing collected there is no update, but the silent fleets are granted again (a world that took its share
+        without the trainer seeing it would otherwise hold for ever)."""
         joined = [fleet for fleet in self.fleets if fleet.joined]
         if not joined:
             return
         now = time.monotonic()
-        pending = [fleet for fleet in joined if fleet.share_left > 0]
         full = self.learner.store_full()
-        if not full and any(now - fleet.last_heard < self.share_timeout for fleet in pending):
+        collected = bool(len(self.learner.buffer) or any(fleet.segment for fleet in self.fleets))
+        decision = self.shares.decide([fleet.name for fleet in joined], now, full, collected)
+        pending = [fleet for fleet in joined if fleet.name in decision.pending]
+        if decision.verdict is Verdict.WAIT:
             return
-        if not (len(self.learner.buffer) or any(fleet.segment for fleet in self.fleets)):
-            for fleet in pending:  # agents still loading, every world stopped, or every step dropped
+        if decision.verdict is Verdict.REGRANT:
+            for fleet in pending:
                 self._grant(fleet)
             return
         for fleet in pending:
-            fleet.short_updates += 1
-            why = "the rollout store is full" if full else f"nothing from it for {now - fleet.last_heard:.1f} s"
+            share = self.shares.of(fleet.name)
+            why = "the rollout store is full" if full else f"nothing from it for {now - share.last_heard:.1f} s"
             self.guard.log.warn(f"share {fleet.name}", f"{fleet.label}: updating without the last "
-                                                       f"{fleet.share_left} steps of its share: {why}", period=10.0)
+                                                       f"{share.left} steps of its share: {why}", period=10.0)
         for fleet in self.fleets:
             self._flush(fleet, gap=True)
         if len(self.learner.buffer):
@@ -476,14 +475,14 @@ class TrainerNode(ManagedNode):
 
     def _learn(self, fleet: Fleet, transitions: list[Transition]) -> None:
         if transitions:
-            fleet.last_heard = time.monotonic()
+            self.shares.heard(fleet.name, time.monotonic())
         for t in transitions:
             if self.on_policy:
                 self._take_on_policy(fleet, t)
                 # The share is the steps the current policy takes: a step of the share before (in flight during
                 # the update) is dropped and not counted, so the counts realign at every share.
-                if not ((t.policy_versions >= 0) & (t.policy_versions < self.weights_version)).any():
-                    fleet.share_left -= 1
+                self.shares.took(fleet.name, by_current_policy=not (
+                    (t.policy_versions >= 0) & (t.policy_versions < self.weights_version)).any())
             else:
                 self._store(t)
             fleet.learned += 1
@@ -498,10 +497,10 @@ class TrainerNode(ManagedNode):
                 self.last_returns = fleet.last_returns
                 for old in [e for e in fleet.episode_returns if e < t.episode]:
                     del fleet.episode_returns[old]
-        if self.on_policy and transitions and fleet.joined and fleet.share_left <= 1:
+        if self.on_policy and transitions and fleet.joined and self.shares.share_done(fleet.name):
             # A step's transition needs the next step (a_{t+1}, s_{t+1}), so the share's last one, unless it ends
             # the episode, comes only once the world steps again: after the update, stale, dropped.
-            fleet.share_left = 0
+            self.shares.close(fleet.name)
             self._flush(fleet, gap=True)
             self._update_when_shares_are_in()
         elif self.on_policy and self.learner.store_full():
@@ -581,21 +580,22 @@ class TrainerNode(ManagedNode):
         for fleet in self.fleets:
             a = fleet.assembler
             self.guard.publish(fleet.stats_pub, self._stats(a.emitted, a.missing, a.skipped, a.misaligned,
-                                                            fleet.off_policy, fleet.last_returns,
-                                                            fleet.published_version or 0))
+                                                            fleet.off_policy, self.shares.of(fleet.name).short_updates,
+                                                            fleet.last_returns, fleet.published_version or 0))
         if self.total_stats_pub is not None:
             self.guard.publish(self.total_stats_pub, self._stats(
                 *(sum(getattr(f.assembler, name) for f in self.fleets)
                   for name in ("emitted", "missing", "skipped", "misaligned")),
-                sum(f.off_policy for f in self.fleets), self.last_returns,
-                max(f.published_version or 0 for f in self.fleets)))
+                sum(f.off_policy for f in self.fleets),
+                sum(share.short_updates for share in self.shares.fleets.values()),
+                self.last_returns, max(f.published_version or 0 for f in self.fleets)))
 
     def _stats(self, transitions: int, missing: int, skipped: int, misaligned: int, off_policy: int,
-               returns: np.ndarray, weights_version: int) -> TrainingStats:
+               short_updates: int, returns: np.ndarray, weights_version: int) -> TrainingStats:
         msg = TrainingStats(algo=self.algo, updates=self.learner.updates, transitions=transitions,
                             buffer_size=len(self.learner.buffer), missing_transitions=missing,
                             skipped_at_join=skipped, misaligned_messages=misaligned, weights_version=weights_version,
-                            off_policy_dropped=off_policy)
+                            off_policy_dropped=off_policy, short_updates=short_updates)
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.update_to_data = self.learner.updates / max(self.learner.env_steps, 1)
         if self.learner.updates:
@@ -618,7 +618,8 @@ class TrainerNode(ManagedNode):
         """Report once the node stops (Ctrl-C, SIGTERM: the shutdown transition, whose cleanup checkpoints)."""
         def counts(fleet: Fleet) -> str:
             a = fleet.assembler
-            dropped = (f", {fleet.off_policy} not taken by the current policy (dropped), {fleet.short_updates} "
+            short = self.shares.of(fleet.name).short_updates
+            dropped = (f", {fleet.off_policy} not taken by the current policy (dropped), {short} "
                        f"updates without the rest of its share" if self.on_policy else "")
             why = ", ".join(f"{n} {reason}" for reason, n in a.rejected.most_common())
             why = f" ({why})" if why else ""
