@@ -1,0 +1,118 @@
+"""The obstacles world's published baselines: `tdec reference` over 1,000 test episodes per (policy, map, N).
+
+One evaluation at a time (each is one process on one core), each written whole to
+``results/baselines/obstacles/<policy>_<map>_n<N>.json`` with its exact command; files already there
+are skipped, so a stopped run resumes where it was. After each, ``README.md`` there is rewritten
+from every file present, and with ``--commit`` both are committed (only those two paths).
+
+Run: ``python scripts/obstacle_baselines.py [--commit] [--episodes 1000]`` (or ``--table`` to only
+rewrite the README from the files present).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "results" / "baselines" / "obstacles"
+MAPS = {"random": None, "warehouse": "tdec_sim/maps/warehouse.yaml", "rooms": "tdec_sim/maps/rooms.yaml"}
+TEAMS = (2, 4, 8)
+POLICIES = ("plan", "steer", "random")  # the comparison first, the floor last
+
+
+def result_path(policy: str, where: str, n: int) -> Path:
+    return OUT / f"{policy}_{where}_n{n}.json"
+
+
+def command(policy: str, where: str, n: int, episodes: int) -> list[str]:
+    cmd = ["tdec", "reference", "--scenario", "obstacles", "--policy", policy, "--episodes", str(episodes),
+           "--num-agents", str(n)]
+    if MAPS[where]:
+        cmd += ["--env-kwargs", json.dumps({"map": MAPS[where]})]
+    return [*cmd, "--out", str(result_path(policy, where, n).relative_to(ROOT))]
+
+
+def write_table() -> Path:
+    """README.md: success and mean return of every finished evaluation, a row per map and team size."""
+    lines = [
+        "# Baselines on O, the world with walls (`obstacles`)",
+        "",
+        "`tdec reference --scenario obstacles` over the 1,000 test episodes of `tdec eval` (seeds",
+        "`TEST_SEED_BASE + j`), robots = targets = N, 200 steps per episode: success (every target covered at",
+        "the last step) and mean return (sum over robots and sub-tasks, as `tdec eval`), and contact onsets",
+        "per episode (robots and walls). `plan`: Hungarian assignment on free-space path lengths, paths down",
+        "the distance fields, ORCA between robots (pyrvo); `steer`: the assign-and-steer controller of B and C,",
+        "blind to walls; `random`: uniform actions. Random maps: a new 6 m x 6 m map per episode from its seed;",
+        "`warehouse` and `rooms`: the maps in `tdec_sim/maps/`. Each cell's JSON beside this file holds its",
+        "exact command; `python scripts/obstacle_baselines.py` reruns whatever is missing.",
+        "",
+        "| map | N | plan: success, return | steer: success, return | random: success, return "
+        "| contacts plan / steer |",
+        "|---|---|---|---|---|---|",
+    ]
+    for where in MAPS:
+        for n in TEAMS:
+            cells, contacts = [], []
+            for policy in POLICIES:
+                path = result_path(policy, where, n)
+                if path.is_file():
+                    r = json.loads(path.read_text())
+                    cells.append(f"{100 * r['success_rate']:.1f} %, {r['mean_return']:.1f}".replace("-", "−"))
+                    contacts.append(f"{r['contacts_per_episode']:.1f}")
+                else:
+                    cells.append("(not yet run)")
+                    contacts.append("–")
+            lines.append(f"| {where} | {n} | {' | '.join(cells)} | {contacts[0]} / {contacts[1]} |")
+    readme = OUT / "README.md"
+    OUT.mkdir(parents=True, exist_ok=True)
+    readme.write_text("\n".join(lines) + "\n")
+    return readme
+
+
+def commit(paths: list[Path], message: str) -> None:
+    """Commit exactly ``paths``, waiting out another session's index lock."""
+    names = [str(p.relative_to(ROOT)) for p in paths]
+    for _ in range(60):
+        added = subprocess.run(["git", "add", *names], cwd=ROOT, capture_output=True, text=True)
+        if added.returncode == 0:
+            done = subprocess.run(["git", "commit", "-q", "-m", message, "--", *names], cwd=ROOT,
+                                  capture_output=True, text=True)
+            if done.returncode == 0 or "nothing to commit" in done.stdout + done.stderr:
+                return
+        time.sleep(1.0)
+    print(f"could not commit {names}; commit them by hand", file=sys.stderr)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--commit", action="store_true", help="commit each finished file and the README")
+    parser.add_argument("--table", action="store_true", help="only rewrite README.md from the files present")
+    args = parser.parse_args()
+    if args.table:
+        print(write_table())
+        return
+    for policy in POLICIES:
+        for where in MAPS:
+            for n in TEAMS:
+                path = result_path(policy, where, n)
+                if path.is_file():
+                    continue
+                cmd = command(policy, where, n, args.episodes)
+                print(" ".join(cmd), flush=True)
+                subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+                readme = write_table()
+                if args.commit:
+                    r = json.loads(path.read_text())
+                    commit([path, readme], f"baselines/obstacles: {policy} on {where}, N = {n}: "
+                                           f"{100 * r['success_rate']:.1f} % success, return {r['mean_return']:.1f} "
+                                           f"over {args.episodes} test episodes")
+
+
+if __name__ == "__main__":
+    main()
