@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-OUT = Path(__file__).resolve().parents[1] / "results" / "benchmarl_issue23"
+OUT = Path(__file__).resolve().parents[1] / "results" / "experiments" / "beside_benchmarl"
 TDEC_SCENARIOS = {"B": "navigation", "C": "dynamic_targets"}
 WORLDS = (*TDEC_SCENARIOS, "vmas")
 LEARNERS = ("tdec", "mappo", "maddpg", "ippo")

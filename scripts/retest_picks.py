@@ -12,7 +12,7 @@ under way) is left to its sweep. Each test writes its trial record, ``<algo>/tes
 (tests/test_published_models.py replays a sample of it); a pick without one is tested to write it,
 and its numbers must be the published ones.
 
-    python scripts/retest_picks.py [--all] [results/B results/C ...]   # default: every results/*/
+    python scripts/retest_picks.py [--all] [results/paper/B results/paper/C ...]   # default: every results/*/
 """
 
 from __future__ import annotations
@@ -89,10 +89,10 @@ def _scores(result: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="*", type=Path, help="sweep folders (default: every results/*/)")
+    parser.add_argument("folders", nargs="*", type=Path, help="sweep folders (default: every sweep under results/)")
     parser.add_argument("--all", action="store_true", help="test every current pick again, not only moved ones")
     args = parser.parse_args(argv)
-    folders = args.folders or sorted(p.parent for p in (ROOT / "results").glob("*/results.json"))
+    folders = args.folders or sorted(p.parent for p in (ROOT / "results").rglob("results.json"))
     for folder in folders:
         for line in retest(folder, args.all):
             print(line, flush=True)

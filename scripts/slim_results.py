@@ -9,7 +9,7 @@ checkpoints so that they resume. Idempotent: a second run finds nothing to rewri
 
     python scripts/slim_results.py [results] [--dry-run]
 
-Per world (the first letter of the results folder: A, B, C) it prints the finished runs, the mean
+Per world (A, B, C, from each run's summary.json) it prints the finished runs, the mean
 bytes of a run's .pt files before and after, and the same compressed as git stores a blob (zlib),
 which is what a run adds to every clone.
 """
@@ -17,6 +17,7 @@ which is what a run adds to every clone.
 from __future__ import annotations
 
 import argparse
+import json
 import zlib
 from collections import defaultdict
 from pathlib import Path
@@ -36,6 +37,12 @@ def pt_bytes(run_dir: Path) -> tuple[int, int]:
 def finished(run_dir: Path) -> bool:
     ckpt = load_checkpoint(run_dir)
     return int(ckpt["progress"]["episode"]) >= int(ckpt["meta"]["train_config"]["episodes"])
+
+
+def sim_of(run_dir: Path) -> str:
+    """The world (A, B, C) of a sweep's run ``<sweep>/<algo>/seed_K``, from its summary.json."""
+    summary = run_dir / "summary.json"
+    return json.loads(summary.read_text())["sim"] if summary.is_file() else "?"
 
 
 def main() -> None:
@@ -59,7 +66,7 @@ def main() -> None:
             rewritten += 1
         after = pt_bytes(run_dir)
         total_after += after[0]
-        per_world[run_dir.relative_to(root).parts[0][0]].append((*before, *after))
+        per_world[sim_of(run_dir)].append((*before, *after))
     print(f"{rewritten} finished runs rewritten; unfinished (kept for resuming): "
           f"{', '.join(map(str, unfinished)) or 'none'}")
     print(f"{'world':<6}{'runs':>5}{'bytes/run before':>18}{'after':>10}{'ratio':>7}"

@@ -283,7 +283,7 @@ def test_the_published_c_pick_deployed_with_estimated_target_velocities_scores_i
     and adds the controller's PD law towards the robot's assigned target, which reads the estimated target velocity
     too. The paper's C pick (madpg_tdec) reads the same estimates through the same deploy node; its headless score is
     re-tested in test_published_models.py, and the B tests deploy both kinds of actor."""
-    sim, algo = "C_residual_controller", "mappo_tdec"
+    sim, algo = "experiments/residual_on_controller/C", "mappo_tdec"
     pick = published_pick(sim, algo)
     headless = headless_eval(pick, C_EPISODES)
     deployed, deploys = deployed_episodes(processes, probe, pick, 4, C_EPISODES, scenario="dynamic_targets")
@@ -310,7 +310,7 @@ def test_the_published_b_pick_deployed_on_differential_robots_against_holonomic_
     15 % of the holonomic return. The success ratio is measured headless over 5,000 episodes
     (docs/issue25_robots.md) and asserted on the hand-set policy above.
     """
-    deployed = deployed_on_both_drives(processes, probe, published_pick("B"), "B pick")
+    deployed = deployed_on_both_drives(processes, probe, published_pick("paper/B"), "B pick")
     means = {drive: np.mean([e.holistic_return for e in episodes]) for drive, episodes in deployed.items()}
     assert means["differential"] >= means["holonomic"] - 0.15 * abs(means["holonomic"])
 
@@ -324,8 +324,8 @@ def test_the_published_mappo_pick_covers_the_targets_as_often_on_differential_ro
     (measured headless over the 1,000 test seeds: 98.4 % against 98.3 %; headless on these 20 seeds 19/20
     differential and 20/20 holonomic). Its egocentric input order and the controller's law travel in the deployed
     actor's state dict, so the deploy node acts as training did."""
-    deployed = deployed_on_both_drives(processes, probe, published_pick("B_residual_controller", "mappo_tdec"),
-                                       "mappo pick")
+    pick = published_pick("experiments/residual_on_controller/B", "mappo_tdec")
+    deployed = deployed_on_both_drives(processes, probe, pick, "mappo pick")
     success = {drive: np.mean([e.success for e in episodes]) for drive, episodes in deployed.items()}
     assert success["holonomic"] >= 0.75, success
     assert success["differential"] >= 0.85 * success["holonomic"], success

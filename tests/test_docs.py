@@ -3,7 +3,9 @@
 The README is short (what tdec is, the two commands, three paths, the claims, the models, links);
 everything else lives in the guides under docs/. These tests keep it that way: the README's length,
 every relative link and anchor in the documents, every guide linked from the README and the index,
-and every figure in a guide with the command that made it beside it.
+every figure in a guide with the command that made it beside it, and every repository path a document
+or a test names (in backticks or in a code block: results/, scripts/, docs/, tests/) present, so that a
+moved folder or script cannot leave a stale path behind.
 """
 
 from __future__ import annotations
@@ -19,7 +21,12 @@ README = ROOT / "README.md"
 README_MAX_LINES = 260
 GUIDES = ("ros_graph.md", "robot_stack.md", "algorithms.md", "scenarios.md", "reproducing.md", "results_A.md",
           "results_B.md", "results_C.md", "performance.md", "architecture.md")
-DOCUMENTS = sorted([README, ROOT / "results" / "README.md", *(ROOT / "docs").rglob("*.md")])
+DOCUMENTS = sorted([README, *(ROOT / "results").rglob("README.md"), *(ROOT / "docs").rglob("*.md")])
+TESTS = sorted(p for folder in ("tests", "tdec_policy/test", "tdec_sim/test") for p in (ROOT / folder).glob("*.py")
+               if p.name != "test_docs.py")  # this file's paths are fixtures
+PATH_ROOTS = ("results/", "scripts/", "docs/", "tests/")
+# A placeholder in a named path: ALGO, SIM, NAME, W (a world), seed_K, <...>, or an ellipsis.
+PLACEHOLDER = re.compile(r"(^|/)(ALGO|SIM|NAME|W|K|N)(/|$)|seed_K|<|\.\.\.")
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 IMAGE = re.compile(r"!\[[^\]]*\]\(([^)\s]+)\)")
 # A figure's command sits in the lines just above it (a code block) or just below it (a caption).
@@ -111,6 +118,67 @@ def figures_without_their_command(guide: Path, root: Path = ROOT) -> list[str]:
 def test_every_figure_keeps_the_command_that_made_it_beside_it(guide: Path) -> None:
     missing = figures_without_their_command(guide)
     assert not missing, "\n".join(missing)
+
+
+def expand_braces(path: str) -> list[str]:
+    """``a/{1,2}/b`` as ``a/1/b`` and ``a/2/b`` (a brace without a comma is a placeholder, kept)."""
+    match = re.search(r"\{([^{}]*,[^{}]*)\}", path)
+    if not match:
+        return [path]
+    return [x for alt in match.group(1).split(",")
+            for x in expand_braces(path[:match.start()] + alt + path[match.end():])]
+
+
+def named_paths(document: Path) -> list[tuple[int, str]]:
+    """(line, path) of each repository path the document names in backticks or in a code block."""
+    found, fenced = [], False
+    for number, line in enumerate(document.read_text().splitlines(), start=1):
+        if line.lstrip().startswith("```"):
+            fenced = not fenced
+            continue
+        for span in [line] if fenced else re.findall(r"`([^`]+)`", line):
+            for word in re.split(r"[\s=]+", span):
+                word = word.strip("'\"(),;:").rstrip(".").partition("::")[0]
+                if word.startswith(PATH_ROOTS) and not PLACEHOLDER.search(word) and not re.search(r"\{[^{},]*\}", word):
+                    found.extend((number, path) for path in expand_braces(word))
+    return found
+
+
+def missing(paths: list[tuple[int, str]], root: Path = ROOT) -> list[str]:
+    return [f"line {n}: {p}" for n, p in paths
+            if not (any(root.glob(p)) if "*" in p else (root / p).exists())]
+
+
+@pytest.mark.parametrize("document", DOCUMENTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_path_a_document_names_exists(document: Path) -> None:
+    absent = missing(named_paths(document))
+    assert not absent, "\n".join(absent)
+
+
+def paths_in_code(test: Path) -> list[tuple[int, str]]:
+    """Paths a test file spells out: "results/..." or "scripts/..." literals and "results" / "x" / ... chains."""
+    found = []
+    for number, line in enumerate(test.read_text().splitlines(), start=1):
+        for chain in re.finditer(r'"(results|scripts)"((?: / "[^"{}]+")+)', line):
+            found.append((number, "/".join([chain.group(1), *re.findall(r'"([^"]+)"', chain.group(2))])))
+        found.extend((number, m) for m in re.findall(r'"((?:results|scripts)/[\w./-]+)"', line))
+    return found
+
+
+@pytest.mark.parametrize("test", TESTS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_path_a_test_spells_out_exists(test: Path) -> None:
+    absent = missing(paths_in_code(test))
+    assert not absent, "\n".join(absent)
+
+
+def test_the_path_check_would_catch_a_moved_folder(tmp_path: Path) -> None:
+    (tmp_path / "results" / "paper" / "B").mkdir(parents=True)
+    guide = tmp_path / "guide.md"
+    guide.write_text("`results/paper/B` and `results/B/madpg_tdec/seed_{1,2}/best.pt`, `results/ALGO/x`\n"
+                     "```bash\npython scripts/gone.py results/paper/B\n```\n")
+    assert missing(named_paths(guide), root=tmp_path) == [
+        "line 1: results/B/madpg_tdec/seed_1/best.pt", "line 1: results/B/madpg_tdec/seed_2/best.pt",
+        "line 3: scripts/gone.py"]
 
 
 def test_the_figure_check_would_catch_a_figure_beside_another_figures_command(tmp_path: Path) -> None:

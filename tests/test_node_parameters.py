@@ -49,7 +49,7 @@ BAD = [  # (command, what the one line must name)
     (command("tdec_policy", "trainer", *p("fleets:=['', fleet2]")), "mixes the trainer's own namespace"),
     (command("tdec_policy", "record", *p("topics:=5")), "parameter topics:=5 is not allowed (expects a list"),
     # a checkpoint of the wrong kind: a value-based model has no actor (simulation C's policies deploy: issue 25)
-    (command("tdec_policy", "deploy", "--id", "1", *p(f"checkpoint:={RESULTS}/B/vdn_tdec/seed_2/best.pt")),
+    (command("tdec_policy", "deploy", "--id", "1", *p(f"checkpoint:={RESULTS}/paper/B/vdn_tdec/seed_8/best.pt")),
      "algorithm 'vdn_tdec' has no actor networks"),
     (command("tdec_policy", "deploy", "--id", "1"), "deploy: parameter checkpoint is required"),
 ]

@@ -1,17 +1,21 @@
-"""The published best models (results/<sim>/) load as they are, out of a fresh clone.
+"""The published models load as they are, out of a fresh clone, and their manifests say what they are.
 
-Each pick's published test is the mean of its 1,000 recorded trials (<algo>/test_trials.csv), and the
-committed model replays every 10th of them as `tdec eval` plays it, on any x86-64 CPU: acting is
-bit-identical across CPUs (docs/reproducing.md, "Across machines"), so the check is to 1e-9 and a model
-one bit away fails it. The whole 1,000-trial tests took 11 of the suite's 42 CPU-minutes; the sample
-takes a tenth (`scripts/retest_picks.py --all` re-runs them all). The agent node deploys
-each published actor (madpg, madpg_tdec, mappo, mappo_tdec: the learners that export actors).
+``results/published/<name>/manifest.json`` names the model to load for a world (the README's table, ``tdec models``
+and these tests read it): the model file lives in the sweep that picked and tested it, and the manifest's test
+numbers must be that sweep's. Every sweep's pick (``results/**/results.json``: the paper's sweeps and the
+experiments) is checked against its 1,000 recorded trials (<algo>/test_trials.csv), and each committed pick
+replays every 10th of them as `tdec eval` plays it, on any x86-64 CPU: acting is bit-identical across CPUs
+(docs/reproducing.md, "Across machines"), so the check is to 1e-9 and a model one bit away fails it. The whole
+1,000-trial tests took 11 of the suite's 42 CPU-minutes; the sample takes a tenth (`scripts/retest_picks.py
+--all` re-runs them all). The agent node deploys each published actor (madpg, madpg_tdec, mappo, mappo_tdec: the
+learners that export actors).
 """
 
 from __future__ import annotations
 
 import array
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,22 +24,77 @@ import pytest
 from harness import Probe
 from tdec_msgs.msg import Action, Observation
 from tdec_policy.core.algos import algo_info
+from tdec_policy.core.checkpoint import resolve
 from tdec_policy.core.nets import load_actor
+from tdec_policy.core.published import published_models
 from tdec_policy.core.reproduce import TEST_TRIALS_CSV, read_trials
 from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_sim.ros.plumbing import TRAINING_QOS
 
-RESULTS = Path(__file__).resolve().parent.parent / "results"
-PUBLISHED = sorted(RESULTS.glob("*/results.json"))
-MODELS = [(path.parent, algo, entry["best_model"]) for path in PUBLISHED
-          for algo, entry in json.loads(path.read_text())["algorithms"].items() if entry["best_model"]]
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "results"
+SWEEPS = sorted(p.parent for p in RESULTS.rglob("results.json"))
+PICKS = [(folder, algo, entry["best_model"]) for folder in SWEEPS
+         for algo, entry in json.loads((folder / "results.json").read_text())["algorithms"].items()
+         if entry["best_model"]]
+# The screens that keep only their JSON and CSV (results/README.md) have no model file to replay.
+MODELS = [pick for pick in PICKS if (pick[0] / pick[2]["file"]).is_file()]
+RECORDED = [pick for pick in PICKS if (pick[0] / pick[1] / TEST_TRIALS_CSV).is_file()]
+PUBLISHED = published_models(ROOT)
+MAX_MODEL_BYTES = 200_000  # what a new published model may add to the repository (README, "What a clone costs")
 
 
-def test_the_results_publish_best_models_for_simulations_a_and_b() -> None:
-    sims = {json.loads(p.read_text())["sim"] for p in PUBLISHED}
-    assert {"A", "B"} <= sims, f"results/ holds {sorted(sims)}"
-    assert {algo for folder, algo, _ in MODELS if folder.name == "A"} >= {"maq_tdec"}
-    assert {algo for folder, algo, _ in MODELS if folder.name == "B"} >= {"madpg_tdec"}
+def pick_id(pick: tuple[Path, str, dict]) -> str:
+    return f"{pick[0].relative_to(RESULTS)}-{pick[1]}"
+
+
+def test_every_world_publishes_a_model_and_the_paper_sweeps_their_picks() -> None:
+    assert {m.world for m in PUBLISHED} == {"A", "B", "C"}, [m.name for m in PUBLISHED]
+    paper = {folder.relative_to(RESULTS).as_posix(): {a for f, a, _ in MODELS if f == folder} for folder in SWEEPS
+             if folder.parent.name == "paper"}
+    assert set(paper) == {"paper/A", "paper/B", "paper/B_full", "paper/C"}
+    assert paper["paper/A"] >= {"maq_tdec"} and paper["paper/B"] >= {"madpg_tdec"}
+    assert {pick_id(p) for p in MODELS} <= {pick_id(p) for p in RECORDED}, "a committed pick without its trial record"
+
+
+@pytest.mark.parametrize("model", PUBLISHED, ids=lambda m: m.name)
+def test_a_manifest_names_its_sweeps_current_pick_with_that_sweeps_test(model) -> None:
+    """The manifest repeats nothing its sweep does not say: the file is the sweep's pick for the learner, picked by
+    the current rule over every run, and the test numbers are the sweep's, exactly."""
+    results = json.loads((model.sweep_path / "results.json").read_text())
+    pick = results["algorithms"][model.learner]["best_model"]
+    assert (results["sim"], results["scenario"]) == (model.world, model.scenario)
+    assert model.file == f"{model.sweep}/{pick['file']}" and model.model_path.is_file()
+    assert pick["current"], f"{model.sweep}'s {model.learner} test is of an earlier pick"
+    assert model.test.record == f"{model.sweep}/{model.learner}/{TEST_TRIALS_CSV}" and model.record_path.is_file()
+    assert (model.test.trials, model.test.seed_base) == (pick["trials"], TEST_SEED_BASE)
+    for key in ("success_rate", "mean_return", "std_return"):
+        assert getattr(model.test, key) == pick[key], key
+    assert (model.folder / model.gif).is_file() and f"--out results/published/{model.name}/{model.gif}" in model.render
+    assert model.command.startswith("tdec reproduce ") and f"--out {model.sweep} " in f"{model.command} "
+    assert (ROOT / model.guide.partition("#")[0]).is_file()
+    assert resolve(model.folder) == model.model_path  # the folder loads as its model (tdec eval, deploy, agent)
+    if model.replaces is not None:
+        assert (ROOT / model.replaces["file"]).is_file()
+
+
+@pytest.mark.parametrize("model", PUBLISHED, ids=lambda m: m.name)
+def test_a_published_model_adds_at_most_0_2_mb(model) -> None:
+    size = model.model_path.stat().st_size
+    assert size <= MAX_MODEL_BYTES, f"{model.file} has {size:,} bytes: publish it in the acting-only format"
+
+
+def test_the_readme_table_lists_every_published_model_with_its_test() -> None:
+    """The README's table of pretrained models has one row per manifest, with the manifest's numbers."""
+    readme = (ROOT / "README.md").read_text()
+    table = readme[readme.index("## Pretrained models"):].split("\n## ", 1)[0]
+    rows = [line for line in table.splitlines() if re.match(r"\| [ABC],", line)]
+    named = [re.findall(r"results/published/(\w+)", row)[0] for row in rows]
+    assert named == [m.name for m in PUBLISHED]
+    for model, row in zip(PUBLISHED, rows, strict=True):
+        row = row.replace("\u2212", "-")
+        success = "n/a" if model.test.success_rate is None else f"{100 * model.test.success_rate:.1f} %"
+        assert f"{success}, return {model.test.mean_return:.1f}" in row, (model.name, row)
 
 
 SAMPLE_EVERY = 10  # the replayed sample: every 10th test trial, 100 of 1,000
@@ -45,7 +104,7 @@ def trial_record(folder: Path, algo: str) -> list[dict]:
     return read_trials(folder / algo / TEST_TRIALS_CSV)
 
 
-@pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[f"{f.name}-{a}" for f, a, _ in MODELS])
+@pytest.mark.parametrize(("folder", "algo", "model"), RECORDED, ids=[pick_id(p) for p in RECORDED])
 def test_a_published_test_is_the_mean_of_its_trial_record(folder: Path, algo: str, model: dict) -> None:
     """Each pick's published test is the mean of its 1,000 recorded trials (test_trials.csv) on tdec eval's seeds."""
     trials = trial_record(folder, algo)
@@ -58,7 +117,7 @@ def test_a_published_test_is_the_mean_of_its_trial_record(folder: Path, algo: st
 
 
 @pytest.mark.cross_cpu
-@pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[f"{f.name}-{a}" for f, a, _ in MODELS])
+@pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[pick_id(p) for p in MODELS])
 def test_a_published_best_model_replays_a_sample_of_its_test_trials(folder: Path, algo: str, model: dict) -> None:
     """Every 10th of the pick's 1,000 test trials, replayed from the committed model as tdec eval plays it,
     gives its recorded return and success (acting is bit-identical across CPUs). With the test above, the
@@ -85,7 +144,7 @@ def test_the_replayed_sample_fails_for_the_b_pick_with_its_actor_weights_one_bit
     from tdec_policy.core.rollout import episode_outcome
     from tdec_policy.core.train import load_run
 
-    folder, algo, model = next(m for m in MODELS if m[0].name == "B" and m[1] == "madpg_tdec")
+    folder, algo, model = next(m for m in MODELS if m[0] == RESULTS / "paper" / "B" and m[1] == "madpg_tdec")
     run, _ = load_run(folder / model["file"])
     with torch.no_grad():
         for p in run.learner.actor.parameters():
@@ -99,7 +158,7 @@ def test_the_replayed_sample_fails_for_the_b_pick_with_its_actor_weights_one_bit
 ACTORS = [(folder, algo, model) for folder, algo, model in MODELS if algo_info(algo).exports_actors]
 
 
-@pytest.mark.parametrize(("folder", "algo", "model"), ACTORS, ids=[f"{f.name}-{a}" for f, a, _ in ACTORS])
+@pytest.mark.parametrize(("folder", "algo", "model"), ACTORS, ids=[pick_id(p) for p in ACTORS])
 def test_the_agent_node_deploys_a_published_actor(processes, ros_domain, folder: Path, algo: str,
                                                   model: dict) -> None:
     checkpoint = folder / model["file"]

@@ -1,4 +1,4 @@
-"""The ``tdec`` command: train, eval, plot, render, reproduce, reference and bench (ROS-free), and graph
+"""The ``tdec`` command: train, eval, models, plot, render, reproduce, reference and bench (ROS-free), and graph
 (``tdec_policy.ros``).
 
 Each subcommand is registered by one function in :data:`SUBCOMMANDS` that adds its parser
@@ -130,8 +130,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _add_eval(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("eval", help="evaluate a trained run deterministically; last line is JSON")
-    p.add_argument("dir", help="run directory (or a directory of seed_* runs, pooled)")
+    p = sub.add_parser("eval", help="evaluate a trained run deterministically; last line is JSON",
+                       epilog="e.g. tdec eval results/published/A_treasure_hunt --episodes 1000 (a published model's "
+                              "folder loads as its model; `tdec models` lists them)")
+    p.add_argument("dir", help="run directory (or a directory of seed_* runs, pooled), checkpoint file, or a "
+                   "published model's folder (results/published/NAME)")
     p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per run")
     p.add_argument("--env-kwargs", default="", help='JSON object of scenario arguments over the run\'s own, '
                    'e.g. \'{"drive": "differential"}\' to drive unicycles with a holonomic policy')
@@ -145,6 +148,39 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(format_table(result))
     summary = {k: v for k, v in result.items() if k != "runs"}
     print(json.dumps(summary))
+    return 0
+
+
+def _add_models(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("models", help="the published models (results/published/*/manifest.json): the one to load for "
+                       "each world, its test, and how to deploy it")
+    p.add_argument("--root", default=".", help="the repository root, which holds results/published (default: .)")
+    p.add_argument("--json", action="store_true", help="print each manifest as one JSON line instead of the table")
+    p.set_defaults(func=cmd_models)
+
+
+def cmd_models(args: argparse.Namespace) -> int:
+    from tdec_policy.core.algos import algo_info
+    from tdec_policy.core.published import MANIFEST, PUBLISHED, published_models
+
+    models = published_models(args.root)
+    if not models:
+        raise UserError(f"no {PUBLISHED}/*/{MANIFEST} under {Path(args.root).resolve()}: run it from the repository "
+                        "root, or give --root")
+    if args.json:
+        for m in models:
+            print(json.dumps(json.loads((m.folder / MANIFEST).read_text())))
+        return 0
+    rows = [("model (results/published/)", "world", "learner", "test: success, return (trials)", "actor", "file")]
+    for m in models:
+        success = "n/a" if m.test.success_rate is None else f"{100 * m.test.success_rate:.1f} %"
+        rows.append((m.name, m.world, m.learner, f"{success}, {m.test.mean_return:.1f} ({m.test.trials:,})",
+                     "yes" if algo_info(m.learner).exports_actors else "no", m.file))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]) - 1)]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=False)) + "  " + r[-1])
+    print(f"\nA folder loads as its model: tdec eval {PUBLISHED}/{models[0].name} --episodes 1000; an actor deploys "
+          f"with ros2 run tdec_policy deploy --id 1 --ros-args -p checkpoint:={PUBLISHED}/NAME (ids 1..robots).")
     return 0
 
 
@@ -256,7 +292,7 @@ def _run_graph(args: argparse.Namespace) -> int:
 
 # Subcommand registry: append a function here to add a subcommand.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_train, _add_eval, _add_plot, _add_render, _add_bench, _add_graph, _add_reproduce, _add_reference]
+    _add_train, _add_eval, _add_models, _add_plot, _add_render, _add_bench, _add_graph, _add_reproduce, _add_reference]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -112,7 +112,7 @@ def test_plot_keeps_the_success_rate_band_within_0_and_1(tmp_path: Path, monkeyp
 
 def test_eval_env_kwargs_drive_the_policy_on_another_world(capsys: pytest.CaptureFixture[str]) -> None:
     """`--env-kwargs '{"drive": "differential"}'` evaluates a holonomic policy on unicycles (other returns)."""
-    pick = Path(__file__).resolve().parents[2] / "results" / "B" / "madpg_tdec" / "seed_3" / "best.pt"
+    pick = Path(__file__).resolve().parents[2] / "results" / "paper" / "B" / "madpg_tdec" / "seed_3" / "best.pt"
     returns = {}
     for kwargs in ("", '{"drive": "holonomic"}', '{"drive": "differential"}'):
         assert main(["eval", str(pick), "--episodes", "3", "--env-kwargs", kwargs]) == 0

@@ -37,6 +37,7 @@ import torch
 
 from tdec_policy.core.config import AlgoConfig, TrainConfig, to_dict
 from tdec_policy.core.errors import UserError
+from tdec_policy.core.published import is_published_folder, model_file
 from tdec_policy.core.spec import EnvSpec
 
 if TYPE_CHECKING:
@@ -100,8 +101,11 @@ def read_best(run_dir: str | Path) -> dict[str, Any] | None:
 
 
 def resolve(path: str | Path, name: str = CHECKPOINT_NAME) -> Path:
-    """``path`` itself if it is a file, else ``path / name``."""
+    """``path`` itself if it is a file, the model a published folder's manifest names (``results/published/<name>``),
+    else ``path / name``."""
     path = Path(path)
+    if is_published_folder(path):
+        return model_file(path)
     return path / name if path.is_dir() else path
 
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint
 from tdec_policy.core.config import TrainConfig, from_dict
+from tdec_policy.core.published import model_file
 from tdec_policy.core.rollout import evaluate
 from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_policy.core.train import load_run
@@ -19,7 +20,7 @@ from tdec_policy.core.train import load_run
 def run_dirs(path: str | Path) -> list[Path]:
     """The runs at ``path``: itself if it is a checkpoint file (checkpoint.pt, best.pt) or holds one, else its
     ``seed_*``."""
-    path = Path(path)
+    path = model_file(path)  # a published folder: its model
     if (path / CHECKPOINT_NAME).is_file() or path.is_file():
         return [path]
     runs = sorted(p for p in path.glob("seed_*") if (p / CHECKPOINT_NAME).is_file())
