@@ -14,8 +14,10 @@ learners that export actors).
 from __future__ import annotations
 
 import array
+import fnmatch
 import json
 import re
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +97,30 @@ def test_the_readme_table_lists_every_published_model_with_its_test() -> None:
         row = row.replace("\u2212", "-")
         success = "n/a" if model.test.success_rate is None else f"{100 * model.test.success_rate:.1f} %"
         assert f"{success}, return {model.test.mean_return:.1f}" in row, (model.name, row)
+
+
+def kept_patterns() -> list[str]:
+    """The model files results/README.md keeps beside the picks (backticked globs under its "Model files")."""
+    text = (RESULTS / "README.md").read_text()
+    section = text[text.index("## Model files"):].split("\n## ", 1)[0]
+    return [f"results/{p}" for p in re.findall(r"`([^`\s]+\.pt)`", section)]
+
+
+def test_every_committed_model_file_is_a_pick_or_one_the_catalogue_keeps() -> None:
+    """A model file that nothing loads or reports leaves the tree: each committed .pt under results/ is a sweep's
+    pick, or matches a pattern of results/README.md's "Model files" (a model a guide measures, or an unfinished
+    sweep's candidates), and each pattern still matches a file."""
+    listed = subprocess.run(["git", "ls-files", "results"], cwd=ROOT, capture_output=True, text=True)
+    if listed.returncode != 0:
+        pytest.skip("not a git checkout")
+    files = [f for f in listed.stdout.split() if f.endswith(".pt")]
+    picks = {(folder / model["file"]).relative_to(ROOT).as_posix() for folder, _, model in PICKS}
+    patterns = kept_patterns()
+    assert patterns, "results/README.md lists no kept model files"
+    stray = [f for f in files if f not in picks and not any(fnmatch.fnmatchcase(f, p) for p in patterns)]
+    assert not stray, f"model files no pick or catalogue entry accounts for: {stray[:10]} ({len(stray)})"
+    unused = [p for p in patterns if not any(fnmatch.fnmatchcase(f, p) for f in files)]
+    assert not unused, f"results/README.md keeps patterns that match no file: {unused}"
 
 
 SAMPLE_EVERY = 10  # the replayed sample: every 10th test trial, 100 of 1,000
