@@ -67,6 +67,7 @@ from tdec_policy.core.rollout import (
     merge_env_kwargs,
 )
 from tdec_policy.core.spec import EnvSpec, spec_from_env, task_kind
+from tdec_sim.core.maps import MapError
 
 log = logging.getLogger(__name__)
 # value_ratio beyond which training warns: with clip_targets the raw targets sit at about 1.00 once
@@ -100,8 +101,11 @@ def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
         raise MixError(f"env_mix trains one model for several teams; {train_cfg.algo} drives one team only "
                          f"(choose one of {', '.join(n for n, i in ALGORITHMS.items() if i.any_team)})")
     train_kwargs = merge_env_kwargs(train_cfg.env_kwargs, train_cfg.train_env_kwargs)
-    envs = [(env_factory(*where, merge_env_kwargs(train_kwargs, m))(), env_factory(*where, merge_env_kwargs(
-        train_cfg.env_kwargs, m))()) for m in members or [""]]  # evaluations score the unshaped reward
+    try:
+        envs = [(env_factory(*where, merge_env_kwargs(train_kwargs, m))(), env_factory(*where, merge_env_kwargs(
+            train_cfg.env_kwargs, m))()) for m in members or [""]]  # evaluations score the unshaped reward
+    except MapError as exc:
+        raise UnusableMapError(str(exc)) from None
     specs = [spec_from_env(env, seed=train_cfg.seed) for env, _ in envs]
     learner = make_algo(train_cfg.algo, specs[0], algo_cfg, seed=train_cfg.seed)
     runners = [EnvRunner(env, spec, learner, train_cfg.max_steps) for (env, _), spec in zip(envs, specs, strict=True)]
@@ -113,6 +117,10 @@ def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
 
 class MixError(UserError, ValueError):
     """A mix of teams for a learner that drives one team only (``tdec`` says it in one line, exit 2)."""
+
+
+class UnusableMapError(UserError, ValueError):
+    """A map the run names that its world cannot use (``tdec`` says it in one line, exit 2)."""
 
 
 def env_mix(text: str) -> list[str]:
