@@ -156,9 +156,13 @@ def test_every_path_a_document_names_exists(document: Path) -> None:
 
 
 def paths_in_code(test: Path) -> list[tuple[int, str]]:
-    """Paths a test file spells out: "results/..." or "scripts/..." literals and "results" / "x" / ... chains."""
+    """Paths into the repository a test file spells out: "results/..." or "scripts/..." literals and "results" /
+    "x" / ... chains, on lines that start from the repository (ROOT, REPO, RESULTS, parents[...], __file__);
+    elsewhere such a path is a fixture under tmp_path or a path meant to be missing."""
     found = []
     for number, line in enumerate(test.read_text().splitlines(), start=1):
+        if not re.search(r"\b(ROOT|REPO|RESULTS)\b|parents\[|__file__", line):
+            continue
         for chain in re.finditer(r'"(results|scripts)"((?: / "[^"{}]+")+)', line):
             found.append((number, "/".join([chain.group(1), *re.findall(r'"([^"]+)"', chain.group(2))])))
         found.extend((number, m) for m in re.findall(r'"((?:results|scripts)/[\w./-]+)"', line))
