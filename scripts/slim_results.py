@@ -2,7 +2,8 @@
 
 A finished run (its checkpoint.pt has trained the run's ``episodes``) keeps what a user loads:
 checkpoint.pt becomes the final model with every online network (the critics and teachers that
-scripts/critic_fit.py and scripts/sim_a_end_cells.py read), best.pt the acting networks only, both
+results/experiments/b_madpg_stall/critic_fit.py and
+results/experiments/a_distillation_composition/sim_a_end_cells.py read), best.pt the acting networks only, both
 without optimiser state, target networks, RNG streams or replay (:func:`tdec_policy.core.train.publish`,
 which ``tdec train`` now runs itself when a run finishes). Unfinished runs keep their training
 checkpoints so that they resume. Idempotent: a second run finds nothing to rewrite.

@@ -2,7 +2,8 @@
 with the policy's inputs in egocentric order (targets and peers by distance), written in one file to try
 settings before they went into core/algos/ppo.py (which now has the order as ``ppo_sort_inputs``).
 
-    python scripts/proto_ppo.py NAME [--sort] [--tanh] [--std-final 0.05] [--cpu-min 12] [--out DIR]
+    python results/experiments/learner_from_scratch/screens/proto_ppo.py NAME [--sort] [--tanh] [--std-final 0.05] \\
+        [--cpu-min 12] [--out DIR]
 
 Budget: process CPU time without the evaluations; every ``--eval-every`` CPU-min the policy mean is
 tested on 100 test seeds of ``tdec eval`` (``--test`` at the end); the curve goes to ``DIR/NAME.json``.
@@ -111,7 +112,7 @@ def main():
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--eval-every", type=float, default=2.0, help="CPU-min between 100-episode evals")
     p.add_argument("--test", type=int, default=200)
-    p.add_argument("--out", type=Path, default=Path("/work/screens23/proto"))
+    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "proto")  # beside p01-p05
     a = p.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(a.seed)

@@ -6,7 +6,7 @@ discounted Monte-Carlo return of agent i's holistic reward from t to the episode
 a stall caused by a critic that cannot fit the returns from one that fits them as well as a
 learner that keeps improving (docs/experiments/sim_b_plateau.md).
 
-    python scripts/critic_fit.py results/paper/B/madpg/seed_1/checkpoint.pt \\
+    python results/experiments/b_madpg_stall/critic_fit.py results/paper/B/madpg/seed_1/checkpoint.pt \\
         results/paper/B/madpg_tdec/seed_1/checkpoint.pt
 """
 

@@ -5,8 +5,10 @@ on distinct targets (a success), with one agent on a target, or with neither, an
 each agent holds, and how often an agent shuttles between two cells at the end. It tells a policy
 that splits the targets from one that dithers between them (Distillation in the README's Results A).
 
-    python scripts/sim_a_end_cells.py results/paper/A/distillation/seed_1/best.pt --episodes 1000
-    python scripts/sim_a_end_cells.py results/paper/A/distillation/seed_2/checkpoint.pt --compose max
+    python results/experiments/a_distillation_composition/sim_a_end_cells.py \\
+        results/paper/A/distillation/seed_1/best.pt --episodes 1000
+    python results/experiments/a_distillation_composition/sim_a_end_cells.py \\
+        results/paper/A/distillation/seed_2/checkpoint.pt --compose max
 """
 
 from __future__ import annotations

@@ -1,6 +1,7 @@
 """Where a B or C model's episodes fail: final distances to the targets and robot contacts, beside the controller.
 
-    python scripts/precision_vs_collisions.py results/experiments/learner_from_scratch/B/mappo_tdec/seed_1/best.pt \\
+    python results/experiments/learner_from_scratch/precision_vs_collisions.py \\
+        results/experiments/learner_from_scratch/B/mappo_tdec/seed_1/best.pt \\
         [--episodes 300] [--hold-within 0.15 0.2] [--assigned-hold]
 
 On the first ``--episodes`` test seeds of ``tdec eval``, the model (deterministic) and ``tdec reference``'s

@@ -1,6 +1,7 @@
 """Screen one learner setting on a CPU-time budget: train, test final and best model, write a small summary.
 
-    nice -n 10 python scripts/screen_learner.py NAME --algo mappo_tdec --cpu-min 5 [--set KEY=VALUE ...]
+    nice -n 10 python results/experiments/learner_from_scratch/screens/screen_learner.py NAME --algo mappo_tdec \\
+        --cpu-min 5 [--set KEY=VALUE ...]
 
 The run trains in slices of ``--slice`` episodes (``tdec train``'s resume, so an interrupted screen
 started again continues where it stopped) until its process CPU time, summed over invocations, reaches
@@ -54,7 +55,7 @@ def main() -> None:
     p.add_argument("--test", type=int, default=200)
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--runs", type=Path, default=Path("/work/screens23"))
-    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "screens_issue23")
+    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)  # beside s01-s06 and screens.csv
     args = p.parse_args()
     if args.name == "table":
         print(table(args.out))
