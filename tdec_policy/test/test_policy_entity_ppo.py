@@ -293,5 +293,26 @@ def test_a_mix_of_teams_needs_a_learner_for_any_team_and_a_world_with_targets(tm
     with pytest.raises(ValueError, match="eppo"):
         build_run(train_cfg, algo_cfg)
     spec = dataclasses.replace(spec_from_env(make_env("navigation")), obs_layout=(("own_velocity", 2), ("cells", 12)))
-    with pytest.raises(ValueError, match="target_relative_positions"):
+    with pytest.raises(ValueError, match="unknown blocks"):
         make_algo("eppo_tdec", spec, AlgoConfig())
+    spec = dataclasses.replace(spec, obs_layout=(("own_velocity", 2), ("own_position", 12)))
+    with pytest.raises(ValueError, match="neither target_relative_positions nor nearest_targets"):
+        make_algo("eppo", spec, AlgoConfig())
+
+
+def test_on_the_obstacles_world_tdec_needs_every_targets_record_and_the_policy_never_reads_them(tmp_path: Path) -> None:
+    plain = spec_from_env(make_env("obstacles", num_agents=2))
+    with pytest.raises(ValueError, match="critic_records"):
+        make_algo("eppo_tdec", plain, AlgoConfig())
+    make_algo("eppo", plain, AlgoConfig())  # the twin's one value needs no matching
+    env = make_env("obstacles", num_agents=3, critic_records=True)
+    learner = make_algo("eppo_tdec", spec_from_env(env), AlgoConfig(eppo_width=8, ppo_hidden_sizes=(16, 16)))
+    assert learner.critic_view.targets[1] == 3 and learner.view.targets[1] == 4  # every target; the nearest 4
+    obs, _ = env.reset(seed=1)
+    x = np.stack(list(obs.values()))
+    scrambled = x.copy()
+    scrambled[:, -21:] = np.random.default_rng(0).normal(size=(3, 21))  # the values' block only
+    acted = learner.act(x, explore=False)
+    np.testing.assert_array_equal(acted, learner.act(scrambled, explore=False))
+    learner.bind_team(spec_from_env(make_env("obstacles", num_agents=3)))  # an evaluation world without the block
+    np.testing.assert_array_equal(learner.act(x[:, :-21], explore=False), acted)

@@ -13,6 +13,7 @@ listing it in :data:`BENCHMARKS`.
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from typing import Any
@@ -118,10 +119,66 @@ def training_throughput(num_agents: int = 3, episodes: int = 12, algo: str = "ma
     }
 
 
+def _best_cpu_ms(fn: Callable[[], Any], calls: int, rounds: int = 5) -> float:
+    """CPU milliseconds per call of ``fn``: the best of ``rounds`` blocks of ``calls`` calls, after one warm-up."""
+    fn()
+    times = []
+    for _ in range(rounds):
+        start = time.process_time()
+        for _ in range(calls):
+            fn()
+        times.append((time.process_time() - start) / calls)
+    return 1e3 * min(times)
+
+
+def _steer_all(steer: Callable, obs: np.ndarray, rng: np.random.Generator) -> list[np.ndarray]:
+    return [steer(i, obs[i], rng) for i in range(len(obs))]
+
+
+def team_sizes(sizes: tuple[int, ...] = (2, 3, 5, 8, 12), rollouts: int = 1, algo: str = "eppo_tdec",
+               acts: int = 200) -> dict[str, Any]:
+    """How cost grows with the team (issue 40): per team of N robots and N targets at the paper's density, the
+    training steps (joint env steps, with acting, storing and the PPO updates) per CPU-second of ``algo``, and
+    the acting time per joint step of its deployed forward (every robot, fixed order) beside the assign-and-steer
+    controller's (``tdec reference --policy steer``, every robot). CPU time of this process, so other load on the
+    machine slows the figures little; acting is the best of 5 blocks."""
+    import math
+
+    from tdec_policy.core.reference import steer_policy
+
+    torch.set_num_threads(1)
+    rows = []
+    for n in sizes:
+        make = env_factory("navigation", num_agents=n, max_steps=50,
+                           env_kwargs=f'{{"half_extent": {round(math.sqrt(n / 3), 4)}}}')
+        env = make()
+        spec = spec_from_env(env, seed=0)
+        _, cfg = paper_defaults("navigation")
+        learner = make_algo(algo, spec, cfg, seed=0)
+        runner = EnvRunner(env, spec, learner, 50)
+        start, steps, e = time.process_time(), learner.env_steps, 0
+        while learner.updates < rollouts:
+            runner.run_episode(episode_seed(0, e), explore=True, train=True)
+            e += 1
+        train_rate = (learner.env_steps - steps) / (time.process_time() - start)
+        obs_dict, _ = env.reset(seed=1)
+        obs = np.stack([obs_dict[a] for a in spec.agents])
+        layout = env.observation_layout()
+        steer = steer_policy(layout)
+        rng = np.random.default_rng(0)
+        rows.append({"N": n, "train_steps_per_cpu_s": train_rate,
+                     "robot_samples_per_cpu_s": train_rate * n,
+                     "act_ms": _best_cpu_ms(functools.partial(learner.act, obs, explore=False), acts),
+                     "act_explore_ms": _best_cpu_ms(functools.partial(learner.act, obs, explore=True), acts),
+                     "steer_ms": _best_cpu_ms(functools.partial(_steer_all, steer, obs, rng), acts)})
+    return {"algo": algo, "rollout_steps": cfg.ppo_rollout_steps, "rows": rows}
+
+
 BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
     "updates": update_times,
     "threads": thread_comparison,
     "training": training_throughput,
+    "team_sizes": team_sizes,
 }
 
 
@@ -142,4 +199,13 @@ def format_results(results: dict[str, dict[str, Any]]) -> str:
         lines.append(f"training {t['algo']} on navigation N={t['num_agents']} (UTD 1): {t['steps_per_s']:.0f} steps/s"
                      f" ({t['ms_per_step']:.3f} ms/step)")
         lines.append(f"projected paper-budget simulation B run (20,000 x 50 steps): {t['paper_b_minutes']:.1f} min")
+    if "team_sizes" in results:
+        t = results["team_sizes"]
+        lines.append(f"{t['algo']} by team size (N robots = N targets, half_extent sqrt(N/3); CPU time; acting: one "
+                     "joint step, every robot):")
+        lines.append("  N   train steps/CPU-s  robot samples/CPU-s  act (fixed order)  act (exploring)  steer "
+                     "controller")
+        for r in t["rows"]:
+            lines.append(f"  {r['N']:<3} {r['train_steps_per_cpu_s']:>17.0f}  {r['robot_samples_per_cpu_s']:>19.0f}"
+                         f"  {r['act_ms']:>14.3f} ms  {r['act_explore_ms']:>12.3f} ms  {r['steer_ms']:>13.3f} ms")
     return "\n".join(lines)

@@ -43,63 +43,86 @@ import torch
 from torch import nn
 
 from tdec_policy.core.nets import layout_blocks, matmul_fixed_order, tanh_fixed_order
+from tdec_sim.core.scenarios.obstacles import PEER_FIELDS, TARGET_FIELDS
 
 CLOSER_CAP = 3.0  # "peers nearer to this target than me" saturates here: 0, 1, 2 and "3 or more"
 NO_ENTITY_DISTANCE = 8.0  # the distance feature where there is no peer or target to measure to
 ENTITY_FORMAT = 1  # version of the exported actor's tensors
 
-# Layout blocks an entity view reads (issue 39's worlds may add their own names here).
+# The blocks an entity view reads. B and C ("relative"): every target's and every peer's offset, in the world's
+# order; the relations are computed here. The obstacles world ("records"): the nearest targets and peers as
+# padded records of named fields (tdec_sim.core.scenarios.obstacles: TARGET_FIELDS, PEER_FIELDS), its relation
+# (the nearest other robot's free-space distance to the target) in the record; with ``critic_records`` it adds
+# every target's record in the world's order, which only the values read (centralised training).
 SELF_BLOCKS = ("own_velocity", "own_heading")
 TARGET_BLOCK, TARGET_VELOCITY_BLOCK, TARGET_MASK_BLOCK = "target_relative_positions", "target_velocities", "target_mask"
 PEER_BLOCK, PEER_MASK_BLOCK = "other_robot_relative_positions", "peer_mask"
 PEER_BLOCK_ALIASES = (PEER_BLOCK, "peer_relative_positions")
 SCAN_BLOCK = "scan"
+TARGET_RECORDS, PEER_RECORDS, CRITIC_TARGET_RECORDS = "nearest_targets", "nearest_peers", "target_records"
 KNOWN_BLOCKS = frozenset({"own_position", *SELF_BLOCKS, TARGET_BLOCK, TARGET_VELOCITY_BLOCK, TARGET_MASK_BLOCK,
-                          *PEER_BLOCK_ALIASES, PEER_MASK_BLOCK, SCAN_BLOCK})
+                          *PEER_BLOCK_ALIASES, PEER_MASK_BLOCK, SCAN_BLOCK, TARGET_RECORDS, PEER_RECORDS,
+                          CRITIC_TARGET_RECORDS})
+RELATIVE, RECORDS = 0, 1  # the two schemas
 
 
 @dataclass(frozen=True)
 class EntityLayout:
     """Where one robot's observation holds itself, its targets and its peers: (start, size) pairs, size 0 for
-    a block the world does not have. ``own`` lists the self blocks in order (own_position first if used)."""
+    a block the world does not have. ``own`` lists the self blocks in order (own_position first if used, the
+    scan last). ``schema``: RELATIVE (offsets, B and C) or RECORDS (the obstacles world's records)."""
 
     obs_dim: int
     own: tuple[tuple[int, int], ...]
-    targets: tuple[int, int]  # start, number of (x, y) records
-    target_velocities: int  # start (-1: none)
-    target_mask: int  # start (-1: every record is real)
+    targets: tuple[int, int]  # start, number of records
+    target_velocities: int  # start (-1: none; RELATIVE only)
+    target_mask: int  # start (-1: every record is real; RELATIVE only, RECORDS carry their own)
     peers: tuple[int, int]
     peer_mask: int
-    scan: tuple[int, int]
+    schema: int = RELATIVE
 
     @classmethod
-    def from_layout(cls, layout: Sequence[tuple[str, int]], own_position: bool = False) -> EntityLayout:
-        """The view of an observation layout with targets (``target_relative_positions``); ValueError otherwise."""
+    def from_layout(cls, layout: Sequence[tuple[str, int]], own_position: bool = False,
+                    critic: bool = False) -> EntityLayout:
+        """The view of an observation layout with targets; ValueError otherwise. ``critic``: the values' view, which
+        reads every target in the world's order where the layout has it (``target_records``)."""
         names = [name for name, _ in layout]
         unknown = [n for n in names if n not in KNOWN_BLOCKS]
-        if TARGET_BLOCK not in names or unknown:
-            why = f"it has no {TARGET_BLOCK}" if TARGET_BLOCK not in names else f"it has unknown blocks {unknown}"
+        if (TARGET_BLOCK not in names and TARGET_RECORDS not in names) or unknown:
+            why = (f"it has unknown blocks {unknown}" if unknown else
+                   f"it has neither {TARGET_BLOCK} nor {TARGET_RECORDS}")
             raise ValueError(f"an entity policy reads robots, targets and peers from the observation layout; {why} "
                              f"(layout: {names or 'none'})")
         blocks = layout_blocks(layout)
-        own = [blocks[n] for n in (("own_position",) if own_position else ()) + SELF_BLOCKS if n in blocks]
+        own = [blocks[n] for n in (("own_position",) if own_position else ()) + SELF_BLOCKS + (SCAN_BLOCK,)
+               if n in blocks]
+        dim = sum(size for _, size in layout)
+        if TARGET_RECORDS in blocks:
+            t0, tsize = blocks[CRITIC_TARGET_RECORDS if critic and CRITIC_TARGET_RECORDS in blocks else TARGET_RECORDS]
+            p0, psize = blocks.get(PEER_RECORDS, (0, 0))
+            return cls(obs_dim=dim, own=tuple(own), targets=(t0, tsize // len(TARGET_FIELDS)), target_velocities=-1,
+                       target_mask=-1, peers=(p0, psize // len(PEER_FIELDS)), peer_mask=-1, schema=RECORDS)
         t0, tsize = blocks[TARGET_BLOCK]
         peer_name = next((n for n in PEER_BLOCK_ALIASES if n in blocks), None)
         p0, psize = blocks[peer_name] if peer_name else (0, 0)
-        return cls(obs_dim=sum(size for _, size in layout), own=tuple(own), targets=(t0, tsize // 2),
+        return cls(obs_dim=dim, own=tuple(own), targets=(t0, tsize // 2),
                    target_velocities=blocks.get(TARGET_VELOCITY_BLOCK, (-1, 0))[0],
                    target_mask=blocks.get(TARGET_MASK_BLOCK, (-1, 0))[0], peers=(p0, psize // 2),
-                   peer_mask=blocks.get(PEER_MASK_BLOCK, (-1, 0))[0], scan=blocks.get(SCAN_BLOCK, (0, 0)))
+                   peer_mask=blocks.get(PEER_MASK_BLOCK, (-1, 0))[0])
 
     @property
     def self_dim(self) -> int:
-        return sum(size for _, size in self.own) + self.scan[1]
+        return sum(size for _, size in self.own)
 
     @property
     def target_dim(self) -> int:
+        if self.schema == RECORDS:
+            return len(TARGET_FIELDS)  # the record's fields but "present", and "I am the nearest robot"
         return 5 + (2 if self.target_velocities >= 0 else 0)
 
-    peer_dim = 4
+    @property
+    def peer_dim(self) -> int:
+        return len(PEER_FIELDS) if self.schema == RECORDS else 4
 
     def kind(self) -> tuple[int, int, int]:
         """What a network trained on this view needs of another team's view: the same feature sizes."""
@@ -108,7 +131,7 @@ class EntityLayout:
     def as_tensor(self) -> torch.Tensor:
         own = [v for block in self.own for v in block]
         values = [self.obs_dim, len(self.own), *own, *self.targets, self.target_velocities, self.target_mask,
-                  *self.peers, self.peer_mask, *self.scan]
+                  *self.peers, self.peer_mask, self.schema]
         return torch.tensor(values, dtype=torch.int64)
 
     @classmethod
@@ -118,7 +141,7 @@ class EntityLayout:
         own = tuple((v[2 + 2 * j], v[3 + 2 * j]) for j in range(k))
         r = v[2 + 2 * k:]
         return cls(obs_dim=v[0], own=own, targets=(r[0], r[1]), target_velocities=r[2], target_mask=r[3],
-                   peers=(r[4], r[5]), peer_mask=r[6], scan=(r[7], r[8]))
+                   peers=(r[4], r[5]), peer_mask=r[6], schema=r[7])
 
 
 @dataclass
@@ -148,9 +171,10 @@ def entity_inputs(view: EntityLayout, obs: np.ndarray) -> EntityInputs:
     """The entities of observations [..., D] (float32 throughout, the same bits on every CPU)."""
     x = np.asarray(obs, np.float32)
     lead = x.shape[:-1]
-    own = [x[..., s:s + n] for s, n in view.own] + ([x[..., view.scan[0]:view.scan[0] + view.scan[1]]]
-                                                     if view.scan[1] else [])
+    own = [x[..., s:s + n] for s, n in view.own]
     own_x = np.concatenate(own, axis=-1) if own else np.zeros((*lead, 0), np.float32)
+    if view.schema == RECORDS:
+        return _record_inputs(view, x, own_x)
     t0, m = view.targets
     p0, p = view.peers
     t = x[..., t0:t0 + 2 * m].reshape(*lead, m, 2)
@@ -175,6 +199,26 @@ def entity_inputs(view: EntityLayout, obs: np.ndarray) -> EntityInputs:
     peers = np.concatenate([q, d_p[..., None], peer_target[..., None]], axis=-1).astype(np.float32)
     targets = np.where(tmask[..., None], targets, np.float32(0.0))
     peers = np.where(pmask[..., None], peers, np.float32(0.0))
+    return EntityInputs(own_x.astype(np.float32), targets, tmask.astype(np.float32), peers, pmask.astype(np.float32))
+
+
+def _record_inputs(view: EntityLayout, x: np.ndarray, own_x: np.ndarray) -> EntityInputs:
+    """The obstacles world's records: a target's fields but "present", then whether this robot is nearer to it
+    along free space than every other robot (its ``distance`` below ``other_distance``); a peer's fields but
+    "present", then the length of its offset."""
+    lead = x.shape[:-1]
+    (t0, m), (p0, p) = view.targets, view.peers
+    rt, rp = len(TARGET_FIELDS), len(PEER_FIELDS)
+    t = x[..., t0:t0 + rt * m].reshape(*lead, m, rt)
+    q = x[..., p0:p0 + rp * p].reshape(*lead, p, rp)
+    present_t, present_p = TARGET_FIELDS.index("present"), PEER_FIELDS.index("present")
+    tmask, pmask = t[..., present_t] > 0.5, q[..., present_p] > 0.5
+    mine = (t[..., TARGET_FIELDS.index("distance")] < t[..., TARGET_FIELDS.index("other_distance")])
+    targets = np.concatenate([np.delete(t, present_t, axis=-1), mine.astype(np.float32)[..., None]], axis=-1)
+    xy = [PEER_FIELDS.index("dx"), PEER_FIELDS.index("dy")]
+    peers = np.concatenate([np.delete(q, present_p, axis=-1), _length(q[..., xy])[..., None]], axis=-1)
+    targets = np.where(tmask[..., None], targets, np.float32(0.0)).astype(np.float32)
+    peers = np.where(pmask[..., None], peers, np.float32(0.0)).astype(np.float32)
     return EntityInputs(own_x.astype(np.float32), targets, tmask.astype(np.float32), peers, pmask.astype(np.float32))
 
 

@@ -195,6 +195,10 @@ class MixedRunner:
     def spec(self) -> EnvSpec:
         return self.runners[0].spec
 
+    @property
+    def max_steps(self) -> int:
+        return max(r.max_steps for r in self.runners)
+
     def runner_for(self, seed: int) -> EnvRunner:
         return self.runners[seed % len(self.runners)]
 

@@ -109,7 +109,11 @@ def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
     specs = [spec_from_env(env, seed=train_cfg.seed) for env, _ in envs]
     learner = make_algo(train_cfg.algo, specs[0], algo_cfg, seed=train_cfg.seed)
     runners = [EnvRunner(env, spec, learner, train_cfg.max_steps) for (env, _), spec in zip(envs, specs, strict=True)]
-    evals = [EnvRunner(ev, spec, learner, train_cfg.max_steps) for (_, ev), spec in zip(envs, specs, strict=True)]
+    # A learner for any team observes the evaluations' world as it is (train_env_kwargs may add blocks for its
+    # values alone: the obstacles world's critic_records); the others see one world, as before.
+    eval_specs = [spec_from_env(ev, seed=train_cfg.seed) for _, ev in envs] if algo_info(
+        train_cfg.algo).any_team else specs
+    evals = [EnvRunner(ev, spec, learner, train_cfg.max_steps) for (_, ev), spec in zip(envs, eval_specs, strict=True)]
     if not members:
         return Run(train_cfg, algo_cfg, specs[0], learner, runners[0], evals[0])
     return Run(train_cfg, algo_cfg, specs[0], learner, MixedRunner(runners), MixedRunner(evals))

@@ -42,6 +42,8 @@ from tdec_policy.core.algos.ppo import LayoutSettingError, RunningMoments
 from tdec_policy.core.algos.ppo import check_config as check_ppo_config
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.entity_nets import (
+    CRITIC_TARGET_RECORDS,
+    RECORDS,
     EntityCritic,
     EntityInputs,
     EntityLayout,
@@ -83,9 +85,9 @@ class EntityPPO(Learner):
         check_config(cfg)
         self.team: EnvSpec | None = None
         self._own_position = cfg.eppo_own_position
-        self.view = self._view(spec)
+        self.view, self.critic_view = self._view(spec), self._view(spec, critic=True)
         self.kind = self.view.kind()
-        self.others = self._other_tasks(spec, self.view)
+        self.others = 0 if holistic else self._other_tasks(spec, self.critic_view)
         super().__init__(spec, cfg, seed, holistic)
         heads, key = cfg.eppo_heads, cfg.eppo_key_dim
         with seeded_torch(seed):
@@ -108,17 +110,23 @@ class EntityPPO(Learner):
 
     # ---- the team ------------------------------------------------------------------------
 
-    def _view(self, spec: EnvSpec) -> EntityLayout:
+    def _view(self, spec: EnvSpec, critic: bool = False) -> EntityLayout:
         try:
-            return EntityLayout.from_layout(spec.obs_layout, self._own_position)
+            return EntityLayout.from_layout(spec.obs_layout, self._own_position, critic=critic)
         except ValueError as exc:
             raise LayoutSettingError(f"eppo: {exc}; eppo needs a world whose observation layout names its targets "
                                      "and peers (navigation, dynamic_targets)") from None
 
     @staticmethod
     def _other_tasks(spec: EnvSpec, view: EntityLayout) -> int:
-        """The sub-tasks after the M targets' (a world's own contact sub-task); the first M must be the targets'."""
+        """The sub-tasks after the M targets' (a world's own contact sub-task); the first M must be the targets',
+        in the order the values read them: B's and C's offsets, or the obstacles world's ``target_records``."""
         m = view.targets[1]
+        if view.schema == RECORDS and not any(name == CRITIC_TARGET_RECORDS for name, _ in spec.obs_layout):
+            raise LayoutSettingError("eppo_tdec: the observation holds the nearest targets, in no fixed order, so no "
+                                     "value can be matched with a target's sub-task; train on the world with "
+                                     "train_env_kwargs '{\"critic_records\": true}' (every target's record for the "
+                                     "values), or use eppo (holistic)")
         kinds = [task_kind(n) for n in spec.task_names]
         if len(kinds) < m or len(set(kinds[:m])) > 1:
             raise LayoutSettingError(f"eppo_tdec: the first {m} sub-tasks must be the {m} observed targets' (one "
@@ -129,13 +137,11 @@ class EntityPPO(Learner):
         """Act and store for this team from now on (every runner binds its own before each episode)."""
         if spec is self.team:
             return
-        view = self._view(spec)
-        if view.kind() != self.kind or spec.act_dim != self.spec.act_dim:
+        view, critic_view = self._view(spec), self._view(spec, critic=True)
+        if view.kind() != self.kind or critic_view.kind() != self.kind or spec.act_dim != self.spec.act_dim:
             raise ValueError(f"eppo: a team whose entities have sizes {view.kind()} cannot use a model of {self.kind}")
-        if not self.holistic and self._other_tasks(spec, view) != self.others:
-            raise ValueError(f"eppo_tdec: this team has {self._other_tasks(spec, view)} sub-tasks besides its "
-                             f"targets', the model {self.others}")
-        self.team, self.view = spec, view
+        self.team, self.view, self.critic_view = spec, view, critic_view
+        self._learns_here: bool | None = None  # whether this team's transitions can train the values: checked once
         self.num_agents = spec.num_agents
         self.num_tasks = 1 if self.holistic else spec.num_tasks
         self.task_names = ("holistic",) if self.holistic else spec.task_names
@@ -184,8 +190,14 @@ class EntityPPO(Learner):
 
     def add_transition(self, obs: np.ndarray, act: np.ndarray, reward: np.ndarray, next_obs: np.ndarray,
                        next_act: np.ndarray, terminated: np.ndarray) -> None:
+        if self._learns_here is None:  # an evaluation-only team (no target records for the values) never stores
+            if not self.holistic and self._other_tasks(self.team, self.critic_view) != self.others:
+                raise ValueError(f"eppo_tdec: this team has {self._other_tasks(self.team, self.critic_view)} "
+                                 f"sub-tasks besides its targets', the model {self.others}")
+            self._learns_here = True
         key = self._key()
-        group = self._groups.setdefault(key, {"view": self.view, **{f: [] for f in _FIELDS}})
+        group = self._groups.setdefault(key, {"view": self.view, "critic_view": self.critic_view,
+                                              **{f: [] for f in _FIELDS}})
         for name, value in (("obs", obs), ("act", act), ("next_obs", next_obs), ("terminated", terminated)):
             group[name].append(np.asarray(value, np.float32).copy())
         group["reward"].append(np.asarray(reward, np.float64).copy())
@@ -250,6 +262,7 @@ class EntityPPO(Learner):
         """One team's rollout as flat samples [T*N, ...] with advantages and value targets (returns units)."""
         cfg = self.cfg
         view: EntityLayout = group["view"]
+        critic_view: EntityLayout = group["critic_view"]
         obs = np.stack(group["obs"])  # [T, N, D]
         t, n = obs.shape[:2]
         reward = np.stack(group["reward"])  # [T, N, M_env]
@@ -258,17 +271,19 @@ class EntityPPO(Learner):
         terminated = np.stack(group["terminated"]).astype(np.float64)  # [T, N]
         done = np.maximum(terminated, np.asarray(group["cut"], np.float64)[:, None])
         done[-1] = 1.0  # the rollout's end: bootstrap from V(s'), never run into the next rollout
-        channels = self._channels(view.targets[1])
+        channels = self._channels(critic_view.targets[1])
 
         def flat(inputs: EntityInputs) -> dict[str, torch.Tensor]:
             return {k: v.reshape(t * n, *v.shape[2:]) for k, v in inputs.torch().items()}
 
-        x, x_next = flat(entity_inputs(view, obs)), flat(entity_inputs(view, np.stack(group["next_obs"])))
+        x = flat(entity_inputs(view, obs))
+        xc, xc_next = (flat(entity_inputs(critic_view, obs)),
+                       flat(entity_inputs(critic_view, np.stack(group["next_obs"]))))
         act = torch.from_numpy(np.stack(group["act"]).reshape(t * n, -1))
         with torch.no_grad():
             old_logp = self._log_prob_t(x, act)
-            v = self._values(x, channels).double().numpy().reshape(t, n, -1)
-            v_next = self._values(x_next, channels).double().numpy().reshape(t, n, -1)
+            v = self._values(xc, channels).double().numpy().reshape(t, n, -1)
+            v_next = self._values(xc_next, channels).double().numpy().reshape(t, n, -1)
         not_term = 1.0 - terminated[..., None]
         keep = cfg.gamma * cfg.gae_lambda * (1.0 - done)[..., None]
         delta = reward + cfg.gamma * not_term * v_next - v
@@ -279,9 +294,9 @@ class EntityPPO(Learner):
             gae[step] = running
         adv = gae.sum(-1).reshape(-1)  # A^i = sum_k GAE_k^i
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)  # per team: a larger team sums more sub-tasks
-        return {"x": x, "act": act, "old_logp": old_logp, "adv": torch.from_numpy(adv).float(),
+        return {"x": x, "xc": xc, "act": act, "old_logp": old_logp, "adv": torch.from_numpy(adv).float(),
                 "returns": (gae + v).reshape(t * n, -1), "channels": channels, "size": t * n,
-                "target_mask": x["target_mask"]}
+                "target_mask": xc["target_mask"]}
 
     def update(self) -> dict[str, float]:
         """One PPO update on the stored rollouts of every team, which it then drops."""
@@ -322,10 +337,11 @@ class EntityPPO(Learner):
                     a = d["adv"][idx]
                     policy_sum = policy_sum - torch.minimum(
                         ratio * a, ratio.clamp(1 - cfg.ppo_clip, 1 + cfg.ppo_clip) * a).sum()
-                    err = (self.critic(x) - d["target"][idx]).square()  # [B, C]
+                    xc = {k: v[idx] for k, v in d["xc"].items()}
+                    err = (self.critic(xc) - d["target"][idx]).square()  # [B, C]
                     if not self.holistic:
-                        m = d["x"]["target_mask"].shape[1]
-                        err = torch.cat([err[:, :m] * x["target_mask"], err[:, m:]], -1)
+                        m = xc["target_mask"].shape[1]
+                        err = torch.cat([err[:, :m] * xc["target_mask"], err[:, m:]], -1)
                         target_sum += float(err[:, :m].detach().sum())
                         other_sum += float(err[:, m:].detach().sum())
                     else:
@@ -427,6 +443,7 @@ class EntityPPO(Learner):
             if not g["obs"]:
                 continue
             groups.append({"num_agents": n, "obs_dim": d, "view": g["view"].as_tensor(),
+                           "critic_view": g["critic_view"].as_tensor(),
                            **{f: torch.from_numpy(np.stack(g[f])) for f in _FIELDS if f != "cut"},
                            "cut": torch.tensor(g["cut"], dtype=torch.bool)})
         return {"groups": groups, "stager": self.stager.state_dict(), "stored": self._stored,
@@ -438,6 +455,7 @@ class EntityPPO(Learner):
         for g in state["groups"]:
             key = (int(g["num_agents"]), int(g["obs_dim"]))
             self._groups[key] = {"view": EntityLayout.from_tensor(g["view"]),
+                                 "critic_view": EntityLayout.from_tensor(g["critic_view"]),
                                  **{f: list(g[f].numpy().copy()) for f in _FIELDS if f != "cut"},
                                  "cut": [bool(c) for c in g["cut"].tolist()]}
         self.stager.load_state_dict(state["stager"])

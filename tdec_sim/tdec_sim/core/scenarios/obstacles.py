@@ -53,6 +53,7 @@ def obstacle_observations(
     nearest_targets: int,
     nearest_peers: int,
     reading: tuple[np.ndarray, np.ndarray] | None = None,
+    every_target: bool = False,
 ) -> np.ndarray:
     """Every robot's observation [N, D] float32 in ``ObstacleEnv``'s layout, from map-frame state.
 
@@ -66,6 +67,8 @@ def obstacle_observations(
     stay zero, mask included. The world and a deploy node (the map from /map, odometry, a LaserScan
     through ``tdec_sim.core.scan.resample_scan``) both build observations here, so a deployed policy
     sees what it trained on. ``reading`` may pass ``fields.read(robot_positions)`` when it is at hand.
+    ``every_target`` appends every target's record in the world's order (M records of ``TARGET_FIELDS``):
+    the ``target_records`` block of ``critic_records``, for a learner's values, never a policy's input.
     """
     p = np.asarray(robot_positions, np.float64)
     v = np.asarray(robot_velocities, np.float64)
@@ -93,6 +96,7 @@ def obstacle_observations(
     order = np.argsort(distances, axis=1, kind="stable")[:, :shown]
     start = k + 4
     obs[:, start : start + t_size * shown] = every[rows, order].reshape(n, -1)
+    records = every.reshape(n, m * t_size).astype(np.float32) if every_target else None
     start += t_size * nearest_targets
     shown = min(nearest_peers, n - 1)
     if shown > 0:
@@ -103,7 +107,7 @@ def obstacle_observations(
         square = np.einsum("ijd,ijd->ij", every[:, :, 0:2], every[:, :, 0:2]) + _diagonal(n)
         order = np.argsort(square, axis=1, kind="stable")[:, :shown]
         obs[:, start : start + p_size * shown] = every[rows, order].reshape(n, -1)
-    return obs
+    return obs if records is None else np.concatenate([obs, records], axis=1)
 
 
 @functools.cache
@@ -149,6 +153,10 @@ class ObstacleEnv(NavigationEnv):
     map per episode (``map_size`` metres square, 0.05 m cells, drawn from the episode's seed).
     ``num_beams`` beams over 360 degrees up to ``scan_range`` metres (a TurtleBot 3's LDS reaches
     3.5 m). ``nearest_targets`` / ``nearest_peers``: how many records the observation holds.
+    ``critic_records``: the observation ends with every target's record in the world's order
+    (``target_records``, 7 M values), for centralised training: a learner's per-target values read it
+    (target k's record beside sub-task k's reward), its policy does not (issue 40's eppo_tdec, as
+    ``train_env_kwargs``; its evaluations and deployment observe without it).
     Everything else (``drive``, ``collision_penalty``, ``success_distance``, the dynamics) is B's.
 
     Reset options: ``robot_positions`` [N, 2] and ``target_positions`` [M, 2] (metres, each where a
@@ -168,6 +176,7 @@ class ObstacleEnv(NavigationEnv):
         nearest_targets: int = 4,
         nearest_peers: int = 4,
         max_steps: int = 200,
+        critic_records: bool = False,
         **navigation_params: Any,
     ) -> None:
         if "half_extent" in navigation_params:
@@ -179,6 +188,8 @@ class ObstacleEnv(NavigationEnv):
             raise ValueError(f"scan_range and map_size must be positive metres, got {scan_range}, {map_size}")
         self.num_beams, self.scan_range = num_beams, scan_range
         self.nearest_targets, self.nearest_peers = nearest_targets, nearest_peers
+        self.critic_records = bool(critic_records)
+        self._num_targets_of_layout = num_targets if num_targets is not None else num_agents
         self.random_map_spec = RandomMapSpec(size=map_size)
         occupancy = None if map is None else load_map(map)
         half = map_size / 2.0 if occupancy is None else _half_extent(occupancy)
@@ -217,7 +228,7 @@ class ObstacleEnv(NavigationEnv):
             ("own_heading", 2),
             ("nearest_targets", len(TARGET_FIELDS) * self.nearest_targets),
             ("nearest_peers", len(PEER_FIELDS) * self.nearest_peers),
-        ]
+        ] + ([("target_records", len(TARGET_FIELDS) * self._num_targets_of_layout)] if self.critic_records else [])
 
     def _random_world(self, rng: np.random.Generator) -> tuple[World, np.ndarray, np.ndarray]:
         """A random map from ``rng`` that holds the team, with the team placed on it (redrawn until one does)."""
@@ -351,7 +362,7 @@ class ObstacleEnv(NavigationEnv):
         reading = self._fields.read(self._robot_pos)
         scans = self._world.scanner.ranges(self._robot_pos, self.robot_radius)
         obs = obstacle_observations(self._fields, self._robot_pos, self._robot_vel, self._heading, scans,
-                                    self.nearest_targets, self.nearest_peers, reading)
+                                    self.nearest_targets, self.nearest_peers, reading, self.critic_records)
         return obs, reading[0]
 
     def laser_scans(self) -> ScanResult:
