@@ -9,11 +9,13 @@ grid allows, so physics, scan and distance fields agree to the cell.
 
 Rewards keep the paper's decomposition, eq. (38): one sub-task per target, ``r_k^i = -min_j d(T_k, A_j)
 + rho^i``, where ``rho^i = collision_penalty`` (-1) on a step in which robot i begins a contact with
-another robot or with a wall (the onset rule, as B: one penalty per contact; sliding from one wall box
-onto the next is not a new contact). d is the distance along free space: each target's fast-marching
-field over the grid with walls inflated by the robot radius (:class:`tdec_sim.core.maps.DistanceFields`),
-read at the robot's position. A straight-line distance would reward a robot for pressing against a
-wall that stands between it and its target; along free space, going round the wall is what pays.
+another robot or with a wall (the onset rule, as B: one penalty per contact). A wall contact begins on a
+step in which the robot touches a wall after a whole step of touching none, so sliding from one wall box
+onto the next, or the contact solver's flicker at a corner, is not a new contact. d is the distance
+along free space: each target's fast-marching field over the grid with walls inflated by the robot
+radius (:class:`tdec_sim.core.maps.DistanceFields`), read at the robot's position. A straight-line
+distance would reward a robot for pressing against a wall that stands between it and its target;
+along free space, going round the wall is what pays.
 Success, as B: every target has a robot centre within ``success_distance`` of it (along free space).
 
 The observation has one size for every N and M (:func:`obstacle_observations`, the layout in
@@ -197,7 +199,8 @@ class ObstacleEnv(NavigationEnv):
                          **navigation_params)
         self.map_path = map
         self._wall_contacts = np.zeros(self.num_robots, dtype=np.int64)  # wall boxes each robot touches now
-        self._wall_onset = np.zeros(self.num_robots, dtype=bool)
+        self._wall_touched = np.zeros(self.num_robots, dtype=bool)  # touched a wall during this step
+        self._wall_touched_before = np.zeros(self.num_robots, dtype=bool)  # ... during the step before
         self._fixed = None if occupancy is None else self._checked_world(occupancy, str(map))
         self._next_fixed = self._fixed
         self._world = self._fixed
@@ -298,7 +301,8 @@ class ObstacleEnv(NavigationEnv):
         self._steps = 0
         self._touched.fill(False)
         self._wall_contacts.fill(0)
-        self._wall_onset.fill(False)
+        self._wall_touched.fill(False)
+        self._wall_touched_before.fill(False)
         self.agents = list(self.possible_agents)
         self._robot_pos, self._robot_vel = self._robots.state()
         obs, _ = self._observe_all()
@@ -329,12 +333,11 @@ class ObstacleEnv(NavigationEnv):
         return self._shape_index[a] if a in self._shape_index else self._shape_index[b]
 
     def _on_wall_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
-        """A robot that touched no wall box and now touches one has begun a contact with a wall."""
+        """The robot touches one more wall box (``begin`` fires once per box and contact)."""
         if space is not self._space:
             return
         i = self._robot_of(arbiter)
-        if self._wall_contacts[i] == 0:
-            self._wall_onset[i] = True
+        self._wall_touched[i] = True
         self._wall_contacts[i] += 1
 
     def _on_wall_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
@@ -345,14 +348,18 @@ class ObstacleEnv(NavigationEnv):
 
     def _on_wall_touch(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
         """``collision_rule="every_step"``: a robot touching a wall at any substep pays on that step."""
-        self._wall_onset[self._robot_of(arbiter)] = True
+        self._wall_touched[self._robot_of(arbiter)] = True
 
     def step(self, actions: dict[str, np.ndarray]) -> StepResult:
-        self._wall_onset.fill(False)
+        np.greater(self._wall_contacts, 0, out=self._wall_touched)  # a robot still against a wall touches it
         self._apply_actions(actions)
+        walls = self._wall_touched.copy()
+        if self.collision_rule == "onset":
+            walls &= ~self._wall_touched_before
+            self._wall_touched_before[:] = self._wall_touched
         obs, distances = self._observe_all()
         min_distances = distances.min(axis=0)
-        contacts = self._touched.sum(axis=1) + self._wall_onset
+        contacts = self._touched.sum(axis=1) + walls
         vectors = self._reward_vectors(min_distances, contacts)
         success = bool((min_distances <= self.success_distance).all())
         return self._pack(obs, vectors, contacts, success, False, self._steps >= self.max_steps)
