@@ -97,21 +97,21 @@ def main() -> None:
     if args.table:
         print(write_table())
         return
-    for policy in POLICIES:
-        for where in MAPS:
-            for n in TEAMS:
-                path = result_path(policy, where, n)
-                if path.is_file():
-                    continue
-                cmd = command(policy, where, n, args.episodes)
-                print(" ".join(cmd), flush=True)
-                subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-                readme = write_table()
-                if args.commit:
-                    r = json.loads(path.read_text())
-                    commit([path, readme], f"baselines/obstacles: {policy} on {where}, N = {n}: "
-                                           f"{100 * r['success_rate']:.1f} % success, return {r['mean_return']:.1f} "
-                                           f"over {args.episodes} test episodes")
+    order = [(p, w, n) for w in MAPS for n in TEAMS for p in POLICIES[:2]] + \
+        [(POLICIES[2], w, n) for w in MAPS for n in TEAMS]  # plan beside steer first, the floor last
+    for policy, where, n in order:
+        path = result_path(policy, where, n)
+        if path.is_file():
+            continue
+        cmd = command(policy, where, n, args.episodes)
+        print(" ".join(cmd), flush=True)
+        subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+        readme = write_table()
+        if args.commit:
+            r = json.loads(path.read_text())
+            commit([path, readme], f"baselines/obstacles: {policy} on {where}, N = {n}: "
+                                   f"{100 * r['success_rate']:.1f} % success, return {r['mean_return']:.1f} "
+                                   f"over {args.episodes} test episodes")
 
 
 if __name__ == "__main__":
