@@ -19,8 +19,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 README_MAX_LINES = 260
-GUIDES = ("ros_graph.md", "robot_stack.md", "algorithms.md", "scenarios.md", "reproducing.md", "results_A.md",
-          "results_B.md", "results_C.md", "performance.md", "architecture.md")
+GUIDES = ("ros_graph.md", "ros_reference.md", "robot_stack.md", "algorithms.md", "scenarios.md", "reproducing.md",
+          "results_A.md", "results_B.md", "results_C.md", "performance.md", "architecture.md")
+# The results guides open with their answer and the graph's guide with how to run it; the path to a result lives
+# in docs/experiments/ and the graph's details in its reference, so each of these stays a report.
+REPORTS, REPORT_MAX_LINES = ("results_A.md", "results_B.md", "results_C.md", "ros_graph.md"), 260
 DOCUMENTS = sorted([README, *(ROOT / "results").rglob("README.md"), *(ROOT / "docs").rglob("*.md")])
 TESTS = sorted(p for folder in ("tests", "tdec_policy/test", "tdec_sim/test") for p in (ROOT / folder).glob("*.py")
                if p.name != "test_docs.py")  # this file's paths are fixtures
@@ -64,6 +67,16 @@ def relative_links(path: Path) -> list[tuple[int, str]]:
 def test_the_readme_is_a_front_door_of_at_most_260_lines() -> None:
     lines = len(README.read_text().splitlines())
     assert lines <= README_MAX_LINES, f"README.md has {lines} lines: move sections into a guide under docs/"
+
+
+@pytest.mark.parametrize("name", REPORTS)
+def test_a_results_guide_is_a_report_of_at_most_260_lines_that_opens_with_its_answer(name: str) -> None:
+    text = (ROOT / "docs" / name).read_text()
+    lines = len(text.splitlines())
+    assert lines <= REPORT_MAX_LINES, f"docs/{name} has {lines} lines: move the path to a result into docs/experiments/"
+    if name.startswith("results_"):
+        headings = re.findall(r"^## (.+)$", text, flags=re.MULTILINE)
+        assert headings[:2] == [f"What works on {name[8]}", f"The paper's claims on {name[8]}"], headings[:3]
 
 
 @pytest.mark.parametrize("document", DOCUMENTS, ids=lambda p: str(p.relative_to(ROOT)))
@@ -114,7 +127,7 @@ def figures_without_their_command(guide: Path, root: Path = ROOT) -> list[str]:
     return missing
 
 
-@pytest.mark.parametrize("guide", sorted((ROOT / "docs").glob("*.md")), ids=lambda p: p.name)
+@pytest.mark.parametrize("guide", sorted((ROOT / "docs").rglob("*.md")), ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_figure_keeps_the_command_that_made_it_beside_it(guide: Path) -> None:
     missing = figures_without_their_command(guide)
     assert not missing, "\n".join(missing)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_docs import anchors
 
 from harness import Probe
 from tdec_msgs.msg import Action, Observation
@@ -74,7 +75,8 @@ def test_a_manifest_names_its_sweeps_current_pick_with_that_sweeps_test(model) -
         assert getattr(model.test, key) == pick[key], key
     assert (model.folder / model.gif).is_file() and f"--out results/published/{model.name}/{model.gif}" in model.render
     assert model.command.startswith("tdec reproduce ") and f"--out {model.sweep} " in f"{model.command} "
-    assert (ROOT / model.guide.partition("#")[0]).is_file()
+    guide, _, heading = model.guide.partition("#")
+    assert (ROOT / guide).is_file() and (not heading or heading in anchors(ROOT / guide)), model.guide
     assert resolve(model.folder) == model.model_path  # the folder loads as its model (tdec eval, deploy, agent)
     if model.replaces is not None:
         assert (ROOT / model.replaces["file"]).is_file()
