@@ -86,6 +86,7 @@ def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.collections import LineCollection
     from matplotlib.patches import Circle, Rectangle
 
     snaps = trace.snapshots
@@ -111,9 +112,9 @@ def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int
             world.imshow(shade, origin="lower", extent=(x0, x1, y0, y1), cmap="gray", vmin=0.0, vmax=1.0,
                          interpolation="nearest")
         if frame < len(trace.beams):
-            start = snap.robot_positions[0]
-            for end in trace.beams[frame]:
-                world.plot([start[0], end[0]], [start[1], end[1]], color="tab:red", lw=0.5, alpha=0.35)
+            ends = trace.beams[frame]
+            beams = np.stack([np.broadcast_to(snap.robot_positions[0], ends.shape), ends], axis=1)
+            world.add_collection(LineCollection(beams, colors="tab:red", linewidths=0.5, alpha=0.35))
         if frame < len(trace.paths):
             for i, line in enumerate(trace.paths[frame]):
                 if len(line):
