@@ -88,6 +88,22 @@ def commit(paths: list[Path], message: str) -> None:
     print(f"could not commit {names}; commit them by hand", file=sys.stderr)
 
 
+def commit_result(path: Path) -> None:
+    """Commit one finished evaluation and the README rewritten with it."""
+    r = json.loads(path.read_text())
+    policy, where, n = path.stem.rsplit("_", 2)
+    commit([path, write_table()], f"baselines/obstacles: {policy} on {where}, N = {n[1:]}: "
+                                  f"{100 * r['success_rate']:.1f} % success, return {r['mean_return']:.1f} "
+                                  f"over {r['episodes']} test episodes")
+
+
+def uncommitted_results() -> list[Path]:
+    """Finished evaluations that git does not hold yet (a run stopped between writing and committing)."""
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=all", "--", str(OUT)], cwd=ROOT,
+                            capture_output=True, text=True).stdout.splitlines()
+    return [ROOT / line[3:] for line in status if line[3:].endswith(".json")]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=1000)
@@ -97,6 +113,9 @@ def main() -> None:
     if args.table:
         print(write_table())
         return
+    if args.commit:
+        for path in uncommitted_results():
+            commit_result(path)
     order = [(p, w, n) for w in MAPS for n in TEAMS for p in POLICIES[:2]] + \
         [(POLICIES[2], w, n) for w in MAPS for n in TEAMS]  # plan beside steer first, the floor last
     for policy, where, n in order:
@@ -106,12 +125,10 @@ def main() -> None:
         cmd = command(policy, where, n, args.episodes)
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-        readme = write_table()
         if args.commit:
-            r = json.loads(path.read_text())
-            commit([path, readme], f"baselines/obstacles: {policy} on {where}, N = {n}: "
-                                   f"{100 * r['success_rate']:.1f} % success, return {r['mean_return']:.1f} "
-                                   f"over {args.episodes} test episodes")
+            commit_result(path)
+        else:
+            write_table()
 
 
 if __name__ == "__main__":
