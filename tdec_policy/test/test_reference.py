@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from tdec_policy.cli import main
-from tdec_policy.core.reference import assignment, evaluate_reference, steer_policy
+from tdec_policy.core.reference import POLICIES, assignment, evaluate_reference, steer_policy
+from tdec_policy.core.seeds import TEST_SEED_BASE
 from tdec_sim.core.scenarios import make_env
 
 
@@ -29,6 +30,21 @@ def test_every_robot_computes_the_same_one_to_one_assignment_from_its_own_observ
                 np.testing.assert_array_equal(view, views[0])
             assert sorted(views[0]) == list(range(env.num_robots))  # N robots, N targets: a permutation
             obs, *_ = env.step({a: act(i, obs[a], rng) for i, a in enumerate(env.possible_agents)})
+
+
+def test_standing_still_keeps_every_robot_where_it_starts_and_scores_its_episodes() -> None:
+    env = make_env("navigation")
+    act = POLICIES["still"](env.observation_layout())
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=TEST_SEED_BASE)
+    start = [obs[a][:2].copy() for a in env.possible_agents]
+    total = 0.0
+    for _ in range(env.max_steps):
+        obs, rewards, *_ = env.step({a: act(i, obs[a], rng) for i, a in enumerate(env.possible_agents)})
+        total += sum(rewards.values())
+    for a, position in zip(env.possible_agents, start, strict=True):
+        np.testing.assert_array_equal(obs[a][:2], position)
+    assert evaluate_reference("navigation", "still", 1)["mean_return"] == pytest.approx(total)
 
 
 @pytest.mark.cross_cpu

@@ -1,6 +1,7 @@
 """Hand-written reference policies, so that a learned return has a floor and a yardstick.
 
 * ``random``: uniform actions in [-1, 1]^2, the floor.
+* ``still``: zero actions; the robots stay where they start (the other floor: on B it scores above random).
 * ``steer``: assign and steer. On B and C each robot reads its own observation only (decentralised,
   the same inputs as a learned actor): it rebuilds every robot's and target's position relative to
   itself, solves the robot-to-target assignment of least total distance (Hungarian method), and steers
@@ -35,7 +36,7 @@ from tdec_sim.core.scenarios import make_env
 
 Policy = Callable[[int, np.ndarray, np.random.Generator], np.ndarray]
 REFERENCE_SCENARIOS = ("navigation", "dynamic_targets", "obstacles")
-REFERENCE_POLICIES = ("plan", "random", "steer")
+REFERENCE_POLICIES = ("plan", "random", "steer", "still")
 
 
 def steer_policy(layout: list[tuple[str, int]], kp: float = STEER_KP, kd: float = STEER_KD) -> Policy:
@@ -61,7 +62,8 @@ def still_policy(layout: list[tuple[str, int]]) -> Policy:
     return act
 
 
-POLICIES: dict[str, Callable[[list[tuple[str, int]]], Policy]] = {"random": random_policy, "steer": steer_policy}
+POLICIES: dict[str, Callable[[list[tuple[str, int]]], Policy]] = {"random": random_policy, "steer": steer_policy,
+                                                                  "still": still_policy}
 
 
 class Controller(Protocol):
@@ -104,7 +106,7 @@ def make_controller(scenario: str, policy: str, env: Any) -> Controller:
         raise ValueError(f"reference policies need robots and targets: {', '.join(REFERENCE_SCENARIOS)}")
     if policy not in REFERENCE_POLICIES:
         raise ValueError(f"unknown reference policy {policy!r}; choose from {', '.join(REFERENCE_POLICIES)}")
-    if policy == "random" or scenario != "obstacles":
+    if policy in ("random", "still") or scenario != "obstacles":
         if policy == "plan":
             raise ValueError("the plan policy needs walls to plan round: use it with --scenario obstacles")
         return ObservationController(env, POLICIES[policy](env.observation_layout()))
@@ -167,7 +169,8 @@ def render_reference(scenario: str, policy: str, out: str | Path, seed: int | No
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("reference", help="score a hand-written reference policy (random, steer, plan) on B, C or O",
+    p = sub.add_parser("reference", help="score a hand-written reference policy (random, still, steer, plan) on B, "
+                       "C or O",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="navigation", choices=REFERENCE_SCENARIOS)
     p.add_argument("--policy", default="steer", choices=REFERENCE_POLICIES)
