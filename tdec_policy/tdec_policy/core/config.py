@@ -238,6 +238,10 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
                 team_reward=True,  # Remark 1: cooperative agents share one reward (see team_reward)
             ),
         )
+    if scenario == "obstacles":  # not in the paper (issue 39): B's Table III in the world's 200-step episodes
+        # Ours: 5,000 episodes of 200 steps are B's budget of 1,000,000 steps, so "budget 1" costs what it costs on B.
+        train_cfg, algo_cfg = paper_defaults("navigation")
+        return (dataclasses.replace(train_cfg, scenario=scenario, episodes=5_000, max_steps=200), algo_cfg)
     if scenario == "dynamic_targets":  # Table IV, simulation C
         return (
             TrainConfig(scenario=scenario, episodes=35_000, max_steps=50),

@@ -67,7 +67,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="the paper's protocol: E runs per algorithm, best models, 1,000-trial tests",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sim", required=True, choices=sorted(SIMS), help="A (treasure_hunt), B (navigation), "
-                   "C (dynamic_targets)")
+                   "C (dynamic_targets), O (obstacles: not the paper's; budget 1 = 5,000 episodes of 200 steps)")
     p.add_argument("--algos", required=True, help="comma-separated algorithms, e.g. maq_tdec,maq")
     p.add_argument("--runs", type=int, default=PAPER_RUNS, help=f"runs per algorithm, seeds 1..E (paper: {PAPER_RUNS})")
     p.add_argument("--budget", type=float, default=1.0, help="fraction of the paper's episodes (default 1)")

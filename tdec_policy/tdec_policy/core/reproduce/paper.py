@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-SIMS = {"A": "treasure_hunt", "B": "navigation", "C": "dynamic_targets"}
+SIMS = {"A": "treasure_hunt", "B": "navigation", "C": "dynamic_targets", "O": "obstacles"}  # O: not the paper's
 
 # Table II of the paper ("Success rate for simulation A with the best performance"): success rate
 # in % over 1,000 trials of the best model of 15 runs per algorithm.
@@ -28,6 +28,10 @@ PAPER_CLAIMS = {
 
 # Table II: every TDec variant above its baseline, and MAQ-TDec above Distillation (98.4 vs 90.1).
 PAPER_CLAIMS["A"] = [("maq_tdec", "maq"), ("vdn_tdec", "vdn"), ("qmix_tdec", "qmix"), ("maq_tdec", "distillation")]
+
+# O, the walls world (issue 39), is not the paper's; its claim is the paper's idea on issue 40's learner for any team:
+# the TDec form (a value per target) beats its holistic twin (one value on the summed reward).
+PAPER_CLAIMS["O"] = [("eppo_tdec", "eppo")]
 
 # Sec. VI-C, text after Fig. 10: MADPG "stops learning after 2,000 episodes" while MADPG-TDec goes on.
 PAPER_STALLS = {"C": [("madpg", 2000)]}
