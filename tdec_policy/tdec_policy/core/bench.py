@@ -4,6 +4,8 @@
 * :func:`thread_comparison` -- the same update with 1 vs 2 torch threads.
 * :func:`training_throughput` -- headless training (env step + acting + update at UTD 1) on
   navigation, and the projected wall time of a paper-budget run of simulation B.
+* ``worlds`` -- headless world steps/s of the world with walls (random maps, 32 beams) at N = 4 and
+  N = 8 beside B's at N = 3, in alternating blocks of one run (``tdec_sim.core.bench.world_rates``).
 
 The ROS graph's figures live in the ros layer (``tdec_policy.ros.bench``, its own
 ``BENCHMARKS`` and ``format_results``); the ``tdec bench`` command composes both, so this module
@@ -25,6 +27,7 @@ from tdec_policy.core.algos import make_algo
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.rollout import EnvRunner, env_factory, episode_seed
 from tdec_policy.core.spec import spec_from_env
+from tdec_sim.core.bench import world_rates
 
 PAPER_B_STEPS = 20_000 * 50  # Table III: 20,000 episodes of T = 50 steps
 
@@ -179,6 +182,7 @@ BENCHMARKS: dict[str, Callable[[], dict[str, Any]]] = {
     "threads": thread_comparison,
     "training": training_throughput,
     "team_sizes": team_sizes,
+    "worlds": world_rates,
 }
 
 
@@ -208,4 +212,10 @@ def format_results(results: dict[str, dict[str, Any]]) -> str:
         for r in t["rows"]:
             lines.append(f"  {r['N']:<3} {r['train_steps_per_cpu_s']:>17.0f}  {r['robot_samples_per_cpu_s']:>19.0f}"
                          f"  {r['act_ms']:>14.3f} ms  {r['act_explore_ms']:>12.3f} ms  {r['steer_ms']:>13.3f} ms")
+    if "worlds" in results:
+        lines.append("headless world steps/s with observations and rewards, random actions, resets included "
+                     "(alternating blocks, one run):")
+        for r in results["worlds"]["rows"]:
+            what = "navigation (B)" if r["world"] == "navigation" else "obstacles (random maps, 32 beams)"
+            lines.append(f"  {what:<34} N={r['N']}: {r['steps_per_s']:7.0f} steps/s  {r['ratio_to_b']:.2f}x B's")
     return "\n".join(lines)

@@ -7,7 +7,9 @@ does not distort the comparison (on an idle machine it equals wall-clock time).
 
 For N > 3 the navigation room is enlarged to keep the robot density of the 3-robot, 2 m x 2 m
 room (32 robots of radius 0.15 m cannot even be placed apart in it); MPE has no walls, so its
-arena needs no such change.
+arena needs no such change. The world with walls (``obstacles``) runs at its defaults: a random
+6 m x 6 m map per episode (its distance fields and scanner built at every reset, which is timed),
+32 beams of 3.5 m.
 
 Run: ``python -m tdec_sim.core.bench [--seconds 2] [--agents 3 8 32]``.
 """
@@ -22,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from tdec_sim.core.scenarios import DynamicTargetsEnv, NavigationEnv, TreasureHuntEnv
+from tdec_sim.core.scenarios import DynamicTargetsEnv, NavigationEnv, ObstacleEnv, TreasureHuntEnv
 
 _POOL = 512  # distinct pregenerated joint actions, cycled
 
@@ -71,6 +73,21 @@ def _mpe_env(n: int, max_steps: int) -> Any | None:
     return simple_spread_v3.parallel_env(N=n, continuous_actions=True, max_cycles=max_steps)
 
 
+def world_rates(seconds: float = 4.0, rounds: int = 4, obstacle_agents: Sequence[int] = (4, 8)) -> dict[str, Any]:
+    """Steps/s of B (navigation, N = 3) and of the world with walls at each of ``obstacle_agents``, and
+    their ratios to B: measured in ``rounds`` alternating blocks in one process, so that every world
+    sees the same machine state, each world's best block counting (the blocks other load hit least)."""
+    envs = {("navigation", 3): NavigationEnv(num_agents=3)}
+    envs.update({("obstacles", n): ObstacleEnv(num_agents=n) for n in obstacle_agents})
+    best = dict.fromkeys(envs, 0.0)
+    for _ in range(rounds):
+        for key, env in envs.items():
+            best[key] = max(best[key], steps_per_second(env, _box_sampler(env), seconds / rounds))
+    b = best[("navigation", 3)]
+    return {"rows": [{"world": world, "N": n, "steps_per_s": rate, "ratio_to_b": rate / b}
+                     for (world, n), rate in best.items()]}
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="timing budget per row")
@@ -90,6 +107,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             theirs = steps_per_second(mpe, _box_sampler(mpe), args.seconds)
             mpe.close()
         rows.append((f"navigation (half_extent {env.half_extent:.2f} m)", n, ours, theirs))
+    for n in (4, 8):
+        walls = ObstacleEnv(num_agents=n)
+        rows.append(("obstacles (random maps, 32 beams)", n, steps_per_second(walls, _box_sampler(walls), args.seconds),
+                     None))
     dyn = DynamicTargetsEnv()
     rows.append(("dynamic_targets", dyn.num_robots, steps_per_second(dyn, _box_sampler(dyn), args.seconds), None))
     hunt = TreasureHuntEnv()
