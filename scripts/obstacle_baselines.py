@@ -68,6 +68,22 @@ def write_table() -> Path:
                     cells.append("(not yet run)")
                     contacts.append("–")
             lines.append(f"| {where} | {n} | {' | '.join(cells)} | {contacts[0]} / {contacts[1]} |")
+    lines += [
+        "",
+        "Contacts count the onsets the reward charges (−1 on every sub-task of the robot). `plan` and `steer`",
+        "read the world's state as a robot with the map and localisation has it (every robot's pose, the map,",
+        "the distance fields: `tdec_policy/core/planner.py`); a learned team sees only its own observation",
+        "(scan, velocity, heading, the nearest targets and peers).",
+        "",
+        "![plan on the warehouse](plan_warehouse.gif)",
+        "",
+        "`plan_warehouse.gif`: the planner with 4 robots on the warehouse, the first 60 steps of test seed",
+        "20000003 (robot 1's beams in red, the robots' trails, each one's planned path dashed; the right panel",
+        "is the team's reward per sub-task):",
+        "`tdec reference --scenario obstacles --policy plan --num-agents 4 --env-kwargs",
+        '\'{"map": "tdec_sim/maps/warehouse.yaml", "max_steps": 60}\' --seed 20000003 --every 2 --dpi 70',
+        "--render results/baselines/obstacles/plan_warehouse.gif`.",
+    ]
     readme = OUT / "README.md"
     OUT.mkdir(parents=True, exist_ok=True)
     readme.write_text("\n".join(lines) + "\n")

@@ -150,7 +150,7 @@ def evaluate_reference(scenario: str, policy: str, episodes: int, seed_base: int
 
 
 def render_reference(scenario: str, policy: str, out: str | Path, seed: int | None = None, fps: int = 8,
-                     **env_kwargs: Any) -> Path:
+                     every: int = 1, dpi: int = 100, **env_kwargs: Any) -> Path:
     """Draw one episode of a reference policy into a GIF (``tdec reference --render``), planned paths included."""
     from tdec_policy.core.render import render_trace, trace_controller
     from tdec_policy.core.seeds import TEST_SEED_BASE
@@ -165,7 +165,7 @@ def render_reference(scenario: str, policy: str, out: str | Path, seed: int | No
     total = float(np.sum(trace.task_rewards))
     where = Path(env_kwargs["map"]).stem if env_kwargs.get("map") else "a random map"
     return render_trace(trace, out, title=f"{policy} on {scenario} ({where}), seed {seed}: return {total:.1f}",
-                        fps=fps)
+                        fps=fps, every=every, dpi=dpi)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -181,6 +181,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="", help="also write the result, with this command, to this JSON file")
     p.add_argument("--render", default="", metavar="GIF", help="instead of scoring, draw one episode into this GIF")
     p.add_argument("--seed", type=int, default=None, help="--render's episode seed (default: the first test seed)")
+    p.add_argument("--every", type=int, default=1, metavar="K", help="--render draws every K-th step (a smaller GIF)")
+    p.add_argument("--dpi", type=int, default=100, help="--render's dots per inch (a smaller GIF)")
     p.set_defaults(func=cmd_reference)
 
 
@@ -205,7 +207,8 @@ def cmd_reference(args: argparse.Namespace) -> int:
     kwargs = _env_kwargs(args)
     try:
         if args.render:
-            print(render_reference(args.scenario, args.policy, args.render, args.seed, **kwargs))
+            print(render_reference(args.scenario, args.policy, args.render, args.seed, every=args.every, dpi=args.dpi,
+                                   **kwargs))
             return 0
         result = evaluate_reference(args.scenario, args.policy, args.episodes, **kwargs)
     except ValueError as exc:  # the scenario's or the policy's refusal of a setting (a MapError among them)

@@ -79,8 +79,9 @@ def trace_episode(path: str | Path, seed: int = TEST_SEED_BASE) -> EpisodeTrace:
     return trace
 
 
-def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int = 8) -> Path:
-    """Draw ``trace`` into an animated GIF at ``out``."""
+def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int = 8, every: int = 1,
+                 dpi: int = 100) -> Path:
+    """Draw ``trace`` into an animated GIF at ``out``: every ``every``-th step (and the last), ``dpi`` dots per inch."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,10 +154,11 @@ def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int
         if title:
             fig.suptitle(title)
 
-    animation = FuncAnimation(fig, draw, frames=len(snaps), interval=1000 // fps)
+    frames = sorted({*range(0, len(snaps), max(1, every)), len(snaps) - 1})
+    animation = FuncAnimation(fig, draw, frames=frames, interval=1000 // fps)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    animation.save(out, writer=PillowWriter(fps=fps))
+    animation.save(out, writer=PillowWriter(fps=fps), dpi=dpi)
     plt.close(fig)
     return out
 
