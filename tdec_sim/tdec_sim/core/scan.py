@@ -13,8 +13,8 @@ one call and takes the first wall. A beam starts from its robot's cell centre an
 by the robot's offset from that centre along the beam, and an arbitrary beam angle uses the nearest
 of the B directions, which are close enough that the beam's end moves sideways by at most half a
 cell at ``range_max``: ranges are accurate to the cell size (exact for a beam that meets a wall face
-square on), with no per-beam Python loop. A pymunk ``segment_query_first`` per beam costs ~2 us of
-Python each, 0.25 ms per step for 8 robots of 32 beams before any other work.
+square on), with no per-beam Python loop (a pymunk ``segment_query_first`` per beam costs ~5 us,
+1.3 ms per step for 8 robots of 32 beams before any other work).
 
 Robots, analytically: the first intersection of each beam with each other robot's disc.
 """
