@@ -271,7 +271,8 @@ def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:
             buffer_size=100_000,
             sigma_init=0.3,
             hidden_sizes=(32, 32),
-            # Ours, measured (results/B_noclip/ against results/B/, README "Results B"): without it QMIX's
+            # Ours, measured (results/experiments/b_value_target_clip/no_clip/ against results/paper/B/,
+            # docs/experiments/b_value_target_clip.md): without it QMIX's
             # and QMIX-TDec's TD targets on B reach 15-119 and 1,021-1,787 times the largest return the
             # rewards allow and both end below random actions (late return -367.6 and -382.6, 2 runs each);
             # with it no run's raw targets pass 0.48 of that bound and qmix_tdec reaches -152.6 (5 runs).
