@@ -3,8 +3,9 @@ at several team sizes on screening seeds (40,000,000 + j: neither the training e
 the test's), so the learning curve at every N comes with the CPU time it cost. Resumable: run the same command
 again to continue (the run resumes from its checkpoint, scored chunks are kept).
 
-    python scripts/any_team_screen.py --out results/experiments/one_model_any_team/screens/s01 --algo eppo_tdec \
-        --scenario navigation --mix 2,3,4,5,6,8 --sizes 2,3,5,8,12 --chunk 1000 --episodes 20000 --trials 50 \
+    python results/experiments/one_model_any_team/screen.py --algo eppo_tdec \
+        --out results/experiments/one_model_any_team/screens/s01 --scenario navigation --mix 2,3,4,5,6,8 \
+        --sizes 2,3,5,8,12 --chunk 1000 --episodes 20000 --trials 50 \
         --set 'train_env_kwargs={"collision_penalty": -0.25}'
 
 Writes OUT/run/ (the run) and OUT/screen.csv (one row per chunk and size) and OUT/screen.json.
