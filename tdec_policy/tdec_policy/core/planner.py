@@ -88,8 +88,7 @@ class Planner:
 
     def preferred_velocities(self) -> np.ndarray:
         """[N, 2]: each robot's velocity down its assigned target's field (zero without a target)."""
-        snap = self.env.snapshot()
-        distances, descent = self.env.distance_fields.read(snap.robot_positions)
+        distances, descent = self.env.robot_distances
         self.target = assign(distances)
         preferred = np.zeros((self.env.num_robots, 2))
         has = np.flatnonzero(self.target >= 0)

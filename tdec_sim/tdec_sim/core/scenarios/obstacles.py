@@ -205,6 +205,7 @@ class ObstacleEnv(NavigationEnv):
         self._next_fixed = self._fixed
         self._world = self._fixed
         self._fields: DistanceFields | None = None
+        self._reading: tuple[np.ndarray, np.ndarray] | None = None  # the fields read at the robots, this step
         if self._fixed is None:  # fail now, not in the first episode, if random maps cannot hold the team
             self._random_world(np.random.default_rng(0))
 
@@ -366,7 +367,7 @@ class ObstacleEnv(NavigationEnv):
 
     def _observe_all(self) -> tuple[np.ndarray, np.ndarray]:
         """Every robot's observation [N, D] and its free-space distance to every target [N, M]."""
-        reading = self._fields.read(self._robot_pos)
+        reading = self._reading = self._fields.read(self._robot_pos)
         scans = self._world.scanner.ranges(self._robot_pos, self.robot_radius)
         obs = obstacle_observations(self._fields, self._robot_pos, self._robot_vel, self._heading, scans,
                                     self.nearest_targets, self.nearest_peers, reading, self.critic_records)
@@ -388,6 +389,13 @@ class ObstacleEnv(NavigationEnv):
         """The current episode's free-space distance fields, one per target."""
         self._require_world()
         return self._fields
+
+    @property
+    def robot_distances(self) -> tuple[np.ndarray, np.ndarray]:
+        """``distance_fields.read`` at the robots as they are now: distances [N, M] and descent directions
+        [N, M, 2], as the last observation and reward used them (read-only; a planner needs no read of its own)."""
+        self._require_world()
+        return self._reading
 
     def _require_world(self) -> None:
         if self._fields is None:
