@@ -132,8 +132,9 @@ def main() -> None:
     if args.commit:
         for path in uncommitted_results():
             commit_result(path)
-    order = [(p, w, n) for w in MAPS for n in TEAMS for p in POLICIES[:2]] + \
-        [(POLICIES[2], w, n) for w in MAPS for n in TEAMS]  # plan beside steer first, the floor last
+    # plan beside steer on every map at each team size, smallest first; the floor last
+    order = [(p, w, n) for n in TEAMS for w in MAPS for p in POLICIES[:2]] + \
+        [(POLICIES[2], w, n) for n in TEAMS for w in MAPS]
     for policy, where, n in order:
         path = result_path(policy, where, n)
         if path.is_file():
