@@ -50,7 +50,7 @@ def _team(n: int) -> dict:
 
 def _observations(scenario: str, n: int, steps: int = 4, seed: int = 3) -> tuple[np.ndarray, list]:
     """A few steps of real observations [steps * N, D] of a world of N robots, and its layout."""
-    env = make_env(scenario, **_team(n))
+    env = make_env(scenario, **(_team(n) if scenario != "obstacles" else {"num_agents": n}))
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     rows = [np.stack(list(obs.values()))]
@@ -60,9 +60,9 @@ def _observations(scenario: str, n: int, steps: int = 4, seed: int = 3) -> tuple
     return np.concatenate(rows).astype(np.float32), env.observation_layout()
 
 
-def _policy(kind: tuple[int, int, int], seed: int = 0) -> EntityPolicy:
+def _policy(kind: tuple[int, int, int], seed: int = 0, form: str = "choice") -> EntityPolicy:
     torch.manual_seed(seed)
-    return EntityPolicy(kind, 2, 16, (32, 32), 2, 8).eval()
+    return EntityPolicy(kind, 2, 16, (32, 32), 2, 8, form).eval()
 
 
 def test_fixed_order_exp_is_within_two_ulp_of_exp_and_sum_is_a_sum() -> None:
@@ -78,12 +78,13 @@ def test_fixed_order_exp_is_within_two_ulp_of_exp_and_sum_is_a_sum() -> None:
     assert sum_fixed_order(np.zeros((2, 0, 3), np.float32), 1).shape == (2, 3)
 
 
+@pytest.mark.parametrize("form", ["choice", "pool"])
 @pytest.mark.parametrize("scenario,n", [("navigation", 2), ("navigation", 5), ("navigation", 12),
-                                        ("dynamic_targets", 4)])
-def test_the_fixed_order_forward_is_the_torch_policy_to_float32_rounding(scenario: str, n: int) -> None:
+                                        ("dynamic_targets", 4), ("obstacles", 8)])
+def test_the_fixed_order_forward_is_the_torch_policy_to_float32_rounding(scenario: str, n: int, form: str) -> None:
     obs, layout = _observations(scenario, n)
     view = EntityLayout.from_layout(layout)
-    policy = _policy(view.kind())
+    policy = _policy(view.kind(), form=form)
     x = entity_inputs(view, obs)
     with torch.no_grad():
         expected = policy(x.torch()).numpy()
@@ -316,3 +317,24 @@ def test_on_the_obstacles_world_tdec_needs_every_targets_record_and_the_policy_n
     np.testing.assert_array_equal(acted, learner.act(scrambled, explore=False))
     learner.bind_team(spec_from_env(make_env("obstacles", num_agents=3)))  # an evaluation world without the block
     np.testing.assert_array_equal(learner.act(x[:, :-21], explore=False), acted)
+
+
+def test_the_choice_policy_is_a_mixture_whose_mode_it_acts_with_and_whose_density_ppo_uses() -> None:
+    obs, layout = _observations("navigation", 3)
+    view = EntityLayout.from_layout(layout)
+    policy = _policy(view.kind())
+    x = entity_inputs(view, obs).torch()
+    log_std = torch.tensor([-0.7, -0.4])
+    act = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (len(obs), 2)).astype(np.float32))
+    with torch.no_grad():
+        log_weights, means = policy.components(x)
+        assert log_weights.shape == (len(obs), 4) and means.shape == (len(obs), 4, 2)  # 3 targets and none
+        density = sum(log_weights[:, k].exp() * torch.distributions.Normal(means[:, k], log_std.exp()).log_prob(
+            act).sum(-1).exp() for k in range(4))
+        torch.testing.assert_close(policy.log_prob(x, act, log_std), density.log(), rtol=1e-5, atol=1e-6)
+        mode = means[torch.arange(len(obs)), log_weights.argmax(-1)]
+        torch.testing.assert_close(policy(x), mode)
+    drawn = [policy_mean_numpy(policy_arrays(policy), entity_inputs(view, obs[:1]), 2, 8, fast=True,
+                               rng=np.random.default_rng(s)) for s in range(300)]  # sampled components' means
+    picks = [int(np.argmin(np.abs(means[0].numpy() - d[0]).sum(-1))) for d in drawn]
+    np.testing.assert_allclose(np.bincount(picks, minlength=4) / 300, log_weights[0].exp().numpy(), atol=0.09)

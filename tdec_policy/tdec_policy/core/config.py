@@ -208,6 +208,10 @@ class AlgoConfig:
     """eppo: query and key size of each attention head"""
     eppo_own_position: bool = False
     """eppo: the robot's own position is an input (off: the arena's walls move with its size, unseen)"""
+    eppo_policy: str = "pool"
+    """eppo: "pool": the policy's mean is an MLP on the robot's pooled context; "choice": a mixture of one Gaussian
+    per target (and one for none), each component's weight and mean learned from [context, that target] (the
+    policy picks a target and steers to it; acting deterministically, the most probable component's mean)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

@@ -47,7 +47,7 @@ from tdec_sim.core.scenarios.obstacles import PEER_FIELDS, TARGET_FIELDS
 
 CLOSER_CAP = 3.0  # "peers nearer to this target than me" saturates here: 0, 1, 2 and "3 or more"
 NO_ENTITY_DISTANCE = 8.0  # the distance feature where there is no peer or target to measure to
-ENTITY_FORMAT = 1  # version of the exported actor's tensors
+ENTITY_FORMAT = 2  # version of the exported actor's tensors (1: before the policy's form, always "pool")
 
 # The blocks an entity view reads. B and C ("relative"): every target's and every peer's offset, in the world's
 # order; the relations are computed here. The obstacles world ("records"): the nearest targets and peers as
@@ -328,17 +328,70 @@ class EntityEncoder(nn.Module):
         return h, e_t, torch.cat([h, pooled_t, pooled_p], -1)
 
 
+POLICY_FORMS = ("choice", "pool")
+
+
 class EntityPolicy(nn.Module):
-    """The policy's mean: tanh of an MLP (``hidden``) on the robot's context (entity embeddings of ``width``)."""
+    """The policy over the robot's context (entity embeddings of ``width``; MLPs of ``hidden``).
+
+    ``form="choice"``: a mixture with one component per target and one for none. Component k's weight is a
+    softmax over learned scores of [context, target k], its mean ``tanh`` of an MLP on [context, target k]
+    (on the context alone for none): the policy picks a target and steers to it, both learned. Acting
+    deterministically it takes the most probable component's mean; its log-density (PPO's ratio) is the
+    mixture's. Pooled attention alone blurs the targets: measured on B (``docs/experiments/
+    one_model_any_team.md``), robots stopped 0.15-0.5 m short of their target with 0.4 of the attention on it.
+    ``form="pool"``: the mean is ``tanh`` of an MLP on the context alone.
+    """
 
     def __init__(self, kind: tuple[int, int, int], act_dim: int, width: int, hidden: Sequence[int], heads: int,
-                 key_dim: int) -> None:
+                 key_dim: int, form: str = "choice") -> None:
         super().__init__()
+        if form not in POLICY_FORMS:
+            raise ValueError(f"the entity policy's form is one of {POLICY_FORMS}, not {form!r}")
+        self.form, self.width = form, width
         self.encoder = EntityEncoder(*kind, width, heads, key_dim)
-        sizes = [3 * width, *[int(h) for h in hidden], act_dim]
-        self.head = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
+        hidden = [int(h) for h in hidden]
+        if form == "pool":
+            self.head = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise([3 * width, *hidden, act_dim]))
+            return
+        top = hidden[0]
+        self.pick_context, self.pick_entity = nn.Linear(3 * width, top), nn.Linear(width, top, bias=False)
+        self.pick_out = nn.Linear(top, 1)
+        self.steer_context, self.steer_entity = nn.Linear(3 * width, top), nn.Linear(width, top, bias=False)
+        self.steer = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise([*hidden, act_dim]))
+
+    def components(self, x: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The choice form's log-weights [B, M + 1] (the last: no target) and component means [B, M + 1, A]."""
+        _, e_t, ctx = self.encoder(x)
+        b = ctx.shape[0]
+        e = torch.cat([e_t, torch.zeros(b, 1, self.width)], 1)
+        valid = torch.cat([x["target_mask"], torch.ones(b, 1)], 1) > 0.5
+        scores = self.pick_out(torch.relu(self.pick_context(ctx)[:, None] + self.pick_entity(e)))[..., 0]
+        log_weights = torch.log_softmax(scores.masked_fill(~valid, -1e9), dim=-1)
+        z = torch.relu(self.steer_context(ctx)[:, None] + self.steer_entity(e))
+        for j, layer in enumerate(self.steer):
+            z = layer(z)
+            if j < len(self.steer) - 1:
+                z = torch.relu(z)
+        return log_weights, torch.tanh(z)
+
+    def log_prob(self, x: dict[str, torch.Tensor], act: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+        """log pi(act | x) [B] of the Gaussian (pool) or of the mixture of Gaussians (choice), std exp(log_std)."""
+        def gaussian(mean: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+            z = (a - mean) / log_std.exp()
+            return (-0.5 * z.square() - log_std - 0.5 * math.log(2.0 * math.pi)).sum(-1)
+
+        if self.form == "pool":
+            return gaussian(self(x), act)
+        log_weights, means = self.components(x)
+        return torch.logsumexp(log_weights + gaussian(means, act[:, None, :]), dim=-1)
 
     def forward(self, x: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The deterministic action [B, A]: the mean (pool), the most probable component's mean (choice)."""
+        if self.form == "choice":
+            log_weights, means = self.components(x)
+            pick = log_weights.argmax(-1)
+            return means[torch.arange(len(pick)), pick]
         z = self.encoder(x)[2]
         for j, layer in enumerate(self.head):
             z = layer(z)
@@ -405,11 +458,9 @@ def _pool_np(w: dict[str, np.ndarray], prefix: str, h: np.ndarray, e: np.ndarray
     return total_of(weights[..., None] * values, 1).reshape(n, width)
 
 
-def policy_mean_numpy(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key_dim: int,
-                      fast: bool = False) -> np.ndarray:
-    """:class:`EntityPolicy`'s mean [N, A] for N robots' entities, bit-identical on every CPU. ``fast`` computes
-    the same by BLAS and numpy's own loops (CPU-dependent in the last bits): training's exploring rollouts,
-    where 20-60 times the speed matters and no bit is compared."""
+def _context_np(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key_dim: int,
+                fast: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:class:`EntityEncoder` in numpy: the targets' embeddings [N, M, W] and the context [N, 3W]."""
     own = x.own if x.own.shape[-1] else np.zeros((*x.own.shape[:-1], 1), np.float32)
 
     def mlp2(v: np.ndarray, name: str) -> np.ndarray:
@@ -417,21 +468,65 @@ def policy_mean_numpy(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key
         return _relu(_linear_np(v, w[f"encoder.{name}2.weight"], w[f"encoder.{name}2.bias"], fast))
 
     h, e_t, e_p = mlp2(own, "self"), mlp2(x.targets, "target"), mlp2(x.peers, "peer")
-    z = np.concatenate([h, _pool_np(w, "target", h, e_t, x.target_mask, heads, key_dim, fast),
-                        _pool_np(w, "peer", h, e_p, x.peer_mask, heads, key_dim, fast)], axis=-1)
-    layers = sorted({int(name.split(".")[1]) for name in w if name.startswith("head.")})
+    ctx = np.concatenate([h, _pool_np(w, "target", h, e_t, x.target_mask, heads, key_dim, fast),
+                          _pool_np(w, "peer", h, e_p, x.peer_mask, heads, key_dim, fast)], axis=-1)
+    return e_t, ctx
+
+
+def _mlp_np(w: dict[str, np.ndarray], prefix: str, z: np.ndarray, fast: bool) -> np.ndarray:
+    """The ReLU MLP ``prefix.0``, ``prefix.1``, ... (linear output) in numpy."""
+    layers = sorted({int(name.split(".")[1]) for name in w if name.startswith(f"{prefix}.")})
     for j in layers:
-        z = _linear_np(z, w[f"head.{j}.weight"], w[f"head.{j}.bias"], fast)
+        z = _linear_np(z, w[f"{prefix}.{j}.weight"], w[f"{prefix}.{j}.bias"], fast)
         if j < layers[-1]:
             z = _relu(z)
-    return tanh_fixed_order(z)
+    return z
+
+
+def choice_scores_numpy(w: dict[str, np.ndarray], e_t: np.ndarray, ctx: np.ndarray, mask: np.ndarray,
+                        fast: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The choice form's scores [N, M + 1] (-inf where a record is padding; the last: no target) and the
+    entities they score [N, M + 1, W] (zeros for none)."""
+    n, _, width = e_t.shape
+    e = np.concatenate([e_t, np.zeros((n, 1, width), np.float32)], axis=1)
+    hidden = _relu(_linear_np(ctx, w["pick_context.weight"], w["pick_context.bias"], fast)[:, None, :]
+                   + _linear_np(e, w["pick_entity.weight"], None, fast))
+    scores = _linear_np(hidden, w["pick_out.weight"], w["pick_out.bias"], fast)[..., 0]
+    valid = np.concatenate([mask > 0.5, np.ones((n, 1), bool)], axis=1)
+    return np.where(valid, scores, np.float32(-np.inf)), e
+
+
+def choice_means_numpy(w: dict[str, np.ndarray], ctx: np.ndarray, chosen: np.ndarray, fast: bool = False) -> np.ndarray:
+    """The means [N, A] of the components whose entities ``chosen`` [N, W] are."""
+    z = _relu(_linear_np(ctx, w["steer_context.weight"], w["steer_context.bias"], fast)
+              + _linear_np(chosen, w["steer_entity.weight"], None, fast))
+    return tanh_fixed_order(_mlp_np(w, "steer", z, fast))
+
+
+def policy_mean_numpy(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key_dim: int,
+                      fast: bool = False, rng: np.random.Generator | None = None) -> np.ndarray:
+    """:class:`EntityPolicy`'s deterministic action [N, A] for N robots' entities, bit-identical on every CPU
+    (the choice form: its most probable component's mean, the first on ties). ``fast`` computes the same by BLAS
+    and numpy's own loops (CPU-dependent in the last bits): training's exploring rollouts, where 20-60 times the
+    speed matters and no bit is compared; with ``rng`` too, the choice form samples its component."""
+    e_t, ctx = _context_np(w, x, heads, key_dim, fast)
+    if "head.0.weight" in w:
+        return tanh_fixed_order(_mlp_np(w, "head", ctx, fast))
+    scores, e = choice_scores_numpy(w, e_t, ctx, x.target_mask, fast)
+    if rng is None:
+        pick = scores.argmax(-1)
+    else:
+        weights = np.exp(scores - scores.max(-1, keepdims=True))
+        cumulative = np.cumsum(weights / weights.sum(-1, keepdims=True), axis=-1)
+        pick = np.minimum((cumulative < rng.random((len(scores), 1))).sum(-1), scores.shape[-1] - 1)
+    return choice_means_numpy(w, ctx, e[np.arange(len(pick)), pick], fast)
 
 
 def actor_config(kind: tuple[int, int, int], act_dim: int, width: int, hidden: Sequence[int], heads: int,
-                 key_dim: int, own_position: bool) -> torch.Tensor:
+                 key_dim: int, own_position: bool, form: str = "choice") -> torch.Tensor:
     """The architecture of an exported entity actor, as the int64 tensor ``entity_actor`` of its state dict."""
-    return torch.tensor([ENTITY_FORMAT, *kind, act_dim, width, heads, key_dim, int(own_position), len(hidden),
-                         *[int(h) for h in hidden]], dtype=torch.int64)
+    return torch.tensor([ENTITY_FORMAT, *kind, act_dim, width, heads, key_dim, int(own_position),
+                         POLICY_FORMS.index(form), len(hidden), *[int(h) for h in hidden]], dtype=torch.int64)
 
 
 class EntityActor:
@@ -441,12 +536,14 @@ class EntityActor:
 
     def __init__(self, state: dict[str, torch.Tensor], layout: Sequence[tuple[str, int]] | EntityLayout | None = None):
         cfg = [int(v) for v in state["entity_actor"].tolist()]
-        if cfg[0] != ENTITY_FORMAT:
-            raise ValueError(f"entity actor format {cfg[0]}, this tdec reads {ENTITY_FORMAT}")
+        if cfg[0] not in (1, ENTITY_FORMAT):
+            raise ValueError(f"entity actor format {cfg[0]}, this tdec reads 1 and {ENTITY_FORMAT}")
+        if cfg[0] == 1:
+            cfg = [*cfg[:9], POLICY_FORMS.index("pool"), *cfg[9:]]
         self.kind = (cfg[1], cfg[2], cfg[3])
         self.act_dim, self.width, self.heads, self.key_dim = cfg[4], cfg[5], cfg[6], cfg[7]
-        self.own_position = bool(cfg[8])
-        self.hidden = tuple(cfg[10:10 + cfg[9]])
+        self.own_position, self.form = bool(cfg[8]), POLICY_FORMS[cfg[9]]
+        self.hidden = tuple(cfg[11:11 + cfg[10]])
         self.state = state
         if layout is None:
             view = EntityLayout.from_tensor(state["entity_layout"])
@@ -476,7 +573,7 @@ class EntityActor:
 
     def policy(self) -> EntityPolicy:
         """The torch module of these weights (for tests and exports)."""
-        module = EntityPolicy(self.kind, self.act_dim, self.width, self.hidden, self.heads, self.key_dim)
+        module = EntityPolicy(self.kind, self.act_dim, self.width, self.hidden, self.heads, self.key_dim, self.form)
         module.load_state_dict({k[len("policy."):]: v for k, v in self.state.items() if k.startswith("policy.")})
         return module.eval()
 

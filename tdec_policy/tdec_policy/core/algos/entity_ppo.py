@@ -43,6 +43,7 @@ from tdec_policy.core.algos.ppo import check_config as check_ppo_config
 from tdec_policy.core.config import AlgoConfig
 from tdec_policy.core.entity_nets import (
     CRITIC_TARGET_RECORDS,
+    POLICY_FORMS,
     RECORDS,
     EntityCritic,
     EntityInputs,
@@ -66,6 +67,8 @@ def check_config(cfg: AlgoConfig) -> None:
     check_ppo_config(cfg)
     if cfg.eppo_width < 1 or cfg.eppo_heads < 1 or cfg.eppo_key_dim < 1:
         raise ValueError("eppo_width, eppo_heads and eppo_key_dim must be positive")
+    if cfg.eppo_policy not in POLICY_FORMS:
+        raise ValueError(f"eppo_policy must be one of {POLICY_FORMS}, not {cfg.eppo_policy!r}")
     if cfg.eppo_width % cfg.eppo_heads:
         raise ValueError(f"eppo_width ({cfg.eppo_width}) must be a multiple of eppo_heads ({cfg.eppo_heads})")
 
@@ -77,7 +80,7 @@ class EntityPPO(Learner):
     reads: ClassVar[frozenset[str]] = frozenset({
         "gamma", "gae_lambda", "bootstrap_truncation", "ppo_lr", "ppo_rollout_steps", "ppo_epochs",
         "ppo_minibatches", "ppo_clip", "ppo_entropy", "ppo_max_grad_norm", "ppo_hidden_sizes", "ppo_log_std_init",
-        "ppo_value_norm", "eppo_width", "eppo_heads", "eppo_key_dim", "eppo_own_position"})
+        "ppo_value_norm", "eppo_width", "eppo_heads", "eppo_key_dim", "eppo_own_position", "eppo_policy"})
 
     def __init__(self, spec: EnvSpec, cfg: AlgoConfig, seed: int, holistic: bool) -> None:
         if not spec.continuous:
@@ -91,7 +94,8 @@ class EntityPPO(Learner):
         super().__init__(spec, cfg, seed, holistic)
         heads, key = cfg.eppo_heads, cfg.eppo_key_dim
         with seeded_torch(seed):
-            self.policy = EntityPolicy(self.kind, spec.act_dim, cfg.eppo_width, cfg.ppo_hidden_sizes, heads, key)
+            self.policy = EntityPolicy(self.kind, spec.act_dim, cfg.eppo_width, cfg.ppo_hidden_sizes, heads, key,
+                                       cfg.eppo_policy)
             self.critic = EntityCritic(self.kind, cfg.eppo_width, cfg.ppo_hidden_sizes, heads, key,
                                        per_target=not holistic, others=1 if holistic else self.others)
             self.log_std = nn.Parameter(torch.full((spec.act_dim,), float(cfg.ppo_log_std_init)))
@@ -160,15 +164,16 @@ class EntityPPO(Learner):
     def std(self) -> np.ndarray:
         return self.log_std.detach().exp().numpy()
 
-    def _mean(self, obs: np.ndarray, fast: bool = False) -> np.ndarray:
+    def _mean(self, obs: np.ndarray, fast: bool = False, rng: np.random.Generator | None = None) -> np.ndarray:
         x = entity_inputs(self.view, np.asarray(obs, np.float32).reshape(-1, self.view.obs_dim))
-        return policy_mean_numpy(self._w, x, self.cfg.eppo_heads, self.cfg.eppo_key_dim, fast=fast)
+        return policy_mean_numpy(self._w, x, self.cfg.eppo_heads, self.cfg.eppo_key_dim, fast=fast, rng=rng)
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        """The policy mean [N, A] (fixed-order forward); exploring, a Gaussian sample around it (the env clips it)."""
+        """The deterministic action [N, A] (fixed-order forward); exploring, a sample of the policy: a Gaussian
+        around the mean (of a component drawn by its weight, in the choice form); the env clips it."""
         if not explore:
             return self._mean(obs)
-        mean = self._mean(obs, fast=True)
+        mean = self._mean(obs, fast=True, rng=self.rng)
         return (mean + self.std * self.rng.standard_normal(mean.shape)).astype(np.float32)
 
     def bootstrap_actions(self, next_obs: np.ndarray) -> np.ndarray:
@@ -176,11 +181,10 @@ class EntityPPO(Learner):
         return np.zeros((len(next_obs), self.spec.act_dim), np.float32)
 
     def log_prob(self, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
-        """log pi(act | obs) [N] of the current policy (float64), as the agents compute it for their samples."""
-        mean = self._mean(obs).astype(np.float64)
-        std = self.std.astype(np.float64)
-        z = (np.asarray(act, np.float64) - mean) / std
-        return (-0.5 * z**2 - np.log(std) - 0.5 * _LOG_2PI).sum(-1)
+        """log pi(act | obs) [N] of the current policy (float64; torch's forward, as the update computes it)."""
+        x = entity_inputs(self.view, np.asarray(obs, np.float32).reshape(-1, self.view.obs_dim)).torch()
+        with torch.no_grad():
+            return self._log_prob_t(x, torch.as_tensor(np.asarray(act, np.float32))).double().numpy()
 
     # ---- data -----------------------------------------------------------------------------
 
@@ -254,9 +258,7 @@ class EntityPPO(Learner):
         return mean, std
 
     def _log_prob_t(self, x: dict[str, torch.Tensor], act: torch.Tensor) -> torch.Tensor:
-        mean = self.policy(x)
-        z = (act - mean) / self.log_std.exp()
-        return (-0.5 * z.square() - self.log_std - 0.5 * _LOG_2PI).sum(-1)
+        return self.policy.log_prob(x, act, self.log_std)
 
     def _prepare(self, group: dict) -> dict:
         """One team's rollout as flat samples [T*N, ...] with advantages and value targets (returns units)."""
@@ -384,7 +386,8 @@ class EntityPPO(Learner):
         """One deterministic policy for every robot of the bound team (the same dict, stored once)."""
         cfg = self.cfg
         state = {"entity_actor": actor_config(self.kind, self.spec.act_dim, cfg.eppo_width, cfg.ppo_hidden_sizes,
-                                              cfg.eppo_heads, cfg.eppo_key_dim, cfg.eppo_own_position),
+                                              cfg.eppo_heads, cfg.eppo_key_dim, cfg.eppo_own_position,
+                                              cfg.eppo_policy),
                  "entity_layout": self.view.as_tensor(),
                  **{f"policy.{k}": v.detach().clone() for k, v in self.policy.state_dict().items()}}
         return [state] * self.num_agents
