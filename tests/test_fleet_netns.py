@@ -3,8 +3,13 @@
 The namespace reaches the host only through a veth pair on a private /30 made for the test (nothing
 is routed or forwarded beyond it). Discovery is what the ROS guide gives for machines that do not
 discover each other by multicast: ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (no multicast at all)
-with ROS_STATIC_PEERS naming the other side's address, so every packet between the two sides goes
-over the veth. The trainer learns from a local fleet and from the remote one at once.
+with ROS_STATIC_PEERS naming the other side's address. A network namespace alone still shares
+/dev/shm with the host, and through it Fast DDS's shared-memory transport can join two processes
+without the network (a loaded run once saw 166 bytes cross the veth). So the remote processes also
+get a /dev/shm of their own (a tmpfs in a mount namespace of theirs, checked in /proc/<pid>/mountinfo):
+the remote fleet's data can reach the trainer only over the veth, and every remote transition the
+trainer says it learned crossed it.
+The trainer learns from a local fleet and from the remote one at once.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -49,9 +55,15 @@ class NetnsLink:
     host_ip: str
     remote_ip: str
 
-    def host_rx_bytes(self) -> int:
-        """Bytes the host received over the veth: what the namespace sent."""
-        return int(Path(f"/sys/class/net/{self.host_if}/statistics/rx_bytes").read_text())
+
+def shm_source(pid: int) -> str | None:
+    """The source of the filesystem process ``pid`` sees at /dev/shm (in its mount namespace), None if none."""
+    source = None
+    for line in Path(f"/proc/{pid}/mountinfo").read_text().splitlines():
+        fields, _, filesystem = line.partition(" - ")
+        if fields.split()[4] == "/dev/shm":
+            source = filesystem.split()[1]  # the last mount on /dev/shm is the one seen
+    return source
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
@@ -116,9 +128,20 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         monkeypatch.setenv("ROS_DISCOVERY_SERVER", f"{netns_link.host_ip}:{port}")
         remote_env = {**os.environ}
 
+    # "Another machine" shares one /dev/shm among its own processes and none with the host: a holder process keeps
+    # a mount namespace whose /dev/shm is a tmpfs of its own, and every remote process enters it and the netns.
+    holder = processes.start(["ip", "netns", "exec", netns_link.name, "unshare", "--mount", "--propagation", "private",
+                              "sh", "-c", f"mount -t tmpfs {netns_link.name} /dev/shm && exec sleep infinity"],
+                             "remote-machine")
+    made_by = time.monotonic() + 30
+    while shm_source(holder.pid) != netns_link.name:
+        assert holder.poll() is None and time.monotonic() < made_by, "the remote /dev/shm was not made"
+        time.sleep(0.05)
+
     def remote(argv: list[str], name: str):
-        """The remote fleet's world and agents run inside the namespace, as on another machine."""
-        return processes.start(["ip", "netns", "exec", netns_link.name, *argv], name, env=remote_env)
+        """The remote fleet's processes run inside the namespace and the remote /dev/shm, as on another machine."""
+        return processes.start(["nsenter", "-t", str(holder.pid), "--mount", "--net", "--", *argv], name,
+                               env=remote_env)
 
     episodes = {LOCAL: 4, REMOTE: 4}
     graph = SharedTrainerGraph(processes, tmp_path, episodes, launchers={REMOTE: remote}, late=(REMOTE,))
@@ -127,18 +150,22 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
         # The remote fleet joins once the trainer has learned: the latched weights its agents get first are learned.
         graph.spin_until(lambda: graph.weights[REMOTE] and graph.weights[REMOTE][-1].version > 0, 120,
                          f"learned weights on {REMOTE}'s topics")
-        # This probe's process had participants before the veth existed, and Fast DDS announces only the
-        # interfaces a process had then: what comes from the namespace is followed by a fresh process.
+        # Which weights the remote agents act on is read beside them, in the namespace: what matters here is
+        # the versions they send, and the veth is proven by what the trainer learns.
         seen = tmp_path / "remote_actions.json"
-        processes.start([sys.executable, str(Path(__file__).with_name("action_observer.py")),
-                         f"/{REMOTE}/robot1/action", str(seen)], "remote-action-observer")
+        remote([sys.executable, str(Path(__file__).with_name("action_observer.py")), f"/{REMOTE}/robot1/action",
+                str(seen)], "remote-action-observer")
         graph.start_agents(REMOTE)
         graph.spin_until(lambda: seen.exists() and json.loads(seen.read_text())["publishers"] > 0, 120,
                          "the observer to see the remote robot 1's actions")
-        before_world_bytes = netns_link.host_rx_bytes()
         graph.start_world(REMOTE)
+        graph.spin_until(lambda: graph.learned(REMOTE) > 0, 300, f"the first steps of {REMOTE}")
+        remote = [proc for name, proc, _ in processes.procs if name.startswith(f"{REMOTE}-")]
+        assert len(remote) == 1 + ROBOTS and all(proc.poll() is None for proc in remote)
+        assert [shm_source(proc.pid) for proc in remote] == [netns_link.name] * len(remote), \
+            "a remote process sees the host's /dev/shm: Fast DDS's shared memory could bypass the veth"
+        assert shm_source(os.getpid()) != netns_link.name
         graph.spin_until(lambda: graph.learned(REMOTE) == steps[REMOTE], 300, f"every step of {REMOTE}")
-        data_bytes = netns_link.host_rx_bytes() - before_world_bytes
         for ns, world in graph.worlds.items():
             graph.spin_until(lambda w=world: w.poll() is not None, 300, f"the world of {ns} to finish")
             assert world.returncode == 0, f"the world of {ns} failed"
@@ -148,13 +175,7 @@ def test_a_fleet_in_another_network_namespace_joins_the_trainer(
             final = graph.stats[ns][-1]
             assert (final.missing_transitions, final.misaligned_messages) == (0, 0), f"{ns}: lost or foreign data"
         graph.spin_until(lambda: len(json.loads(seen.read_text())["versions"]) == steps[REMOTE], 60,
-                         "the observer to have every remote action")
+                         f"the observer to have every remote action (it has {seen.read_text()[:300]})")
         assert min(json.loads(seen.read_text())["versions"]) > 0, "the remote agents act on learned weights only"
-        # From the remote world's start (counted from then, not from the trainer's progress: a world that has not
-        # yet matched the trainer's progress topic does not hold for it, and may send its whole run before the
-        # trainer has learned an episode), its observations, actions and rewards (one each per robot and step,
-        # each over 100 bytes on the wire: 56 of observation payload, RTPS, UDP and IP headers) came over the
-        # veth, not through shared memory (measured: 258 and 699 kB for the 100 steps, threshold 60 kB).
-        assert data_bytes > 3 * ROBOTS * steps[REMOTE] * 100, f"only {data_bytes} bytes came over the veth"
     finally:
         graph.probe.close()
