@@ -1,8 +1,10 @@
-"""A bystander that stops reading a training topic stops nothing: the world steps on, the trainer misses nothing.
+"""Bystanders that stop reading the training topics stop nothing: the world steps on, the trainer misses nothing.
 
 The README's stock commands (world, three agents, trainer, default parameters) run lockstep as fast
-as the graph goes while a plain subscriber of one robot's observation, reward or action topic (the
-way `ros2 topic echo` reads) is suspended with SIGSTOP for 20 s, then continued.
+as the graph goes while three plain subscribers, of robot 1's observation, reward and action topics
+(the way `ros2 topic echo` reads), are suspended together with SIGSTOP for 20 s, then continued. One
+graph serves the three readers: each only reads it. What the test concludes comes from what the
+nodes report (EpisodeStats, TrainingStats, each reader's count), never from a window of silence.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from harness import Probe, ended, stock_graph
 from tdec_msgs.msg import EpisodeStats, TrainingStats
 from tdec_sim.ros.plumbing import STATS_QOS
 
-STOP_SECONDS = 20.0
+STOP_SECONDS = 20.0  # Fast DDS declares a silent participant gone after its 20 s lease: the stop outlasts it
+EPISODES_WHILE_STOPPED = 5
+TOPICS = ("observation", "reward", "action")
 HERE = Path(__file__).parent
 
 
@@ -36,36 +40,38 @@ def probe(ros_domain: int):
     p.close()
 
 
-@pytest.mark.parametrize("topic", ["observation", "reward", "action"])
-def test_a_suspended_reader_of_a_training_topic_stops_nothing(processes, probe, tmp_path: Path, topic: str):
-    count_file = tmp_path / "received"
+def test_suspended_readers_of_the_training_topics_stop_nothing(processes, probe, tmp_path: Path):
+    counts = {topic: tmp_path / f"received_{topic}" for topic in TOPICS}
     nodes = stock_graph(processes)
-    nodes["reader"] = processes.start([sys.executable, str(HERE / "plain_subscriber.py"), f"/robot1/{topic}", topic,
-                                       str(count_file)], name="reader")
-    probe.spin_until(lambda: received(count_file) > 200 and len(probe.episodes) >= 2, 90,
-                     f"the reader to receive /robot1/{topic} while the graph steps")
+    readers = {topic: processes.start([sys.executable, str(HERE / "plain_subscriber.py"), f"/robot1/{topic}", topic,
+                                       str(counts[topic])], name=f"reader-{topic}") for topic in TOPICS}
+    probe.spin_until(lambda: all(received(c) > 200 for c in counts.values()) and len(probe.episodes) >= 2, 90,
+                     "every reader to receive its topic while the graph steps")
     before = len(probe.episodes)
     # What the stop may cost is counted from here: a graph can lose a message at its start, before any
     # reader stops (CI once saw robot 1's first action miss the world while discovery was still matching).
     lost_before = (probe.stats[-1].missing_transitions, probe.stats[-1].misaligned_messages) if probe.stats else (0, 0)
-    os.kill(nodes["reader"].pid, signal.SIGSTOP)
+    for reader in readers.values():
+        os.kill(reader.pid, signal.SIGSTOP)
     stopped_at = time.monotonic()
     try:
-        # Deliberately 20 s: Fast DDS declares a silent participant gone after its 20 s lease.
-        probe.spin_for(STOP_SECONDS)
+        probe.spin_until(lambda: len(probe.episodes) >= before + EPISODES_WHILE_STOPPED, 120,
+                         f"{EPISODES_WHILE_STOPPED} episodes while the readers are stopped")
+        probe.spin_for(max(STOP_SECONDS - (time.monotonic() - stopped_at), 0.0))  # the scenario: past the lease
         during = len(probe.episodes) - before
-        assert not ended(nodes), f"{ended(nodes)} ended while the reader was stopped"
+        assert not ended({**nodes, **readers}), f"{ended({**nodes, **readers})} ended while the readers were stopped"
     finally:
-        os.kill(nodes["reader"].pid, signal.SIGCONT)
+        for reader in readers.values():
+            os.kill(reader.pid, signal.SIGCONT)
     stall = time.monotonic() - stopped_at
-    assert during >= 5, f"the world stepped only {during} episodes in {stall:.0f} s with a stopped reader"
-    resumed = received(count_file)
-    probe.spin_until(lambda: received(count_file) > resumed + 100, 60, "the reader to receive again after SIGCONT")
+    resumed = {topic: received(c) for topic, c in counts.items()}
+    probe.spin_until(lambda: all(received(counts[t]) > resumed[t] + 100 for t in TOPICS), 60,
+                     "every reader to receive again after SIGCONT")
     steps = sum(e.steps for e in probe.episodes)
     probe.spin_until(lambda: probe.stats and probe.stats[-1].transitions >= steps - 1, 60,
                      f"the trainer to learn from the {steps} steps of the episodes seen so far")
     final = probe.stats[-1]
-    assert (final.missing_transitions, final.misaligned_messages) == lost_before, "the stopped reader cost data"
+    assert (final.missing_transitions, final.misaligned_messages) == lost_before, "the stopped readers cost data"
     assert not ended(nodes), f"{ended(nodes)} ended"
-    print(f"/robot1/{topic} reader stopped {stall:.1f} s: {during} episodes meanwhile; trainer "
+    print(f"readers of /robot1/{{{','.join(TOPICS)}}} stopped {stall:.1f} s: {during} episodes meanwhile; trainer "
           f"{final.transitions} transitions, {final.missing_transitions} missing")
