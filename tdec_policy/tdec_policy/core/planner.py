@@ -7,7 +7,12 @@ field (``ObstacleEnv.distance_fields``).
 * :class:`Planner` (``tdec reference --policy plan``), what a robotics engineer would write: every
   step, the robot-to-target assignment of least total path length (Hungarian method on the free-space
   distances); a global path down the assigned target's distance field (the field's steepest descent,
-  which bends round every wall); local avoidance between robots, and of walls close by, with ORCA
+  which bends round every wall), on the planner's own fields whose walls are inflated by
+  ``clearance`` more than the world's, so that paths keep ORCA's margin off corners instead of
+  grazing them (a path at the world's inflation ran into ORCA's wall constraint at a corner and
+  stalled there); two targets closer than a robot's reach of both (``pair_distance``) become one goal
+  at their midpoint for one robot, since ORCA keeps two robots too far apart to stand on both; local
+  avoidance between robots, and of walls close by, with ORCA
   (RVO2 through ``pyrvo``): each robot's preferred velocity points down its path at ``speed`` m/s,
   slowing within ``speed * slow_time`` metres of its target, ORCA returns the nearest velocity
   that avoids the others, and the robot's dynamics turn that velocity into B's force action
@@ -24,6 +29,7 @@ import pyrvo
 from scipy.optimize import linear_sum_assignment
 
 from tdec_policy.core.steering import STEER_KD, STEER_KP
+from tdec_sim.core.maps import FreeSpace, MapError
 from tdec_sim.core.scenarios.obstacles import ObstacleEnv
 
 
@@ -59,17 +65,26 @@ class Planner:
 
     ``speed`` (m/s) is the cruising speed, ``slow_time`` (s) the time constant of the final approach
     (preferred speed ``min(speed, d / slow_time)``); ORCA looks ``time_horizon`` s ahead for robots and
-    ``wall_horizon`` s for walls, treating robots as discs ``margin`` m larger than they are.
+    ``wall_horizon`` s for walls, treating robots as discs ``margin`` m larger than they are. Paths
+    follow fields over the free space of a robot ``clearance`` m larger (a target outside it, in a
+    passage too narrow for that, is approached down the world's own field).
     """
 
     def __init__(self, env: ObstacleEnv, speed: float = 1.2, slow_time: float = 0.5, time_horizon: float = 1.5,
-                 wall_horizon: float = 0.3, margin: float = 0.02, neighbour_distance: float = 2.0) -> None:
+                 wall_horizon: float = 0.3, margin: float = 0.02, neighbour_distance: float = 2.0,
+                 clearance: float = 0.05) -> None:
         self.env = env
         self.speed, self.slow_time = speed, slow_time
         self.time_horizon, self.wall_horizon = time_horizon, wall_horizon
         self.margin, self.neighbour_distance = margin, neighbour_distance
+        self.clearance = clearance
         self._sim: pyrvo.RVOSimulator | None = None
         self._walls_of: object = None
+        self._space: FreeSpace | None = None
+        self._fields = None
+        self._own: np.ndarray = np.zeros(0, bool)  # per target: its path follows the planner's field
+        self._lead = np.zeros(0, dtype=np.intp)  # per goal: the target whose field leads there
+        self._goal_points = np.zeros((0, 2))  # per goal: where its robot stops (a target, or a pair's midpoint)
         self.target = np.zeros(0, dtype=np.intp)
 
     def reset(self) -> None:
@@ -85,16 +100,53 @@ class Planner:
             for p in env.snapshot().robot_positions.tolist():
                 sim.add_agent((p[0], p[1]))
             self._sim, self._walls_of = sim, world
+            try:
+                self._space = FreeSpace(world.occupancy, env.robot_radius + self.clearance)
+            except MapError:  # no room for the larger robot anywhere: the world's fields only
+                self._space = None
+        targets = env.snapshot().target_positions
+        self._own = np.zeros(len(targets), bool) if self._space is None else self._space.reaches(targets)
+        self._fields = self._space.fields(targets[self._own]) if self._own.any() else None
+        self._lead, self._goal_points = self._goals(targets, 2.0 * env.success_distance - 0.02)
+
+    @staticmethod
+    def _goals(targets: np.ndarray, pair_distance: float) -> tuple[np.ndarray, np.ndarray]:
+        """Targets paired greedily, nearest pairs first, when closer than ``pair_distance``: one goal per pair
+        (its midpoint, led to by the first target's field) and one per single target."""
+        apart = np.linalg.norm(targets[:, None, :] - targets[None, :, :], axis=-1)
+        paired = np.zeros(len(targets), bool)
+        lead, points = [], []
+        for flat in np.argsort(apart, axis=None, kind="stable").tolist():
+            a, b = divmod(flat, len(targets))
+            if a < b and apart[a, b] < pair_distance and not paired[a] and not paired[b]:
+                paired[[a, b]] = True
+                lead.append(a)
+                points.append(0.5 * (targets[a] + targets[b]))
+        for k in np.flatnonzero(~paired).tolist():
+            lead.append(k)
+            points.append(targets[k])
+        return np.array(lead, dtype=np.intp), np.array(points).reshape(-1, 2)
 
     def preferred_velocities(self) -> np.ndarray:
-        """[N, 2]: each robot's velocity down its assigned target's field (zero without a target)."""
+        """[N, 2]: each robot's velocity down its goal's field (zero without a goal); the last few
+        centimetres to a pair's midpoint in a straight line."""
         distances, descent = self.env.robot_distances
-        self.target = assign(distances)
+        positions = self.env.snapshot().robot_positions
+        if self._fields is not None:
+            descent = descent.copy()
+            descent[:, self._own] = self._fields.read(positions)[1]
+        goal = assign(distances[:, self._lead])
+        self.target = np.where(goal >= 0, self._lead[goal], -1)
         preferred = np.zeros((self.env.num_robots, 2))
-        has = np.flatnonzero(self.target >= 0)
+        has = np.flatnonzero(goal >= 0)
         k = self.target[has]
         speed = np.minimum(self.speed, distances[has, k] / self.slow_time)
         preferred[has] = descent[has, k] * speed[:, None]
+        to_point = self._goal_points[goal[has]] - positions[has]
+        gap = np.hypot(to_point[:, 0], to_point[:, 1])
+        close = (distances[has, k] < 2.0 * self.env.success_distance) & (gap > 0.0)
+        step = np.minimum(self.speed, gap / self.slow_time) / np.maximum(gap, 1e-12)
+        preferred[has[close]] = to_point[close] * step[close, None]
         return preferred
 
     def actions(self) -> np.ndarray:
@@ -114,17 +166,19 @@ class Planner:
         """Each robot's planned path to its assigned target (a polyline [L, 2] down the field; empty without one)."""
         snap = self.env.snapshot()
         fields = self.env.distance_fields
+        own = np.cumsum(self._own) - 1  # a target's column among the planner's own fields
         out = []
         for i, k in enumerate(self.target.tolist()):
             if k < 0:
                 out.append(np.zeros((0, 2)))
                 continue
+            path_fields, column = (self._fields, own[k]) if self._own[k] else (fields, k)
             point, line = snap.robot_positions[i].copy(), [snap.robot_positions[i].copy()]
             for _ in range(limit):
-                distance, descent = fields.read(point[None, :])
-                if distance[0, k] <= step:
+                distance, descent = path_fields.read(point[None, :])
+                if distance[0, column] <= step:
                     break
-                point = point + step * descent[0, k]
+                point = point + step * descent[0, column]
                 line.append(point.copy())
             line.append(fields.targets[k].copy())
             out.append(np.array(line))
