@@ -1,4 +1,4 @@
-"""The ``tdec`` command: train, eval, models, plot, render, reproduce, reference and bench (ROS-free), and graph
+"""The ``tdec`` command: train, eval, models, plot, render, export, reproduce, reference and bench (ROS-free), and graph
 (``tdec_policy.ros``).
 
 Each subcommand is registered by one function in :data:`SUBCOMMANDS` that adds its parser
@@ -221,6 +221,41 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="write a model's actors as ONNX, with a JSON sidecar, for a robot's own stack",
+                       description="Write every robot's actor of MODEL as one ONNX graph (observation and robot_id in, "
+                                   "action out; normaliser, input order and hold term folded in) and, beside it, a "
+                                   "JSON sidecar: the observation layout, the action bounds, the dynamics and the "
+                                   "scenario settings it was trained on (tdec_policy.core.export).")
+    p.add_argument("model", help="run directory, checkpoint file or published model folder of an actor learner "
+                   "(madpg, madpg_tdec, mappo, mappo_tdec)")
+    p.add_argument("--onnx", required=True, type=Path, help="the ONNX file to write; its sidecar goes beside it "
+                   "(policy.onnx -> policy.json)")
+    p.add_argument("--check", type=int, default=1000, metavar="N",
+                   help="first hold onnxruntime to the numpy forward on N observations the policy records in its "
+                        "scenario, within 1e-5 (0: skip; default 1000)")
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from tdec_policy.core.export import export_onnx, sidecar_path
+
+    if args.check < 0:
+        raise UserError("--check must be 0 or more")
+    info = export_onnx(args.model, args.onnx, args.check)
+    onnx_path = args.onnx.resolve()
+    print(f"{info['algo']} on {info['scenario_settings']['scenario']}, {info['robots']} robots "
+          f"({info['actor_type']} actor): {onnx_path}")
+    print(f"sidecar (observation layout, action bounds, dynamics, scenario settings): {sidecar_path(onnx_path)}")
+    if "check" in info:
+        c = info["check"]
+        print(f"checked: onnxruntime against the numpy forward on {c['observations']} recorded observations, "
+              f"largest difference {c['max_abs_error']:.3g} (tolerance {c['tolerance']:g})")
+    print(f"next: deploy --id 1 --ros-args -p checkpoint:={onnx_path} -p backend:=onnxruntime (ros2 run tdec_policy "
+          "deploy on a full install); from C++: docs/robot_stack.md, 'ONNX for a C++ stack'")
+    return 0
+
+
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="update time madpg_tdec vs madpg, training steps/s, paper-B projection")
     p.add_argument("--only", action="append", default=None, help="run only these benchmarks (repeatable)")
@@ -292,7 +327,8 @@ def _run_graph(args: argparse.Namespace) -> int:
 
 # Subcommand registry: append a function here to add a subcommand.
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_train, _add_eval, _add_models, _add_plot, _add_render, _add_bench, _add_graph, _add_reproduce, _add_reference]
+    _add_train, _add_eval, _add_models, _add_plot, _add_render, _add_export, _add_bench, _add_graph, _add_reproduce,
+    _add_reference]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -164,11 +164,11 @@ def matmul_fixed_order(h: np.ndarray, weight: np.ndarray) -> np.ndarray:
 
 
 # Eigen's float32 tanh (13/6-degree rational minimax, within ~2 ulp; also onnxruntime's MLAS tanh).
-_TANH_CLAMP = np.float32(7.90531110763549805)
-_TANH_NUMERATOR = tuple(np.float32(c) for c in (
+TANH_CLAMP = np.float32(7.90531110763549805)
+TANH_NUMERATOR = tuple(np.float32(c) for c in (
     -2.76076847742355e-16, 2.00018790482477e-13, -8.60467152213735e-11, 5.12229709037114e-08,
     1.48572235717979e-05, 6.37261928875436e-04, 4.89352455891786e-03))
-_TANH_DENOMINATOR = tuple(np.float32(c) for c in (
+TANH_DENOMINATOR = tuple(np.float32(c) for c in (
     1.19825839466702e-06, 1.18534705686654e-04, 2.26843463243900e-03, 4.89352518554385e-03))
 
 
@@ -179,14 +179,14 @@ def tanh_fixed_order(x: np.ndarray) -> np.ndarray:
     AVX-512 machines have their own); a rational form evaluated one whole-array operation at a
     time (never fused) leaves only correctly rounded IEEE-754 steps.
     """
-    x = np.clip(np.asarray(x, np.float32), -_TANH_CLAMP, _TANH_CLAMP)
+    x = np.clip(np.asarray(x, np.float32), -TANH_CLAMP, TANH_CLAMP)
     x2 = x * x
-    p = np.full_like(x, _TANH_NUMERATOR[0])
-    for c in _TANH_NUMERATOR[1:]:
+    p = np.full_like(x, TANH_NUMERATOR[0])
+    for c in TANH_NUMERATOR[1:]:
         p *= x2
         p += c
-    q = np.full_like(x, _TANH_DENOMINATOR[0])
-    for c in _TANH_DENOMINATOR[1:]:
+    q = np.full_like(x, TANH_DENOMINATOR[0])
+    for c in TANH_DENOMINATOR[1:]:
         q *= x2
         q += c
     p *= x
@@ -347,6 +347,12 @@ class HoldTerm:
     @property
     def assigned(self) -> bool:
         return self._assignments is not None
+
+    @property
+    def assignments(self) -> np.ndarray | None:
+        """Every assignment it minimises over [P, robots] (each robot's target, -1 for none; this robot first):
+        what an export repeats in its graph."""
+        return self._assignments
 
     def as_tensor(self) -> torch.Tensor:
         return torch.tensor(self.spec, dtype=torch.float64)
@@ -515,9 +521,9 @@ def load_actor(checkpoint: str | Path, robot_id: int) -> Actor:
     actors = ckpt.get("actors")
     if not actors:
         raise ValueError(f"{checkpoint}: algorithm {ckpt['meta'].get('algo')!r} has no actor networks")
-    if not 1 <= robot_id <= len(actors):
-        raise ValueError(f"robot_id {robot_id} out of range 1..{len(actors)}")
-    return actor_from_state_dict(actors[robot_id - 1])
     if "entity_actor" in actors[0]:  # without importing entity_nets, which imports this module
         raise ValueError(f"{checkpoint}: an {ckpt['meta'].get('algo')} model serves teams of any size: load it with "
                          "tdec_policy.core.entity_nets.load_team_actor(checkpoint, layout)")
+    if not 1 <= robot_id <= len(actors):
+        raise ValueError(f"robot_id {robot_id} out of range 1..{len(actors)}")
+    return actor_from_state_dict(actors[robot_id - 1])

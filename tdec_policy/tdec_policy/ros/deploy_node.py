@@ -34,6 +34,9 @@ keeps the last estimate. A stamp more than max(targets_timeout, 1 s) before the 
 restarted simulation (a reset of its time): the estimate starts again. Until two arrays have arrived
 the velocities are unknown and the robot waits.
 
+``backend:=onnxruntime`` runs an ONNX file written by ``tdec export`` (its sidecar gives the scenario) through
+onnxruntime, as a robot's own stack would; the default ``numpy`` runs the checkpoint's bit-identical numpy forward.
+
 It stops its robot -- publishes a zero Twist at every tick -- while its own or a peer's odometry is
 older than ``odom_timeout``, the targets are older than ``targets_timeout`` (0: never, for targets
 published once and latched), an input is missing, or the frames disagree; age is the node's clock
@@ -56,6 +59,7 @@ from rclpy.qos import QoSProfile
 from rclpy.time import Time
 
 from tdec_policy.core.checkpoint import load_checkpoint
+from tdec_policy.core.export import OnnxActor
 from tdec_policy.core.nets import load_actor
 from tdec_policy.core.rollout import env_factory
 from tdec_policy.ros.agent_node import parse_robot_id
@@ -80,9 +84,13 @@ from tdec_sim.ros.plumbing import (
     wall_timer,
 )
 
+BACKENDS = ("numpy", "onnxruntime")
 PARAMETERS: dict[str, Param | tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
-    "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation or dynamic_targets policy; required"),
+    "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation or dynamic_targets policy, or with "
+                       "backend:=onnxruntime its `tdec export` ONNX file; required"),
+    "backend": Param("numpy", "how the actor runs: numpy (the checkpoint's bit-identical forward) or onnxruntime "
+                              "(an ONNX file from `tdec export`, as a robot's own stack runs it)", OneOf(BACKENDS)),
     "rate": (0.0, "actions per second on the node's clock; 0: one per step of the trained world (10 Hz)"),
     "odom_timeout": (0.5, "seconds after which this robot's or a peer's odometry is too old: the robot stops"),
     "targets_timeout": (1.0, "seconds after which the targets are too old (0: never, for latched targets)"),
@@ -127,18 +135,25 @@ class DeployNode(Node):
         if not p["checkpoint"]:
             raise StartupError("deploy: parameter checkpoint is required: a tdec run directory or checkpoint.pt")
         try:  # a checkpoint deploy cannot drive a robot with: one line, exit 2 (create_node_or_exit)
-            meta = load_checkpoint(p["checkpoint"])["meta"]
-            cfg = meta["train_config"]
+            if p["backend"] == "onnxruntime":
+                self.actor = OnnxActor(p["checkpoint"], self.robot_id)
+                cfg, algo = self.actor.info["scenario_settings"], self.actor.info["algo"]
+            elif str(p["checkpoint"]).endswith(".onnx"):
+                raise ValueError("an ONNX export runs with -p backend:=onnxruntime")
+            else:
+                meta = load_checkpoint(p["checkpoint"])["meta"]
+                cfg, algo = meta["train_config"], meta["algo"]
             env = env_factory(cfg["scenario"], cfg.get("env", ""), cfg.get("num_agents", 0), cfg.get("max_steps", 0),
                               cfg.get("env_kwargs", ""))()
             layout = [name for name, _ in env.observation_layout()]
             if layout not in DEPLOYABLE_LAYOUTS or getattr(env, "dynamics", None) is None:
-                raise ValueError(f"a {meta['scenario']} policy observes {layout}; deploy rebuilds "
+                raise ValueError(f"a {cfg['scenario']} policy observes {layout}; deploy rebuilds "
                                  f"{' or '.join(map(str, DEPLOYABLE_LAYOUTS))} from Odometry and a PoseArray "
                                  "(navigation and dynamic_targets policies)")
             if not 1 <= self.robot_id <= env.num_robots:
                 raise ValueError(f"robot_id {self.robot_id} out of range 1..{env.num_robots} of the checkpoint")
-            self.actor = load_actor(p["checkpoint"], self.robot_id)
+            if p["backend"] == "numpy":
+                self.actor = load_actor(p["checkpoint"], self.robot_id)
         except (OSError, ValueError, KeyError, ImportError) as err:
             raise StartupError(f"deploy: parameter checkpoint:={p['checkpoint']!r}: {err}") from None
         self.observes_target_velocities = "target_velocities" in layout
@@ -167,8 +182,9 @@ class DeployNode(Node):
         if p["status_period"] > 0:
             wall_timer(self, p["status_period"], self._log_status)
         self.get_logger().info(
-            f"deploying robot {self.robot_id} of {self.num_robots} ({meta['algo']} on {meta['scenario']}, "
-            f"{self.num_targets} targets, {p['drive']} drive) at {self.rate:g} Hz from {p['checkpoint']}")
+            f"deploying robot {self.robot_id} of {self.num_robots} ({algo} on {cfg['scenario']}, "
+            f"{self.num_targets} targets, {p['drive']} drive) at {self.rate:g} Hz from {p['checkpoint']} "
+            f"({p['backend']})")
 
     def _on_targets(self, msg: PoseArray) -> None:
         """Take a target array unless its stamp is a duplicate, older than the last, or stale (then log why)."""
