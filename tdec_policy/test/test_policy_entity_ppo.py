@@ -265,6 +265,10 @@ def test_one_model_loads_evaluates_and_deploys_at_another_team_size(tmp_path: Pa
     np.testing.assert_array_equal(same.act(x[2]), actor.act(x)[2])
     assert actor.obs_dim == x.shape[1] and isinstance(actor.for_layout(_observations("navigation", 2)[1]),
                                                         EntityActor)
+    from tdec_policy.core.render import trace_episode
+
+    trace = trace_episode(best, seed=7, env_kwargs=_team(4))  # tdec render's episode, in a team of 4
+    assert trace.snapshots[0].robot_positions.shape == (4, 2) and len(trace.task_names) == 4
     from tdec_policy.core.nets import load_actor
 
     with pytest.raises(ValueError, match="load_team_actor"):  # the plain loader says which one to use

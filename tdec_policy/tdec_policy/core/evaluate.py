@@ -43,7 +43,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_S
     per_run = []
     meta: dict[str, Any] = {}
     for run_dir in run_dirs(path):
-        run, ckpt = load_run(run_dir, overrides=_with_env_kwargs(run_dir, env_kwargs) if env_kwargs else None)
+        run, ckpt = load_run(run_dir, overrides=with_env_kwargs(run_dir, env_kwargs) if env_kwargs else None)
         meta = {**ckpt["meta"], "task_names": list(run.eval_runner.task_names)}  # a mix of teams: kinds of sub-task
         stats = evaluate(run.eval_runner, episodes, seed_base=seed_base, per_episode=per_episode)
         per_run.append({"run": str(run_dir), "seed": run.train_cfg.seed, "episode": run.episode, **stats})
@@ -63,7 +63,7 @@ def evaluate_checkpoint(path: str | Path, episodes: int, seed_base: int = TEST_S
     }
 
 
-def _with_env_kwargs(run_dir: Path, env_kwargs: dict[str, Any]) -> TrainConfig:
+def with_env_kwargs(run_dir: Path, env_kwargs: dict[str, Any]) -> TrainConfig:
     """The run's saved TrainConfig with ``env_kwargs`` merged over its own: that one world, not the run's mix of
     teams (``env_mix``) if it had one."""
     cfg = from_dict(TrainConfig, load_checkpoint(run_dir)["meta"]["train_config"])

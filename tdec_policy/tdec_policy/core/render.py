@@ -63,13 +63,18 @@ def record_step(trace: EpisodeTrace, env: Any, agents: list[str], infos: dict[st
         trace.paths.append(paths())
 
 
-def trace_episode(path: str | Path, seed: int = TEST_SEED_BASE) -> EpisodeTrace:
-    """Run one deterministic episode of the run or checkpoint at ``path`` and record its geometry and rewards."""
-    run, _ = load_run(path)
-    runner = run.eval_runner
+def trace_episode(path: str | Path, seed: int = TEST_SEED_BASE,
+                  env_kwargs: dict[str, Any] | None = None) -> EpisodeTrace:
+    """Run one deterministic episode of the run or checkpoint at ``path`` and record its geometry and rewards;
+    ``env_kwargs`` over the run's own scenario arguments pick another world, as ``tdec eval --env-kwargs`` (a model
+    for any team: another team size)."""
+    from tdec_policy.core.evaluate import run_dirs, with_env_kwargs
+
+    run, _ = load_run(path, overrides=with_env_kwargs(run_dirs(path)[0], env_kwargs) if env_kwargs else None)
+    runner = run.eval_runner.runner_for(seed)  # a mix of teams plays this seed's member
     env = runner.env
-    trace = EpisodeTrace(tuple(run.spec.task_names), grid_size=getattr(env, "grid_size", None))
-    agents = run.spec.agents
+    trace = EpisodeTrace(tuple(runner.spec.task_names), grid_size=getattr(env, "grid_size", None))
+    agents = runner.spec.agents
 
     def record(t: int, infos: dict[str, dict]) -> None:
         record_step(trace, env, agents, infos if t > 0 else None)
@@ -163,9 +168,10 @@ def render_trace(trace: EpisodeTrace, out: str | Path, title: str = "", fps: int
     return out
 
 
-def render(path: str | Path, out: str | Path, seed: int = TEST_SEED_BASE, fps: int = 8) -> Path:
-    """Trace and draw one evaluation episode of the run or checkpoint at ``path``."""
-    trace = trace_episode(path, seed)
+def render(path: str | Path, out: str | Path, seed: int = TEST_SEED_BASE, fps: int = 8,
+           env_kwargs: dict[str, Any] | None = None) -> Path:
+    """Trace and draw one evaluation episode of the run or checkpoint at ``path`` (in another world: ``env_kwargs``)."""
+    trace = trace_episode(path, seed, env_kwargs)
     total = float(np.sum(trace.task_rewards))
     return render_trace(trace, out, title=f"{Path(path).name}, seed {seed}: return {total:.1f} (sum over robots)",
                         fps=fps)
