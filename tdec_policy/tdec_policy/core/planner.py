@@ -66,8 +66,8 @@ class Planner:
     ``speed`` (m/s) is the cruising speed, ``slow_time`` (s) the time constant of the final approach
     (preferred speed ``min(speed, d / slow_time)``); ORCA looks ``time_horizon`` s ahead for robots and
     ``wall_horizon`` s for walls, treating robots as discs ``margin`` m larger than they are. Paths
-    follow fields over the free space of a robot ``clearance`` m larger (a target outside it, in a
-    passage too narrow for that, is approached down the world's own field).
+    follow fields over the free space of a robot ``clearance`` m larger (a robot or target outside it,
+    in a passage too narrow for that, goes by the world's own field).
     """
 
     def __init__(self, env: ObstacleEnv, speed: float = 1.2, slow_time: float = 0.5, time_horizon: float = 1.5,
@@ -132,9 +132,10 @@ class Planner:
         centimetres to a pair's midpoint in a straight line."""
         distances, descent = self.env.robot_distances
         positions = self.env.snapshot().robot_positions
-        if self._fields is not None:
+        if self._fields is not None:  # robots outside the planner's free space (a narrow passage) keep the world's
+            inside = np.flatnonzero(self._space.reaches(positions))
             descent = descent.copy()
-            descent[:, self._own] = self._fields.read(positions)[1]
+            descent[np.ix_(inside, np.flatnonzero(self._own))] = self._fields.read(positions[inside])[1]
         goal = assign(distances[:, self._lead])
         self.target = np.where(goal >= 0, self._lead[goal], -1)
         preferred = np.zeros((self.env.num_robots, 2))

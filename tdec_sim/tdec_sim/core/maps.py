@@ -34,6 +34,8 @@ import numpy as np
 import yaml
 from scipy import ndimage
 
+from tdec_sim.core.errors import ScenarioError
+
 OCCUPIED, FREE, UNKNOWN = 100, 0, -1  # nav_msgs/OccupancyGrid's values
 MAP_MODES = ("trinary", "scale", "raw")
 REQUIRED_KEYS = ("image", "resolution", "origin", "negate", "occupied_thresh", "free_thresh")
@@ -47,7 +49,7 @@ SPAWN_CLEARANCE_CELLS = 1.0  # robots and targets start this many map cells furt
 _PLACEMENT_TRIES = 2_000  # per disc, as B's rejection sampling
 
 
-class MapError(ValueError):
+class MapError(ScenarioError):
     """A map that cannot be used: one line saying what is wrong and what to do (``tdec`` exits 2 on it)."""
 
 
@@ -413,7 +415,7 @@ class DistanceFields:
         straight = np.abs(rel)
         gradient += rel / np.maximum(straight, 1e-12)  # the straight line's part (zero at the target)
         gradient /= -np.maximum(np.abs(gradient), 1e-12)
-        descent = np.ascontiguousarray(gradient.T).view(np.float64).reshape(len(points), -1, 2)
+        descent = np.ascontiguousarray(gradient.T).view(np.float64).reshape(len(points), len(self.targets), 2)
         return (straight + excess.real).T, descent
 
 
