@@ -18,8 +18,8 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
-from typing import NoReturn
 
+from tdec_policy.core.arguments import OneLineParser, count, json_object, refuse
 from tdec_policy.core.config import (
     AlgoConfig,
     TrainConfig,
@@ -31,6 +31,7 @@ from tdec_policy.core.config import (
 from tdec_policy.core.errors import UserError
 from tdec_policy.core.reference import add_parser as _add_reference
 from tdec_policy.core.reproduce import add_parser as _add_reproduce
+from tdec_sim.core.errors import ScenarioError
 
 # Flags with their own dedicated option; every other config field gets a generated --flag.
 _DEDICATED = {"scenario", "algo", "episodes", "seed", "env", "num_agents"}
@@ -57,15 +58,15 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train one or several seeds of an algorithm on a scenario")
     p.add_argument("--scenario", default="navigation", help="treasure_hunt, navigation or dynamic_targets")
     p.add_argument("--algo", default=None, help="algorithm (default: the scenario's paper algorithm)")
-    p.add_argument("--episodes", type=int, default=None, help="training episodes (default: the paper's)")
-    p.add_argument("--seed", type=int, default=1, help="seed of a single run (default 1)")
+    p.add_argument("--episodes", type=count(1), default=None, help="training episodes (default: the paper's)")
+    p.add_argument("--seed", type=count(0), default=1, help="seed of a single run (default 1)")
     p.add_argument("--seeds", type=parse_seeds, default=None, help="several seeds, e.g. 1-10, into OUT/seed_K")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--resume", action="store_true", help="continue the run(s) in --out")
-    p.add_argument("--stop-after", type=int, default=None, metavar="K",
+    p.add_argument("--stop-after", type=count(1), default=None, metavar="K",
                    help="stop after K episodes in this invocation (checkpointed; continue with --resume)")
     p.add_argument("--env", default="", help="user ParallelEnv factory 'module:callable' instead of --scenario")
-    p.add_argument("--num-agents", type=int, default=0, help="number of robots (0: scenario default)")
+    p.add_argument("--num-agents", type=count(0), default=0, help="number of robots (0: scenario default)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any hyper-parameter (repeatable)")
     docs = {**field_docs(TrainConfig), **field_docs(AlgoConfig)}
@@ -76,12 +77,6 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         group.add_argument(f"--{f.name.replace('_', '-')}", dest=f"field_{f.name}", default=None,
                            metavar="V", help=docs.get(f.name, "").replace("%", "%%"))  # argparse formats help
     p.set_defaults(func=cmd_train)
-
-
-def refuse(message: str) -> NoReturn:
-    """A bad setting: one line on stderr and exit status 2 (a usage error, as argparse's)."""
-    print(message, file=sys.stderr)
-    raise SystemExit(2)
 
 
 def build_configs(args: argparse.Namespace) -> tuple[TrainConfig, AlgoConfig]:
@@ -135,16 +130,17 @@ def _add_eval(sub: argparse._SubParsersAction) -> None:
                               "folder loads as its model; `tdec models` lists them)")
     p.add_argument("dir", help="run directory (or a directory of seed_* runs, pooled), checkpoint file, or a "
                    "published model's folder (results/published/NAME)")
-    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per run")
-    p.add_argument("--env-kwargs", default="", help='JSON object of scenario arguments over the run\'s own, '
-                   'e.g. \'{"drive": "differential"}\' to drive unicycles with a holonomic policy')
+    p.add_argument("--episodes", type=count(1), default=100, help="evaluation episodes per run")
+    p.add_argument("--env-kwargs", type=json_object, default={},
+                   help='JSON object of scenario arguments over the run\'s own, e.g. \'{"drive": "differential"}\' to '
+                        'drive unicycles with a holonomic policy')
     p.set_defaults(func=cmd_eval)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from tdec_policy.core.evaluate import evaluate_checkpoint, format_table
 
-    result = evaluate_checkpoint(args.dir, args.episodes, env_kwargs=json.loads(args.env_kwargs or "{}"))
+    result = evaluate_checkpoint(args.dir, args.episodes, env_kwargs=args.env_kwargs)
     print(format_table(result))
     summary = {k: v for k, v in result.items() if k != "runs"}
     print(json.dumps(summary))
@@ -199,7 +195,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     labels = [x.strip() for x in args.labels.split(",")] if args.labels else None
     if labels is not None and len(labels) != len(args.dirs):
-        raise SystemExit(f"tdec plot: --labels names {len(labels)} curves for {len(args.dirs)} directories")
+        raise UserError(f"--labels names {len(labels)} curves for {len(args.dirs)} directories")
     print(plot(args.dirs, args.out, args.title, labels))
     return 0
 
@@ -208,8 +204,8 @@ def _add_render(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("render", help="draw one evaluation episode of a trained policy as an animated GIF")
     p.add_argument("path", help="run directory or checkpoint file (e.g. best.pt)")
     p.add_argument("--out", required=True, help="GIF file to write")
-    p.add_argument("--seed", type=int, default=None, help="episode seed (default: the first `tdec eval` seed)")
-    p.add_argument("--fps", type=int, default=8, help="frames (steps) per second")
+    p.add_argument("--seed", type=count(0), default=None, help="episode seed (default: the first `tdec eval` seed)")
+    p.add_argument("--fps", type=count(1), default=8, help="frames (steps) per second")
     p.set_defaults(func=cmd_render)
 
 
@@ -231,7 +227,7 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
                    "(madpg, madpg_tdec, mappo, mappo_tdec)")
     p.add_argument("--onnx", required=True, type=Path, help="the ONNX file to write; its sidecar goes beside it "
                    "(policy.onnx -> policy.json)")
-    p.add_argument("--check", type=int, default=1000, metavar="N",
+    p.add_argument("--check", type=count(0), default=1000, metavar="N",
                    help="first hold onnxruntime to the numpy forward on N observations the policy records in its "
                         "scenario, within 1e-5 (0: skip; default 1000)")
     p.set_defaults(func=cmd_export)
@@ -240,8 +236,6 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
 def cmd_export(args: argparse.Namespace) -> int:
     from tdec_policy.core.export import export_onnx, sidecar_path
 
-    if args.check < 0:
-        raise UserError("--check must be 0 or more")
     info = export_onnx(args.model, args.onnx, args.check)
     onnx_path = args.onnx.resolve()
     print(f"{info['algo']} on {info['scenario_settings']['scenario']}, {info['robots']} robots "
@@ -276,7 +270,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     names = args.only or list(benchmarks)
     unknown = [n for n in names if n not in benchmarks]
     if unknown:
-        raise SystemExit(f"unknown benchmark(s) {unknown}; choose from {list(benchmarks)}")
+        raise UserError(f"unknown benchmark(s) {unknown}; choose from {list(benchmarks)}")
     results = {name: benchmarks[name]() for name in names}
     print("\n".join(text for layer in layers if (text := layer.format_results(results))))
     if args.json:
@@ -292,11 +286,11 @@ def _add_graph(sub: argparse._SubParsersAction) -> None:
                                    "ROS_DOMAIN_ID, follow the run, stop it cleanly and summarise it "
                                    "(tdec_policy.ros.graph).")
     p.add_argument("--scenario", default="navigation", choices=("navigation", "dynamic_targets"))
-    p.add_argument("--agents", type=int, default=3, help="number of robots N")
-    p.add_argument("--episodes", type=int, default=200, help="episodes the world runs")
-    p.add_argument("--episode-length", type=int, default=0, help="steps per episode (0: the paper's 50)")
+    p.add_argument("--agents", type=count(1), default=3, help="number of robots N")
+    p.add_argument("--episodes", type=count(1), default=200, help="episodes the world runs")
+    p.add_argument("--episode-length", type=count(0), default=0, help="steps per episode (0: the paper's 50)")
     p.add_argument("--algo", default="madpg_tdec", choices=ROS_TRAINABLE)
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=count(0), default=1)
     p.add_argument("--out", type=Path, required=True, help="run directory")
     p.add_argument("--no-record", action="store_true", help="do not record a bag")
     p.add_argument("--resume", action="store_true",
@@ -307,22 +301,28 @@ def _add_graph(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--namespace", default="", metavar="NS",
                    help="run the fleet in namespace NS (/NS/world, /NS/robot<i>/agent, ...; /clock, /tf and "
                         "/tf_static become /NS/clock, ...)")
-    p.add_argument("--fleets", type=int, default=1, metavar="K",
+    p.add_argument("--fleets", type=count(1), default=1, metavar="K",
                    help="K fleets (world + agents each, in NS/fleet1..K, seeds SEED..SEED+K-1, each running "
                         "--episodes) and one trainer learning from all of them")
+    p.add_argument("--pick-episodes", type=count(0), default=0, metavar="N",
+                   help="also let this world's published pick drive its own fleet (NS/pick, the stock agents "
+                        "loading it) for N test episodes beside the training, scored against its published test")
+    p.add_argument("--test-episodes", type=count(1), default=20, metavar="N",
+                   help="test episodes of the closing table: the trained team beside the published pick, the "
+                        "controller, random actions and standing still, on the same seeds (default 20)")
+    p.add_argument("--view", action="store_true", help="serve the graph live to Foxglove (the view node)")
+    p.add_argument("--view-port", type=count(1), default=8765, metavar="PORT",
+                   help="the view's WebSocket port (default 8765, Foxglove's)")
     p.set_defaults(func=_run_graph)
 
 
 def _run_graph(args: argparse.Namespace) -> int:
     from tdec_policy.ros.graph import run_graph
 
-    if args.fleets < 1:
-        raise SystemExit("tdec graph: --fleets must be 1 or more")
-
     try:
         return run_graph(args)
-    except (KeyError, ValueError) as exc:
-        raise SystemExit(f"tdec graph: {exc.args[0] if exc.args else exc}") from None
+    except KeyError as exc:
+        raise UserError(exc.args[0] if exc.args else str(exc)) from None
 
 
 # Subcommand registry: append a function here to add a subcommand.
@@ -332,7 +332,7 @@ SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tdec", description="Task-decomposed multi-agent RL (tdec)")
+    parser = OneLineParser(prog="tdec", description="Task-decomposed multi-agent RL (tdec)")
     sub = parser.add_subparsers(dest="command", required=True)
     for add in SUBCOMMANDS:
         add(sub)
@@ -344,8 +344,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except UserError as exc:  # a user's path, file or module: one line, exit 2 like argparse's usage errors
-        print(f"tdec {args.command}: {exc}", file=sys.stderr)
+    except (UserError, ScenarioError) as exc:  # a user's path, file, module or world: one line, exit 2
+        print(f"tdec {args.command}: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -42,8 +43,9 @@ def test_train_eval_plot_round_trip(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert set(curves([out / "seed_1", out / "seed_2"], ["one", "two"])) == {"one", "two"}
     assert set(curves([out / "seed_1", out / "seed_2"])) == {"madpg_tdec"}
     assert main(["plot", str(out / "seed_1"), str(out / "seed_2"), "--labels", "one,two", "--out", str(png)]) == 0
-    with pytest.raises(SystemExit, match="--labels names 1 curves for 2"):
-        main(["plot", str(out / "seed_1"), str(out / "seed_2"), "--labels", "one", "--out", str(png)])
+    capsys.readouterr()
+    assert main(["plot", str(out / "seed_1"), str(out / "seed_2"), "--labels", "one", "--out", str(png)]) == 2
+    assert "--labels names 1 curves for 2" in capsys.readouterr().err
 
 
 def test_user_env_without_reward_vector_trains_with_one_task(tmp_path: Path) -> None:
@@ -77,9 +79,10 @@ def test_bench_functions_return_numbers() -> None:
     assert "projected" in bench.format_results({"updates": updates, "training": training})
 
 
-def test_bench_command_offers_the_ros_free_and_the_graph_benchmarks_together() -> None:
-    with pytest.raises(SystemExit, match=r"unknown benchmark\(s\) \['nope'\]; choose from .*'updates'.*'soak'"):
-        main(["bench", "--only", "nope"])
+def test_bench_command_offers_the_ros_free_and_the_graph_benchmarks_together(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--only", "nope"]) == 2
+    assert re.search(r"unknown benchmark\(s\) \['nope'\]; choose from .*'updates'.*'soak'", capsys.readouterr().err)
 
 
 def test_plot_keeps_the_success_rate_band_within_0_and_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -175,3 +178,37 @@ def test_every_command_prints_its_help(command: str, capsys: pytest.CaptureFixtu
         main([command, "--help"])
     assert ended.value.code == 0
     assert "usage: tdec" in capsys.readouterr().out
+
+
+def test_mappo_on_a_user_env_with_box_0_1_actions_sends_it_only_actions_inside_the_box_and_keeps_its_task_names(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """mpe2's simple_spread (Box(0, 1)) with tasks named on the env: PPO's Gaussian samples reach the env clipped to
+    the Box (PettingZoo warned on each one outside it: 31,191 lines in 1,000 episodes), the learner keeps the
+    sample it drew, and the run's sub-tasks carry the env's names, not task1..3."""
+    import logging
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    try:
+        with caplog.at_level(logging.WARNING):
+            assert main(["train", "--env", "mpe_spread_tdec:make", "--algo", "mappo_tdec", "--episodes", "8",
+                         "--out", str(tmp_path), "--set", "eval_interval=4", "--set", "eval_episodes=1",
+                         "--set", "ppo_rollout_steps=50", "--set", "ppo_sort_inputs=false"]) == 0
+    finally:
+        sys.path.remove(str(Path(__file__).parent))
+    outside = [r.getMessage() for r in caplog.records if "outside action space" in r.getMessage()]
+    assert outside == [], outside[:3]
+    meta = load_checkpoint(tmp_path)["meta"]
+    assert meta["task_names"] == ["landmark1", "landmark2", "landmark3"]
+
+
+def test_the_action_adapter_clips_to_the_box_and_leaves_the_learners_sample_alone() -> None:
+    from tdec_policy.core.spec import ActionAdapter, EnvSpec
+
+    spec = EnvSpec(agents=("a", "b"), obs_dim=1, num_tasks=1, task_names=("t",), continuous=True, act_dim=2,
+                   num_actions=0, act_low=(0.0, 0.0), act_high=(1.0, 1.0))
+    sample = np.array([[2.0, -0.5], [-3.0, 0.25]], np.float32)
+    kept = sample.copy()
+    sent = ActionAdapter(spec, discrete_learner=False).to_env(sample)
+    np.testing.assert_array_equal(sent["a"], [1.0, 0.25])
+    np.testing.assert_array_equal(sent["b"], [0.0, 0.625])
+    np.testing.assert_array_equal(sample, kept)

@@ -361,7 +361,15 @@ def typed_overrides(cls: type, overrides: dict[str, str]) -> dict[str, object]:
     unknown = sorted(set(overrides) - names)
     if unknown:
         raise KeyError(f"unknown hyper-parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
-    return {name: parse_value(cls, name, text) for name, text in overrides.items()}
+    typed = {}
+    for name, text in overrides.items():
+        try:
+            typed[name] = parse_value(cls, name, text)
+        except ValueError as err:  # int("fast"): say which setting, and what it takes
+            message = str(err)
+            raise ValueError(message if message.startswith(f"{name}:") else
+                             f"{name}: {message} (it takes {typing.get_type_hints(cls)[name]})") from None
+    return typed
 
 
 # The exact tabular form (tabular=true, simulation A) learns with settings of its own where the overrides set

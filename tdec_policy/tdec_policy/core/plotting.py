@@ -10,11 +10,17 @@ from __future__ import annotations
 
 import csv
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from tdec_policy.core.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint
+from tdec_policy.core.errors import UserError
+
+
+class NoCurveError(UserError, FileNotFoundError):
+    """A path given to ``tdec plot`` that holds no learning curve."""
 
 
 def _runs(path: Path) -> list[Path]:
@@ -22,7 +28,7 @@ def _runs(path: Path) -> list[Path]:
         return [path]
     runs = sorted(p for p in path.glob("seed_*") if (p / "eval.csv").is_file())
     if not runs:
-        raise FileNotFoundError(f"{path} has no eval.csv and no seed_*/eval.csv")
+        raise NoCurveError(f"{path} has no eval.csv and no seed_*/eval.csv")
     return runs
 
 
@@ -52,8 +58,11 @@ def read_eval(run: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return episodes, series
 
 
-def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str) -> Path | None:
-    """Per-task and holistic return per training episode (sum over robots), raw and smoothed.
+def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str,
+                         references: Sequence[tuple[str, float]] = ()) -> Path | None:
+    """Per-task and holistic return per training episode (sum over robots), raw and smoothed; ``references``
+    ((label, return) pairs: the controller, random actions, standing still) as horizontal lines on the holistic
+    panel, so that a curve reads against them.
 
     ``csv_path`` has columns episode, steps, holistic_return, one per task, then success (the
     ``episodes.csv`` of ``tdec graph``). Returns the PNG, or None when there is no episode yet. With a
@@ -85,6 +94,11 @@ def plot_episode_returns(csv_path: str | Path, png_path: str | Path, title: str)
         ax.set_ylabel("return (sum over robots)")
         ax.legend()
         ax.grid(alpha=0.3)
+    for i, (label, value) in enumerate(references):
+        axes[0].axhline(value, color="black", linestyle=("--", ":", "-.")[i % 3], linewidth=1,
+                        label=f"{label} ({value:.0f})")
+    if references:
+        axes[0].legend(fontsize=8)
     axes[0].set_title("holistic task")
     axes[1].set_title("sub-tasks")
     fig.suptitle(title)

@@ -96,17 +96,22 @@ def spec_from_env(env, seed: int = 0) -> EnvSpec:
     _, rewards, _, _, infos = env.step({a: s.sample() for a, s in zip(agents, act_spaces, strict=True)})
     info = infos.get(agents[0], {})
     vec = info.get(REWARD_VECTOR_KEY)
+    base = env.unwrapped if hasattr(env, "unwrapped") else env
     if vec is None:
         num_tasks, names, has_vector = 1, ("holistic",), False
     else:
         num_tasks = len(vec)
-        names = tuple(info.get(TASK_NAMES_KEY) or (f"task{k + 1}" for k in range(num_tasks)))
+        # The step's infos name the tasks, else the env's own task_names (as every tdec world declares them).
+        declared = info.get(TASK_NAMES_KEY) or getattr(base, "task_names", None) or getattr(env, "task_names", None)
+        names = tuple(str(n) for n in declared) if declared else tuple(f"task{k + 1}" for k in range(num_tasks))
+        if len(names) != num_tasks:
+            raise ValueError(f"the env names {len(names)} tasks ({', '.join(names)}) for a reward vector of "
+                             f"{num_tasks}")
         has_vector = True
         total = float(np.sum(vec))
         if not np.isclose(total, float(rewards[agents[0]]), rtol=1e-6, atol=1e-6):
             raise ValueError(f"reward {rewards[agents[0]]} of {agents[0]} is not the sum of its vector {vec}")
 
-    base = env.unwrapped if hasattr(env, "unwrapped") else env
     max_steps = getattr(base, "max_steps", None)
     layout = getattr(base, "observation_layout", None)
     obs_layout = tuple((str(name), int(size)) for name, size in layout()) if callable(layout) else ()
@@ -135,7 +140,10 @@ class ActionAdapter:
 
     Value-based learners on a continuous world use the paper's discretisation: each action
     dimension takes {low, centre, high} — for Box(-1, 1, (2,)) the 9 actions {-1, 0, 1}^2.
-    Actor-critic learners output [-1, 1] (tanh), mapped affinely onto the Box bounds.
+    Actor-critic learners output [-1, 1] (tanh), mapped affinely onto the Box bounds. An on-policy
+    learner's Gaussian sample can fall outside [-1, 1]: the env gets it clipped to the Box (what
+    tdec's worlds do themselves, and what a PettingZoo env such as mpe2's asks for, warning on every
+    step otherwise), while the learner keeps the sample it drew, whose probability PPO learns from.
     """
 
     def __init__(self, spec: EnvSpec, discrete_learner: bool) -> None:
@@ -150,6 +158,7 @@ class ActionAdapter:
             raise ValueError("continuous-action algorithms (madpg, madpg_tdec) need a Box action space")
         low, high = np.asarray(spec.act_low, np.float32), np.asarray(spec.act_high, np.float32)
         self._scale, self._mid = (high - low) / 2.0, (high + low) / 2.0
+        self._low, self._high = low, high
 
     @property
     def num_actions(self) -> int:
@@ -162,6 +171,24 @@ class ActionAdapter:
             vecs = self.table[actions]
             return {a: vecs[i] for i, a in enumerate(self.spec.agents)}
         if self.spec.continuous:
-            scaled = actions * self._scale + self._mid
+            scaled = np.clip(actions * self._scale + self._mid, self._low, self._high)
             return {a: scaled[i] for i, a in enumerate(self.spec.agents)}
         return {a: int(actions[i]) for i, a in enumerate(self.spec.agents)}
+
+
+def spec_mismatch(model: EnvSpec, world: EnvSpec) -> str:
+    """In one line, how the world a model was trained on differs from the world it is asked to drive."""
+    def team(spec: EnvSpec) -> str:
+        return f"{spec.num_agents} robot{'s' * (spec.num_agents != 1)} with {spec.obs_dim} observations each"
+
+    if (model.num_agents, model.obs_dim) != (world.num_agents, world.obs_dim):
+        return f"this model drives {team(model)}; the world has {team(world)}"
+    if model.task_names != world.task_names:
+        return (f"this model learned the tasks {', '.join(model.task_names)}; the world has "
+                f"{', '.join(world.task_names)}")
+    if (model.continuous, model.act_dim, model.num_actions) != (world.continuous, world.act_dim, world.num_actions):
+        return "this model's actions are not the world's (another action space)"
+    if model.obs_layout != world.obs_layout:
+        return (f"this model reads the observation as {' | '.join(f'{n} {k}' for n, k in model.obs_layout)}; the world "
+                f"sends {' | '.join(f'{n} {k}' for n, k in world.obs_layout)}")
+    return "the world changed since the checkpoint (its episode length, bounds or tabular form)"

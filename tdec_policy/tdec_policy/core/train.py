@@ -66,7 +66,7 @@ from tdec_policy.core.rollout import (
     evaluate,
     merge_env_kwargs,
 )
-from tdec_policy.core.spec import EnvSpec, spec_from_env, task_kind
+from tdec_policy.core.spec import EnvSpec, spec_from_env, spec_mismatch, task_kind
 from tdec_sim.core.maps import MapError
 
 log = logging.getLogger(__name__)
@@ -117,6 +117,10 @@ def build_run(train_cfg: TrainConfig, algo_cfg: AlgoConfig) -> Run:
     if not members:
         return Run(train_cfg, algo_cfg, specs[0], learner, runners[0], evals[0])
     return Run(train_cfg, algo_cfg, specs[0], learner, MixedRunner(runners), MixedRunner(evals))
+
+
+class RunExistsError(UserError, FileExistsError):
+    """``--out`` already holds a run and ``--resume`` was not given."""
 
 
 class MixError(UserError, ValueError):
@@ -171,7 +175,7 @@ def load_run(path: str | Path, overrides: TrainConfig | None = None,
     if not saved_spec.obs_layout:  # saved before specs carried the layout: nothing to compare it with
         saved_spec = dataclasses.replace(saved_spec, obs_layout=run.spec.obs_layout)
     if saved_spec != run.spec and not (algo_info(train_cfg.algo).any_team and same_team_kind(saved_spec, run.spec)):
-        raise CheckpointError(f"{path}: the environment changed since the checkpoint ({saved_spec} vs {run.spec})")
+        raise CheckpointError(f"{path}: {spec_mismatch(saved_spec, run.spec)}")
     if with_replay:
         restore_learner(run.learner, ckpt, path)
     else:
@@ -221,7 +225,7 @@ def train(
     out = Path(out_dir)
     torch.set_num_threads(max(1, train_cfg.num_threads))
     if (out / CHECKPOINT_NAME).exists() and not resume:
-        raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        raise RunExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     if resume and (out / CHECKPOINT_NAME).exists():
         checkpoint = load_checkpoint(out)
         check_resumable(checkpoint, out)
@@ -231,8 +235,8 @@ def train(
         run, _ = load_run(out, overrides=saved, with_replay=True)
         train_cfg = run.train_cfg
     else:
+        run = build_run(train_cfg, algo_cfg)  # first: a world or learner that refuses its settings leaves no folder
         out.mkdir(parents=True, exist_ok=True)
-        run = build_run(train_cfg, algo_cfg)
 
     learner = run.learner
     best = read_best(out) if run.episode > 0 else None

@@ -53,6 +53,7 @@ import time
 from dataclasses import fields
 from pathlib import Path
 
+from tdec_policy.core.arguments import count
 from tdec_policy.core.config import AlgoConfig, parse_assignments
 from tdec_policy.core.errors import UserError
 from tdec_policy.core.reproduce.cost import estimate, format_cost, format_estimate
@@ -79,12 +80,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--select-final", action="store_true",
                    help="score every run's final model beside its best model (default: only where their "
                         "10-trial evaluations tie); recorded in each test.json")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=count(0), default=None,
                    help="concurrent tasks (default: this machine's cores, or the cluster's CPUs); 0: no Ray, "
                         "everything in this process")
     p.add_argument("--address", default=None, help="join this Ray cluster (host:port of `ray start --head`)")
-    p.add_argument("--slices", type=int, default=10, help="a run is trained in about this many tasks (default 10)")
-    p.add_argument("--max-retries", type=int, default=3, help="Ray retries of a task whose worker dies")
+    p.add_argument("--slices", type=count(1), default=10, help="a run is trained in about this many tasks (default 10)")
+    p.add_argument("--max-retries", type=count(0), default=3, help="Ray retries of a task whose worker dies")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="hyper-parameter override for every run (repeatable)")
     p.add_argument("--dry-run", action="store_true", help="print the runs, environment steps and estimated CPU-hours")

@@ -14,6 +14,7 @@ from __future__ import annotations
 import inspect
 from typing import Any
 
+from tdec_sim.core.errors import ScenarioError
 from tdec_sim.core.scenarios.base import (
     COLLISIONS_KEY,
     REWARD_VECTOR_KEY,
@@ -53,19 +54,25 @@ def scenario_parameters(name: str) -> list[str]:
 def make_env(name: str, **kwargs: Any) -> TaskDecomposedEnv:
     """A fresh scenario; ``kwargs`` are constructor parameters of its class (``None`` keeps a default).
 
-    The scenario validates them: an unknown name or a value out of range is a ``ValueError`` that
-    says what is accepted, so the world node, ``tdec train`` and the trainer need no rules of their own.
+    The scenario validates them: an unknown name, an argument it does not take or a value it refuses is a
+    ``ScenarioError`` (a ``ValueError``) that says what is accepted, so the world node, ``tdec train`` and the
+    trainer need no rules of their own.
     """
     try:
         cls = SCENARIOS[name]
-    except KeyError:
-        raise ValueError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}") from None
+    except (KeyError, TypeError):
+        raise ScenarioError(f"unknown scenario {name!r}; choose one of {sorted(SCENARIOS)}") from None
     kwargs = {k: v for k, v in kwargs.items() if v is not None}
     accepted = scenario_parameters(name)
     unknown = sorted(set(kwargs) - set(accepted))
     if unknown:
-        raise ValueError(f"scenario {name} does not take {', '.join(unknown)}; it takes {', '.join(accepted)}")
-    return cls(**kwargs)
+        raise ScenarioError(f"scenario {name} does not take {', '.join(unknown)}; it takes {', '.join(accepted)}")
+    try:
+        return cls(**kwargs)
+    except ScenarioError:
+        raise
+    except (ValueError, TypeError) as err:  # the constructor's own checks (a TypeError: a value of the wrong type)
+        raise ScenarioError(f"scenario {name}: {err}") from err
 
 
 __all__ = [
@@ -77,6 +84,7 @@ __all__ = [
     "DynamicTargetsEnv",
     "NavigationEnv",
     "ObstacleEnv",
+    "ScenarioError",
     "TaskDecomposedEnv",
     "TreasureHuntEnv",
     "WorldSnapshot",
