@@ -36,8 +36,8 @@ from tdec_sim.ros.plumbing import fleet_remaps
 def run_graph(args: argparse.Namespace) -> int:
     """Start the graph, follow it until the world has run its episodes (or a stop), stop it, summarise."""
     out: Path = args.out.resolve()
+    params = graph_parameters(args)  # first: settings the trainer or world refuses leave no run folder
     out.mkdir(parents=True, exist_ok=True)
-    params = graph_parameters(args)
     for earlier in (out / "bag", *(() if args.resume else (out / "checkpoints",))):
         if earlier.exists():  # never overwrite an earlier run's data
             stamp = time.strftime("%Y%m%d_%H%M%S", time.localtime(earlier.stat().st_mtime))
