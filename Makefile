@@ -3,7 +3,7 @@ SHELL := /bin/bash
 .SHELLFLAGS := -eu -o pipefail -c
 ENV := source ./env.sh
 
-.PHONY: setup demo test bench lint clean
+.PHONY: setup demo test stress bench lint clean
 
 setup:
 	@bash scripts/setup.sh
@@ -17,6 +17,10 @@ demo: setup
 test: setup
 	@$(ENV) && status=0 && { python -m pytest -n auto --dist loadfile -m "not realtime" || status=$$?; } \
 	  && { python -m pytest -m realtime || status=$$?; } && exit $$status
+
+# The suite from fresh clones beside a busy core (scripts/stress_suite.sh --help: RUNS, one file K times).
+stress:
+	@bash scripts/stress_suite.sh --runs $${RUNS:-3}
 
 bench: setup
 	@$(ENV) && tdec bench
