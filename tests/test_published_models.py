@@ -4,9 +4,9 @@
 and these tests read it): the model file lives in the sweep that picked and tested it, and the manifest's test
 numbers must be that sweep's. Every sweep's pick (``results/**/results.json``: the paper's sweeps and the
 experiments) is checked against its 1,000 recorded trials (<algo>/test_trials.csv), and each committed pick
-replays every 10th of them as `tdec eval` plays it, on any x86-64 CPU: acting is bit-identical across CPUs
+replays every 50th of them as `tdec eval` plays it, on any x86-64 CPU: acting is bit-identical across CPUs
 (docs/reproducing.md, "Across machines"), so the check is to 1e-9 and a model one bit away fails it. The whole
-1,000-trial tests took 11 of the suite's 42 CPU-minutes; the sample takes a tenth (`scripts/retest_picks.py
+1,000-trial tests took 11 of the suite's 42 CPU-minutes; the sample takes a fiftieth (`scripts/retest_picks.py
 --all` re-runs them all). The agent node deploys each published actor (madpg, madpg_tdec, mappo, mappo_tdec: the
 learners that export actors).
 """
@@ -125,7 +125,10 @@ def test_every_committed_model_file_is_a_pick_or_one_the_catalogue_keeps() -> No
     assert not unused, f"results/README.md keeps patterns that match no file: {unused}"
 
 
-SAMPLE_EVERY = 10  # the replayed sample: every 10th test trial, 100 of 1,000
+# The replayed sample: every 50th test trial, 20 of 1,000. Enough to catch any other model: one float32 ulp on
+# every actor weight of B's pick moves at least half of any sample's returns (the test below), so a wrong model
+# passes 20 trials with a chance below one in a million; more trials would only cost time.
+SAMPLE_EVERY = 50
 
 
 def trial_record(folder: Path, algo: str) -> list[dict]:
@@ -147,7 +150,7 @@ def test_a_published_test_is_the_mean_of_its_trial_record(folder: Path, algo: st
 @pytest.mark.cross_cpu
 @pytest.mark.parametrize(("folder", "algo", "model"), MODELS, ids=[pick_id(p) for p in MODELS])
 def test_a_published_best_model_replays_a_sample_of_its_test_trials(folder: Path, algo: str, model: dict) -> None:
-    """Every 10th of the pick's 1,000 test trials, replayed from the committed model as tdec eval plays it,
+    """Every 50th of the pick's 1,000 test trials, replayed from the committed model as tdec eval plays it,
     gives its recorded return and success (acting is bit-identical across CPUs). With the test above, the
     model is the one whose 1,000-trial test is published; ``scripts/retest_picks.py --all`` re-runs the
     whole test of every pick."""
