@@ -11,7 +11,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),
         (f"share/{package_name}", ["package.xml"]),
-        (f"share/{package_name}/config", glob("config/*.yaml")),
+        (f"share/{package_name}/config", glob("config/*.yaml") + glob("config/*.json")),
         (f"share/{package_name}/launch", glob("launch/*.py")),
     ],
     install_requires=["setuptools"],
@@ -27,6 +27,7 @@ setup(
             "trainer = tdec_policy.ros.trainer_node:main",
             "record = tdec_policy.ros.record:main",
             "deploy = tdec_policy.ros.deploy_node:main",
+            "view = tdec_policy.ros.view_node:main",
         ],
     },
 )
