@@ -10,7 +10,7 @@ field (``ObstacleEnv.distance_fields``).
   which bends round every wall), on the planner's own fields whose walls are inflated by
   ``clearance`` more than the world's, so that paths keep ORCA's margin off corners instead of
   grazing them (a path at the world's inflation ran into ORCA's wall constraint at a corner and
-  stalled there); two targets closer than a robot's reach of both (``pair_distance``) become one goal
+  stalled there); two targets less than twice the success distance apart (less 2 cm) become one goal
   at their midpoint for one robot, since ORCA keeps two robots too far apart to stand on both; local
   avoidance between robots, and of walls close by, with ORCA
   (RVO2 through ``pyrvo``): each robot's preferred velocity points down its path at ``speed`` m/s,
@@ -29,7 +29,7 @@ import pyrvo
 from scipy.optimize import linear_sum_assignment
 
 from tdec_policy.core.steering import STEER_KD, STEER_KP
-from tdec_sim.core.maps import FreeSpace, MapError
+from tdec_sim.core.maps import DistanceFields, FreeSpace, MapError
 from tdec_sim.core.scenarios.obstacles import ObstacleEnv
 
 
@@ -81,14 +81,15 @@ class Planner:
         self._sim: pyrvo.RVOSimulator | None = None
         self._walls_of: object = None
         self._space: FreeSpace | None = None
-        self._fields = None
+        self._fields: DistanceFields | None = None
         self._own: np.ndarray = np.zeros(0, bool)  # per target: its path follows the planner's field
         self._lead = np.zeros(0, dtype=np.intp)  # per goal: the target whose field leads there
         self._goal_points = np.zeros((0, 2))  # per goal: where its robot stops (a target, or a pair's midpoint)
         self.target = np.zeros(0, dtype=np.intp)
 
     def reset(self) -> None:
-        """A fresh ORCA simulator for the episode, holding the map's walls when the map changed."""
+        """Per map: the ORCA simulator holding its walls, and the wider free space; per episode: the
+        planner's fields of the targets and the goals (targets, pairs of targets)."""
         env = self.env
         world = env.world
         if self._sim is None or self._walls_of is not world:
@@ -128,8 +129,8 @@ class Planner:
         return np.array(lead, dtype=np.intp), np.array(points).reshape(-1, 2)
 
     def preferred_velocities(self) -> np.ndarray:
-        """[N, 2]: each robot's velocity down its goal's field (zero without a goal); the last few
-        centimetres to a pair's midpoint in a straight line."""
+        """[N, 2]: each robot's velocity down its goal's field (zero without a goal); within twice the
+        success distance of it, straight at the goal's point (a target, or a pair's midpoint)."""
         distances, descent = self.env.robot_distances
         positions = self.env.snapshot().robot_positions
         if self._fields is not None:  # robots outside the planner's free space (a narrow passage) keep the world's
