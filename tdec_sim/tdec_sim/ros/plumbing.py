@@ -65,8 +65,9 @@ TRAINER_PROGRESS = "trainer/progress"
 # std_msgs/UInt64 from an on-policy trainer: the world may take this many more steps, then holds for the next grant
 TRAINER_GRANT = "trainer/steps_granted"
 TARGETS = "targets"  # geometry_msgs/PoseArray, fleet level like robot<i>/...
+MAP = "map"  # nav_msgs/OccupancyGrid of the walls world, as map_server names it (fleet level)
 WORLD_FRAME = "world"
-ROBOT_TOPICS = ("observation", "action", "reward", "odom", "actor_weights", "cmd_vel")
+ROBOT_TOPICS = ("observation", "action", "reward", "odom", "scan", "actor_weights", "cmd_vel")
 
 
 def robot_topic(robot_id: int, leaf: str) -> str:
@@ -202,6 +203,12 @@ WEIGHTS_QOS = QoSProfile(
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 # Targets are state that a late subscriber needs at once (static within an episode): latched.
 TARGETS_QOS = MARKER_QOS
+# The map as nav2's map_server offers it: reliable, transient local, the newest only, so a late joiner
+# (a planner, a viewer, the recorder) gets it at once.
+MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Scans, like odometry, are state: reliable keep-last (a SensorDataQoS subscriber, best effort, matches it).
+SCAN_QOS = STATE_QOS
 # REP 105 / tf2: /tf like tf2_ros's TransformBroadcaster (reliable, keep last 100), /tf_static latched.
 TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,

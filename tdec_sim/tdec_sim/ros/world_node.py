@@ -36,11 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseArray, Twist
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import LaserScan
 from std_msgs.msg import UInt64
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -48,6 +49,7 @@ from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, Simul
 from tdec_msgs.srv import ResetSimulation, StepSimulation
 from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.dynamics import DRIVES, UnicycleLimits
+from tdec_sim.core.maps import MapError
 from tdec_sim.core.scenarios import SCENARIOS, make_env
 from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
 from tdec_sim.core.stepping import FlowControl, StepDeadline, WorldState
@@ -58,11 +60,14 @@ from tdec_sim.ros.plumbing import (
     EPISODE_STATS,
     GRANT_QOS,
     INPUT_QOS,
+    MAP,
+    MAP_QOS,
     MARKER_QOS,
     MARKERS,
     MAX_TRAINER_LAG,
     PROGRESS_QOS,
     RESET_SERVICE,
+    SCAN_QOS,
     STATE_QOS,
     STATS_QOS,
     STATUS_QOS,
@@ -90,10 +95,11 @@ from tdec_sim.ros.plumbing import (
     to_field,
     wall_timer,
 )
+from tdec_sim.ros.sensing import laser_scan, occupancy_grid, wall_markers
 
 # World parameters that are scenario constructor arguments (world name -> scenario name).
 SCENARIO_KWARGS = {"num_agents": "num_agents", "episode_length": "max_steps", "physics_dt": "dt",
-                   "substeps": "substeps", "half_extent": "half_extent", "target_speed": "target_speed"}
+                   "substeps": "substeps", "half_extent": "half_extent", "target_speed": "target_speed", "map": "map"}
 # Given to the scenario only with drive:=differential (the holonomic default takes none of them).
 DIFFERENTIAL_KWARGS = ("drive", "max_linear_speed", "max_angular_speed", "heading_gain")
 MAX_SERVICE_STEPS = 100_000  # one /world/step call; more would block the node for minutes
@@ -102,7 +108,8 @@ SHAPES = "the scenario, its robots and topics are built from it at start"
 START = "it only matters when lockstep starts"
 NONNEG = Range(0)
 PARAMETERS: dict[str, Param] = {
-    "scenario": Param("navigation", "navigation (sim B), dynamic_targets (sim C) or treasure_hunt (sim A)",
+    "scenario": Param("navigation", "navigation (sim B), dynamic_targets (sim C), treasure_hunt (sim A) or obstacles "
+                                    "(walls from a map, a LaserScan per robot)",
                       OneOf(tuple(SCENARIOS)), fixed=SHAPES),
     # declared after `scenario`, whose robot count is its default (3 navigation, 4 dynamic_targets, 2 grid)
     "num_agents": Param(0, "number of robots N, ids 1..N (default: the scenario's)", Range(1, 64), fixed=SHAPES),
@@ -117,6 +124,9 @@ PARAMETERS: dict[str, Param] = {
     "substeps": Param(0, "physics substeps per step; 0 keeps the scenario default", NONNEG, fixed=SHAPES),
     "half_extent": Param(0.0, "continuous worlds: walls at +-half_extent metres; 0 keeps the default (1.0)", NONNEG,
                          fixed=SHAPES),
+    "map": Param("", "obstacles: a map in map_server's format (its YAML, e.g. share/tdec_sim/maps/warehouse.yaml); "
+                     "empty: a random map each episode, drawn from its seed. Set at run time, it applies from the next "
+                     "episode; a map that cannot be used is refused and the world keeps its own", runtime=True),
     "target_speed": Param(0.0, "dynamic_targets: target speed in m/s; 0 keeps the default", NONNEG, fixed=SHAPES),
     "drive": Param("holonomic", "continuous worlds: holonomic (the paper's robots; cmd_vel linear.x, linear.y) or "
                                 "differential (unicycles; cmd_vel linear.x, angular.z; heading in odometry)",
@@ -192,6 +202,8 @@ class WorldNode(ManagedNode):
             make_env(scenario, **self._scenario_kwargs(p))
         except ValueError as err:
             raise StartupError(f"world: scenario {scenario} refuses these parameters: {err}") from None
+        self.env = None
+        self.add_on_set_parameters_callback(self._on_map_change)
         self.mode: str = p["mode"]
         self.max_episodes: int = p["max_episodes"]
         self.action_timeout: float = p["action_timeout"]
@@ -260,6 +272,12 @@ class WorldNode(ManagedNode):
         self.deadline = StepDeadline(self._timeout_check_period())
         self.targets_pub = self.create_publisher(PoseArray, TARGETS, TARGETS_QOS)
         self.tf = TfBroadcaster(self, self.robot_ids)
+        self.walls = hasattr(self.env, "laser_scans")  # the walls world: a map and a scan per robot
+        self.map_pub = self.create_publisher(OccupancyGrid, MAP, MAP_QOS) if self.walls else None
+        self.scan_pubs = ({rid: self.create_publisher(LaserScan, robot_topic(rid, "scan"), SCAN_QOS)
+                           for rid in self.robot_ids} if self.walls else {})
+        self.published_map = None  # the OccupancyMap last sent on /map
+        self.wall_boxes = 0  # wall markers last sent
         self.velocity_commands: dict[int, np.ndarray] = {}  # realtime: robots driven by cmd_vel
         self.obs_pubs = {}
         self.reward_pubs = {}
@@ -359,6 +377,22 @@ class WorldNode(ManagedNode):
         if name in ("rate", "watchdog_timeout") and self.gate is not None:
             self.gate.max_age = self._max_action_age()
 
+    def _on_map_change(self, params: list[Parameter]) -> SetParametersResult:
+        """``map`` at run time: the scenario checks the new map before taking it (from the next episode); a map it
+        cannot use is refused in one logged line, and the world keeps serving the map it has."""
+        for param in params:
+            if param.name != "map" or self.env is None:
+                continue
+            if not hasattr(self.env, "change_map"):
+                return SetParametersResult(successful=False, reason=f"scenario {self.params['scenario']} has no map")
+            try:
+                self.env.change_map(param.value or None)
+            except MapError as err:
+                why = f"map:={param.value!r} refused, the world keeps its map: {' '.join(str(err).split())}"
+                self.get_logger().warning(why)
+                return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+
     def _timeout_check_period(self) -> float:
         return min(0.1, max(min(self.action_timeout, self.first_action_timeout) / 5.0, 0.005))
 
@@ -393,6 +427,9 @@ class WorldNode(ManagedNode):
         if self.seed_each_episode:
             seed = self.seed + self.episode
         self.observations, _ = self.env.reset(seed=seed)
+        if self.walls and self.env.world.occupancy is not self.published_map:
+            self.published_map = self.env.world.occupancy
+            self.guard.publish(self.map_pub, occupancy_grid(self.published_map, _stamp(self.sim_time)))
         self.velocity_commands.clear()  # like Actions, velocity commands belong to their episode
         self.step_index = 0
         self.episode_start_time = self.sim_time
@@ -679,6 +716,11 @@ class WorldNode(ManagedNode):
                                                              snap.robot_velocities[i], heading, turn_rate))
         if publish_odom:
             self.guard.publish(self.targets_pub, self._targets(snap, stamp))
+            if self.walls:
+                scans, scanner = self.env.laser_scans(), self.env.world.scanner
+                for i, rid in enumerate(self.robot_ids):
+                    self.guard.publish(self.scan_pubs[rid], laser_scan(rid, stamp, scans.ranges[i], scans.hit[i],
+                                                                       scanner, self.env.dt))
             self.tf.publish(stamp, snap.robot_positions, snap.robot_headings, send=self.guard.publish)
         if done:
             return
@@ -735,8 +777,8 @@ class WorldNode(ManagedNode):
         self.add_on_set_parameters_callback(refuse)
 
     def _markers(self, snap: WorldSnapshot, stamp: Time, headings: bool = False) -> MarkerArray:
-        """Robots (blue discs), targets (green discs), the walls (grey line strip), frame `world`; with
-        ``headings`` (differential drive) an arrow per robot along its heading."""
+        """Robots (blue discs), targets (green discs), the walls (a grey line strip; the walls world: grey boxes),
+        frame `world`; with ``headings`` (differential drive) an arrow per robot along its heading."""
         markers = []
         for ns, positions, radius, rgb in (("robots", snap.robot_positions, snap.robot_radius, (0.2, 0.4, 1.0)),
                                            ("targets", snap.target_positions, snap.target_radius, (0.1, 0.8, 0.2))):
@@ -751,16 +793,21 @@ class WorldNode(ManagedNode):
                 m.color.r, m.color.g, m.color.b = rgb
                 m.color.a = 1.0
                 markers.append(m)
-        h = float(snap.half_extent)
-        walls = Marker(ns="walls", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
-        walls.header.frame_id = WORLD_FRAME
-        walls.header.stamp = stamp
-        walls.pose.orientation.w = 1.0
-        walls.scale.x = 0.02
-        walls.color.r = walls.color.g = walls.color.b = 0.6
-        walls.color.a = 1.0
-        walls.points = [Point(x=x, y=y) for x, y in ((-h, -h), (h, -h), (h, h), (-h, h), (-h, -h))]
-        markers.append(walls)
+        if self.walls:  # the map's walls, as boxes (its frame of boxes closes it)
+            rectangles = self.env.world.rectangles
+            markers += wall_markers(rectangles, stamp, previous=self.wall_boxes)
+            self.wall_boxes = len(rectangles)
+        else:  # the room's walls at +-half_extent
+            h = float(snap.half_extent)
+            walls = Marker(ns="walls", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
+            walls.header.frame_id = WORLD_FRAME
+            walls.header.stamp = stamp
+            walls.pose.orientation.w = 1.0
+            walls.scale.x = 0.02
+            walls.color.r = walls.color.g = walls.color.b = 0.6
+            walls.color.a = 1.0
+            walls.points = [Point(x=x, y=y) for x, y in ((-h, -h), (h, -h), (h, h), (-h, h), (-h, -h))]
+            markers.append(walls)
         if headings:
             for k, ((x, y), yaw) in enumerate(zip(np.asarray(snap.robot_positions, dtype=float), snap.robot_headings,
                                                   strict=True)):

@@ -1,0 +1,138 @@
+"""The walls world over ROS as robot software reads it: /map (latched), robot<N>/scan, the walls in the markers,
+a map changed at run time, a bad map refused, and all of it in the recorder's bag.
+
+A map drawn by hand for the test (a 3 m x 2 m room, its walls 0.15 m thick, and a wall across x = 0.6 m
+with a 0.8 m gap), saved as map_saver saves it. The world runs one robot in realtime with no agent, so
+the robot rests where it spawned, and the scan it publishes is checked against the wall in front of it,
+at the pose its odometry reports.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nav_msgs.msg import OccupancyGrid, Odometry
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rosbags.rosbag2 import Reader
+from sensor_msgs.msg import LaserScan
+from test_world_node import world_args
+from visualization_msgs.msg import MarkerArray
+
+from harness import Probe
+from tdec_sim.core.maps import OccupancyMap, load_map, save_map
+from tdec_sim.ros.plumbing import MAP_QOS, MARKER_QOS, SCAN_QOS, STATE_QOS
+
+RESOLUTION = 0.05
+WALL = 3  # cells: 0.15 m
+
+
+def room(width_m: float = 3.0, height_m: float = 2.0, inner_wall: bool = True) -> OccupancyMap:
+    """A walled room; with ``inner_wall`` a wall across x = 0.6 m (3 cells) with a gap at the top."""
+    w, h = round(width_m / RESOLUTION), round(height_m / RESOLUTION)
+    cells = np.zeros((h, w), np.int8)
+    cells[:WALL, :] = cells[-WALL:, :] = 100
+    cells[:, :WALL] = cells[:, -WALL:] = 100
+    if inner_wall:
+        x = round((0.6 + width_m / 2) / RESOLUTION)
+        cells[: h - round(0.8 / RESOLUTION), x:x + WALL] = 100
+    return OccupancyMap(cells, RESOLUTION, (-width_m / 2, -height_m / 2, 0.0))
+
+
+@pytest.fixture
+def probe(ros_domain: int):
+    p = Probe()
+    yield p
+    p.close()
+
+
+def _set_parameter(probe: Probe, name: str, value: str):
+    client = probe.node.create_client(SetParameters, "/world/set_parameters")
+    request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=ParameterValue(
+        type=ParameterType.PARAMETER_STRING, string_value=value))])
+    return probe.call(client, request).results[0]
+
+
+def test_the_walls_world_serves_its_map_scans_and_walls_and_takes_a_new_map_only_if_usable(
+        processes, probe, tmp_path: Path):
+    first, second = tmp_path / "room.yaml", tmp_path / "open.yaml"
+    save_map(room(), first)
+    save_map(room(inner_wall=False), second)
+    odom = probe.collect(Odometry, "/robot1/odom", STATE_QOS)
+    scans = probe.collect(LaserScan, "/robot1/scan", SCAN_QOS)
+    markers = probe.collect(MarkerArray, "/world/markers", MARKER_QOS)
+    bag = tmp_path / "bag"
+    recorder = processes.ros2_run("tdec_policy", "record", "--ros-args", "-p", f"output:={bag}", name="recorder")
+    world = processes.ros2_run("tdec_sim", "world", *world_args(
+        "navigation_realtime.yaml", scenario="obstacles", num_agents=1, rate=50.0, episode_length=40,
+        map=str(first)))
+    probe.spin_until(lambda: len(scans) >= 5 and len(odom) >= 5, 60, "the robot's scans and odometry")
+    probe.spin_until(lambda: all(f"subscribed to {topic} " in processes.log_of(recorder)
+                                 for topic in ("/map", "/robot1/scan")), 60, "the recorder to record /map and the scan")
+
+    # /map is latched: this subscription, made after the world published it, still gets it, as drawn.
+    maps = probe.collect(OccupancyGrid, "/map", MAP_QOS)
+    probe.spin_until(lambda: len(maps) >= 1, 30, "the latched /map")
+    drawn = load_map(first)
+    grid = maps[-1]
+    assert (grid.header.frame_id, grid.info.width, grid.info.height) == ("world", drawn.width, drawn.height)
+    assert grid.info.resolution == pytest.approx(RESOLUTION)
+    assert (grid.info.origin.position.x, grid.info.origin.position.y) == pytest.approx(drawn.origin[:2])
+    np.testing.assert_array_equal(np.array(grid.data, np.int8).reshape(drawn.height, drawn.width), room().cells)
+
+    # The scan of the resting robot, at the pose its odometry gives, reads the walls in front of it.
+    poses = {(o.header.stamp.sec, o.header.stamp.nanosec): o.pose.pose.position for o in odom}
+    scan = next(s for s in reversed(scans) if (s.header.stamp.sec, s.header.stamp.nanosec) in poses)
+    pose = poses[scan.header.stamp.sec, scan.header.stamp.nanosec]
+    assert scan.header.frame_id == "robot1/base_scan" and len(scan.ranges) == 32
+    assert (scan.angle_min, scan.range_max) == pytest.approx((-math.pi, 3.5))
+    ranges = np.array(scan.ranges)
+    beam = {name: round((angle - scan.angle_min) / scan.angle_increment) % 32
+            for name, angle in (("east", 0.0), ("north", math.pi / 2), ("west", math.pi), ("south", -math.pi / 2))}
+    # The room's inner faces: x = +-1.35, y = +-0.85; the inner wall fills x in [0.6, 0.75] up to y = 0.2.
+    side, top, wall_x, gap_y = 1.5 - WALL * RESOLUTION, 1.0 - WALL * RESOLUTION, (0.6, 0.6 + WALL * RESOLUTION), 0.2
+    assert abs(pose.y - gap_y) > RESOLUTION, "a robot this near the gap's edge reads either: the test cannot tell"
+    below_gap = pose.y < gap_y
+    expected = {"north": top - pose.y, "south": pose.y + top,
+                "east": (wall_x[0] if below_gap and pose.x < wall_x[0] else side) - pose.x,
+                "west": pose.x - (wall_x[1] if below_gap and pose.x > wall_x[1] else -side)}
+    for name, distance in expected.items():
+        reading = ranges[beam[name]]
+        if distance > 3.5:
+            assert math.isinf(reading), f"{name}: nothing within range, read {reading}"
+        else:
+            assert abs(reading - distance) <= RESOLUTION, f"{name} beam read {reading:.3f} m, wall at {distance:.3f}"
+
+    # The walls are in the markers, one box per merged wall rectangle.
+    probe.spin_until(lambda: any(m.ns == "obstacles" for a in markers for m in a.markers), 30, "the wall markers")
+    boxes = [m for m in markers[-1].markers if m.ns == "obstacles" and m.action == m.ADD]
+    assert len(boxes) == len(drawn.wall_rectangles())
+
+    # A map that cannot be used is refused in one line, and the world keeps serving its own.
+    missing = _set_parameter(probe, "map", str(tmp_path / "missing.yaml"))
+    assert not missing.successful and "refused, the world keeps its map" in missing.reason
+    episodes_then = len(maps)
+    # A usable one is taken from the next episode: its /map comes then (episodes are 40 steps at 50 Hz).
+    assert _set_parameter(probe, "map", str(second)).successful
+    probe.spin_until(lambda: len(maps) > episodes_then, 30, "the new map at the next episode")
+    np.testing.assert_array_equal(np.array(maps[-1].data, np.int8), room(inner_wall=False).cells.ravel())
+    assert "map:='" in processes.log_of(world) and "missing.yaml' refused" in processes.log_of(world)
+    assert world.poll() is None, "a refused map must not stop the world"
+
+    processes.stop(recorder)
+    with Reader(bag) as reader:
+        counts = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+    assert counts["/map"][0] == "nav_msgs/msg/OccupancyGrid" and counts["/map"][1] >= 2
+    assert counts["/robot1/scan"][0] == "sensor_msgs/msg/LaserScan" and counts["/robot1/scan"][1] >= 5
+
+
+def test_a_world_given_a_map_it_cannot_use_refuses_to_start_in_one_line(processes, ros_domain, tmp_path: Path):
+    world = processes.ros2_run("tdec_sim", "world", *world_args(
+        "navigation_realtime.yaml", scenario="obstacles", map=str(tmp_path / "nowhere.yaml")))
+    assert world.wait(60) == 2
+    lines = [line for line in processes.log_of(world).splitlines() if line.strip()]
+    assert len(lines) == 1 and "nowhere.yaml" in lines[0], lines
