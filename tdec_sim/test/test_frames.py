@@ -59,6 +59,14 @@ def test_tf_carries_every_robot_in_the_world_frame_and_tf_static_the_odom_frames
     assert all(t.transform.rotation.w == 1.0 for t in last), "robots never rotate"
 
 
+def test_in_the_walls_world_tf_static_places_each_robots_laser_at_its_base_link():
+    node = FakeNode()
+    TfBroadcaster(node, (1, 2), message_type=StandInTFMessage, laser=True).publish(Time(), np.zeros((2, 2)))
+    pairs = [(t.header.frame_id, t.child_frame_id) for t in node.publishers[TF_STATIC][0].transforms]
+    assert pairs == [("world", "robot1/odom"), ("world", "robot2/odom"), ("robot1/base_link", "robot1/base_scan"),
+                     ("robot2/base_link", "robot2/base_scan")]
+
+
 def test_without_tf2_msgs_the_broadcaster_is_off_and_says_so(monkeypatch):
     import sys
 

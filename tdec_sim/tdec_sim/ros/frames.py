@@ -17,7 +17,9 @@ off-diagonal terms. The planar state (z, roll, pitch) is exactly zero and gets t
 TF (where ``tf2_msgs`` is installed, i.e. on a full ROS 2 install): ``/tf`` carries ``world ->
 robot<i>/base_link`` for every robot whenever odometry is published, and ``/tf_static`` (latched)
 ``world -> robot<i>/odom``, an identity: a perfect simulator's odometry never drifts, so each robot's
-odom frame stays the world frame, for stacks (nav2) that look ``robot<i>/odom`` up. ``tf2_msgs`` is
+odom frame stays the world frame, for stacks (nav2) that look ``robot<i>/odom`` up. In the walls
+world (``laser=True``) ``/tf_static`` also carries ``robot<i>/base_link -> robot<i>/base_scan``, an
+identity: the laser sits at the robot's centre, where the scan's beams start. ``tf2_msgs`` is
 not installable from PyPI: there the broadcaster is off and says so once.
 """
 
@@ -36,6 +38,11 @@ from tdec_sim.ros.plumbing import TF, TF_QOS, TF_STATIC, TF_STATIC_QOS, WORLD_FR
 
 EXACT_VARIANCE = 1e-9
 _COVARIANCE = tuple(EXACT_VARIANCE if r == c else 0.0 for r in range(6) for c in range(6))
+
+
+def base_scan(robot_id: int) -> str:
+    """Robot ``robot_id``'s laser frame (REP 105 / TurtleBot naming), at its base_link: what its LaserScan says."""
+    return f"robot{robot_id}/base_scan"
 
 
 def odom_frame(robot_id: int) -> str:
@@ -83,8 +90,10 @@ class TfBroadcaster:
     where tf2_msgs is not installable.
     """
 
-    def __init__(self, node: Node, robot_ids: tuple[int, ...], message_type: type | None = None) -> None:
+    def __init__(self, node: Node, robot_ids: tuple[int, ...], message_type: type | None = None,
+                 laser: bool = False) -> None:
         self.robot_ids = robot_ids
+        self.laser = laser
         self.message_type = message_type if message_type is not None else _tf_message_type()
         self.enabled = self.message_type is not None
         self.static_sent = False
@@ -107,8 +116,10 @@ class TfBroadcaster:
         return t
 
     def static_message(self, stamp: Time) -> Any:
+        lasers = [self.transform(stamp, base_link(rid), base_scan(rid)) for rid in self.robot_ids
+                  ] if self.laser else []
         return self.message_type(transforms=[self.transform(stamp, WORLD_FRAME, odom_frame(rid))
-                                             for rid in self.robot_ids])
+                                             for rid in self.robot_ids] + lasers)
 
     def dynamic_message(self, stamp: Time, positions: np.ndarray, headings: np.ndarray | None = None) -> Any:
         yaws = np.zeros(len(self.robot_ids)) if headings is None else headings

@@ -20,13 +20,8 @@ from visualization_msgs.msg import Marker
 
 from tdec_sim.core.maps import OccupancyMap
 from tdec_sim.core.scan import Scanner
-from tdec_sim.ros.frames import yaw_quaternion
+from tdec_sim.ros.frames import base_scan, yaw_quaternion
 from tdec_sim.ros.plumbing import WORLD_FRAME
-
-
-def base_scan(robot_id: int) -> str:
-    """Robot ``robot_id``'s laser frame (REP 105 / TurtleBot naming), at its base_link."""
-    return f"robot{robot_id}/base_scan"
 
 
 def occupancy_grid(occupancy: OccupancyMap, stamp: Time) -> OccupancyGrid:

@@ -271,8 +271,8 @@ class WorldNode(ManagedNode):
         self.status_pub = self.create_publisher(WorldStatus, WORLD_STATUS, STATUS_QOS)
         self.deadline = StepDeadline(self._timeout_check_period())
         self.targets_pub = self.create_publisher(PoseArray, TARGETS, TARGETS_QOS)
-        self.tf = TfBroadcaster(self, self.robot_ids)
         self.walls = hasattr(self.env, "laser_scans")  # the walls world: a map and a scan per robot
+        self.tf = TfBroadcaster(self, self.robot_ids, laser=self.walls)
         self.map_pub = self.create_publisher(OccupancyGrid, MAP, MAP_QOS) if self.walls else None
         self.scan_pubs = ({rid: self.create_publisher(LaserScan, robot_topic(rid, "scan"), SCAN_QOS)
                            for rid in self.robot_ids} if self.walls else {})
