@@ -11,6 +11,9 @@ import argparse
 
 from tdec_policy.core.algos import check_reads
 from tdec_policy.core.config import AlgoConfig, parse_assignments, typed_overrides
+from tdec_policy.core.seeds import TEST_SEED_BASE
+
+PICK_FLEET = "pick"  # `--pick-episodes`: the published pick's own world and agents, beside the training fleet
 
 
 def node_key(namespace: str, name: str) -> str:
@@ -63,6 +66,20 @@ def graph_parameters(args: argparse.Namespace) -> dict:
                 "min_action_subscribers": 2 + (0 if args.no_record else 1) + args.agents - 1}}
     if not args.no_record:
         params[node_key(ns, "recorder")] = {"ros__parameters": {"output": str(out / "bag")}}
+    return params
+
+
+def pick_parameters(args: argparse.Namespace, model: str) -> dict:
+    """The published pick's fleet in ``<namespace>/pick``: a world on ``tdec eval``'s test seeds running
+    ``args.pick_episodes`` episodes, and the stock agents acting from ``model``; no trainer listens to it."""
+    ns = fleet_namespace(getattr(args, "namespace", ""), PICK_FLEET)
+    world = {"scenario": args.scenario, "num_agents": args.agents, "seed": TEST_SEED_BASE, "seed_each_episode": True,
+             "max_episodes": args.pick_episodes, "min_stats_subscribers": 1}  # this process's monitor
+    params = {node_key(ns, "world"): {"ros__parameters": world}}  # the scenario's episodes, as its test has them
+    for rid in range(1, args.agents + 1):
+        params[node_key(ns, f"robot{rid}/agent")] = {"ros__parameters": {
+            "num_agents": args.agents, "checkpoint": model, "status_period": 30.0,
+            "min_action_subscribers": args.agents}}  # the world and the peers
     return params
 
 
