@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from tdec_sim.core.stepping import GRANT, TRAINER_LAG, FlowControl, StepDeadline
+from tdec_sim.core.stepping import GRANT, TRAINER_LAG, CommandWatchdog, FlowControl, StepDeadline
 
 
 def test_without_a_trainer_the_world_never_holds():
@@ -83,3 +83,14 @@ def test_a_silent_robot_still_times_out_while_the_world_runs():
     ticks = [0.2 * k for k in range(1, 8)]
     assert [deadline.check(t, timeout=1.0) for t in ticks] == [False] * 5 + [True, True]
     assert deadline.stalled == 0.0
+
+
+def test_the_watchdog_zeroes_a_robot_only_once_its_commands_are_older_than_the_timeout():
+    watchdog = CommandWatchdog(timeout=0.5)
+    assert watchdog.silent((1, 2), now=10.0) == [1, 2], "a robot that never sent a command gets none"
+    watchdog.heard(1, 10.0)
+    watchdog.heard(2, 9.4)
+    assert watchdog.silent((1, 2), now=10.2) == [2]
+    assert watchdog.silent((1, 2), now=10.6) == [1, 2]
+    watchdog.heard(2, 10.6)
+    assert watchdog.silent((1, 2), now=10.7) == [1]

@@ -1,4 +1,4 @@
-"""When a lockstep world may step: the flow control against its trainer and the action timeout, ROS-free.
+"""When a world may step and on what: the flow control against its trainer, the action timeout, the watchdog.
 
 The world node turns messages and timers into calls of these two classes, and publishes what they
 decide (``world/status``); the rules themselves live here, tested headless:
@@ -10,11 +10,15 @@ decide (``world/status``); the rules themselves live here, tested headless:
   zero actions for the missing robots, but only seconds in which the world itself ran count: a
   world paused by its own machine (a loaded CPU, SIGSTOP) does not blame the agents, whose answers
   wait in its queue, for its own pause.
+- ``CommandWatchdog`` (realtime): a robot whose commands stop for ``timeout`` seconds gets a zero
+  command until they resume.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from enum import Enum
 
 TRAINER_LAG = "trainer_lag"  # held: the trainer is more than max_lag steps behind
@@ -120,3 +124,19 @@ class StepDeadline:
             self.stalled += gap
         self.last_check = now
         return now - self.opened > timeout
+
+
+@dataclass
+class CommandWatchdog:
+    """The realtime world's rule for a robot whose commands stop: after ``timeout`` seconds without an Action or
+    a cmd_vel, its command is zeroed (the step takes a zero action) until a new one comes."""
+
+    timeout: float
+    last_heard: dict[int, float] = field(default_factory=dict)
+
+    def heard(self, robot: int, now: float) -> None:
+        self.last_heard[robot] = now
+
+    def silent(self, robots: Iterable[int], now: float) -> list[int]:
+        """The robots whose latest command is older than the timeout (or that never sent one)."""
+        return [r for r in robots if now - self.last_heard.get(r, -math.inf) > self.timeout]

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Pose, PoseArray, Twist
+from geometry_msgs.msg import PoseArray, Twist
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
@@ -43,7 +43,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import UInt64
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from tdec_msgs.msg import Action, EpisodeStats, Observation, RewardVector, SimulationResult, WorldStatus
 from tdec_msgs.srv import ResetSimulation, StepSimulation
@@ -51,9 +51,9 @@ from tdec_sim.core.action_gate import ACCEPTED, CLIPPED, ActionGate
 from tdec_sim.core.dynamics import DRIVES, UnicycleLimits
 from tdec_sim.core.maps import MapError
 from tdec_sim.core.scenarios import SCENARIOS, make_env
-from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, WorldSnapshot, agent_name
-from tdec_sim.core.stepping import FlowControl, StepDeadline, WorldState
-from tdec_sim.ros.frames import TfBroadcaster, odometry, yaw_quaternion
+from tdec_sim.core.scenarios.base import COLLISIONS_KEY, REWARD_VECTOR_KEY, SUCCESS_KEY, agent_name
+from tdec_sim.core.stepping import CommandWatchdog, FlowControl, StepDeadline, WorldState
+from tdec_sim.ros.frames import TfBroadcaster, odometry
 from tdec_sim.ros.managed import ManagedNode
 from tdec_sim.ros.plumbing import (
     CLOCK,
@@ -95,7 +95,7 @@ from tdec_sim.ros.plumbing import (
     to_field,
     wall_timer,
 )
-from tdec_sim.ros.sensing import laser_scan, occupancy_grid, wall_markers
+from tdec_sim.ros.world_msgs import laser_scan, occupancy_grid, target_poses, world_markers
 
 # World parameters that are scenario constructor arguments (world name -> scenario name).
 SCENARIO_KWARGS = {"num_agents": "num_agents", "episode_length": "max_steps", "physics_dt": "dt",
@@ -209,7 +209,7 @@ class WorldNode(ManagedNode):
         self.action_timeout: float = p["action_timeout"]
         self.first_action_timeout: float = p["first_action_timeout"]
         self.steps_done = 0
-        self.watchdog_timeout: float = p["watchdog_timeout"]
+        self.watchdog = CommandWatchdog(p["watchdog_timeout"])
         self.wait_for_agents: bool = p["wait_for_agents"]
         self.min_obs_subscribers: int = p["min_observation_subscribers"]
         self.min_reward_subscribers: int = p["min_reward_subscribers"]
@@ -304,7 +304,6 @@ class WorldNode(ManagedNode):
         self.episodes_done = 0
         self.sim_time = 0.0  # seconds since the world started, across episodes
         self.episode_start_time = 0.0
-        self.last_action_wall: dict[int, float] = {}
         self.observations: dict[str, np.ndarray] = {}
         self.tally = EpisodeTally(np.zeros(len(self.task_names)))
         self.last_odom_wall = 0.0
@@ -366,7 +365,9 @@ class WorldNode(ManagedNode):
             self.deadline.period = self._timeout_check_period()
             if self.timeout_timer is not None:
                 self.timeout_timer.timer_period_ns = int(1e9 * self.deadline.period)
-        elif name in ("watchdog_timeout", "odom_period", "marker_period"):
+        elif name == "watchdog_timeout":
+            self.watchdog.timeout = float(value)
+        elif name in ("odom_period", "marker_period"):
             setattr(self, name, float(value))
         elif name == "max_episodes":
             self.max_episodes = int(value)
@@ -398,7 +399,7 @@ class WorldNode(ManagedNode):
 
     def _max_action_age(self) -> int | None:
         """Realtime: steps after which an action is stale (one older than the watchdog timeout)."""
-        return max(1, int(np.ceil(self.watchdog_timeout * self.rate))) if self.mode == "realtime" else None
+        return max(1, int(np.ceil(self.watchdog.timeout * self.rate))) if self.mode == "realtime" else None
 
     def _check_graph(self) -> None:
         """Warn about what mixes foreign data into this graph: a wrong agent id, or another world on its topics."""
@@ -576,7 +577,7 @@ class WorldNode(ManagedNode):
                           f"collecting episode {self.gate.episode} step {self.gate.step}): {verdict}; "
                           f"total {dict(self.gate.counts)}")
             return
-        self.last_action_wall[topic_robot] = time.monotonic()
+        self.watchdog.heard(topic_robot, time.monotonic())
         self.velocity_commands.pop(topic_robot, None)  # the latest command wins: now an Action
         if self.mode == "lockstep" and self.is_active and self.state is WorldState.STEPPING and self.gate.complete:
             self._advance()
@@ -593,7 +594,7 @@ class WorldNode(ManagedNode):
             self.log.warn("cmd_vel-bad", f"rejected robot{robot}/cmd_vel {command.tolist()}: not finite")
             return
         self.velocity_commands[robot] = command
-        self.last_action_wall[robot] = time.monotonic()
+        self.watchdog.heard(robot, time.monotonic())
 
     def _check_timeout(self) -> None:
         if self.state is WorldState.HELD:  # the trainer may have gone: look again
@@ -612,11 +613,9 @@ class WorldNode(ManagedNode):
     def _realtime_tick(self) -> None:
         if self.state is not WorldState.STEPPING:
             return
-        now = time.monotonic()
-        for rid in self.robot_ids:
-            if now - self.last_action_wall.get(rid, -np.inf) > self.watchdog_timeout:
-                self.gate.drop(rid)
-                self.velocity_commands.pop(rid, None)
+        for rid in self.watchdog.silent(self.robot_ids, time.monotonic()):
+            self.gate.drop(rid)
+            self.velocity_commands.pop(rid, None)
         self._advance()
 
     def _refused_while_inactive(self, response):
@@ -715,7 +714,7 @@ class WorldNode(ManagedNode):
             self.guard.publish(self.odom_pubs[rid], odometry(rid, stamp, snap.robot_positions[i],
                                                              snap.robot_velocities[i], heading, turn_rate))
         if publish_odom:
-            self.guard.publish(self.targets_pub, self._targets(snap, stamp))
+            self.guard.publish(self.targets_pub, target_poses(snap, stamp))
             if self.walls:
                 scans, scanner = self.env.laser_scans(), self.env.world.scanner
                 for i, rid in enumerate(self.robot_ids):
@@ -727,7 +726,10 @@ class WorldNode(ManagedNode):
         self.guard.publish(self.clock_pub, Clock(clock=stamp))
         if self.marker_period > 0 and time.monotonic() - self.last_marker_wall >= self.marker_period:
             self.last_marker_wall = time.monotonic()
-            self.guard.publish(self.marker_pub, self._markers(snap, stamp, self.differential))
+            rectangles = self.env.world.rectangles if self.walls else None
+            self.guard.publish(self.marker_pub, world_markers(snap, stamp, self.differential, rectangles,
+                                                              self.wall_boxes))
+            self.wall_boxes = 0 if rectangles is None else len(rectangles)
 
     def _publish_rewards(self, step: int, infos: dict, done: bool, terminated: bool, missing: list[int]) -> None:
         stamp = _stamp(self.sim_time)
@@ -747,19 +749,6 @@ class WorldNode(ManagedNode):
             msg.terminated = terminated
             self.guard.publish(self.reward_pubs[rid], msg)
 
-    @staticmethod
-    def _targets(snap: WorldSnapshot, stamp: Time) -> PoseArray:
-        """The targets T_1..T_M, in order, as poses in the world frame (identity orientation)."""
-        msg = PoseArray()
-        msg.header.stamp = stamp
-        msg.header.frame_id = WORLD_FRAME
-        for x, y in np.asarray(snap.target_positions, dtype=float):
-            pose = Pose()
-            pose.position.x, pose.position.y = float(x), float(y)
-            pose.orientation.w = 1.0
-            msg.poses.append(pose)
-        return msg
-
     def _refuse_sim_time(self) -> None:
         """The world publishes /clock: ignore ``use_sim_time`` at start-up (warn), refuse it at run time."""
         if self.get_parameter("use_sim_time").value:
@@ -775,51 +764,6 @@ class WorldNode(ManagedNode):
             return SetParametersResult(successful=True)
 
         self.add_on_set_parameters_callback(refuse)
-
-    def _markers(self, snap: WorldSnapshot, stamp: Time, headings: bool = False) -> MarkerArray:
-        """Robots (blue discs), targets (green discs), the walls (a grey line strip; the walls world: grey boxes),
-        frame `world`; with ``headings`` (differential drive) an arrow per robot along its heading."""
-        markers = []
-        for ns, positions, radius, rgb in (("robots", snap.robot_positions, snap.robot_radius, (0.2, 0.4, 1.0)),
-                                           ("targets", snap.target_positions, snap.target_radius, (0.1, 0.8, 0.2))):
-            for k, (x, y) in enumerate(np.asarray(positions, dtype=float)):
-                m = Marker(ns=ns, id=k + 1, type=Marker.CYLINDER, action=Marker.ADD)
-                m.header.frame_id = WORLD_FRAME
-                m.header.stamp = stamp
-                m.pose.position.x, m.pose.position.y = float(x), float(y)
-                m.pose.orientation.w = 1.0
-                m.scale.x = m.scale.y = 2.0 * radius
-                m.scale.z = 0.05
-                m.color.r, m.color.g, m.color.b = rgb
-                m.color.a = 1.0
-                markers.append(m)
-        if self.walls:  # the map's walls, as boxes (its frame of boxes closes it)
-            rectangles = self.env.world.rectangles
-            markers += wall_markers(rectangles, stamp, previous=self.wall_boxes)
-            self.wall_boxes = len(rectangles)
-        else:  # the room's walls at +-half_extent
-            h = float(snap.half_extent)
-            walls = Marker(ns="walls", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
-            walls.header.frame_id = WORLD_FRAME
-            walls.header.stamp = stamp
-            walls.pose.orientation.w = 1.0
-            walls.scale.x = 0.02
-            walls.color.r = walls.color.g = walls.color.b = 0.6
-            walls.color.a = 1.0
-            walls.points = [Point(x=x, y=y) for x, y in ((-h, -h), (h, -h), (h, h), (-h, h), (-h, -h))]
-            markers.append(walls)
-        if headings:
-            for k, ((x, y), yaw) in enumerate(zip(np.asarray(snap.robot_positions, dtype=float), snap.robot_headings,
-                                                  strict=True)):
-                arrow = Marker(ns="headings", id=k + 1, type=Marker.ARROW, action=Marker.ADD)
-                arrow.header.frame_id = WORLD_FRAME
-                arrow.header.stamp = stamp
-                arrow.pose.position.x, arrow.pose.position.y, arrow.pose.position.z = float(x), float(y), 0.06
-                arrow.pose.orientation = yaw_quaternion(float(yaw))
-                arrow.scale.x, arrow.scale.y, arrow.scale.z = 1.5 * snap.robot_radius, 0.04, 0.04
-                arrow.color.r = arrow.color.g = arrow.color.b = arrow.color.a = 1.0
-                markers.append(arrow)
-        return MarkerArray(markers=markers)
 
     def flush(self, timeout: float = 2.0) -> None:
         """Wait until subscribers acknowledged what was published, so nothing is lost at exit."""
