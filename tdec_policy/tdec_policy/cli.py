@@ -121,6 +121,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         results.append({"seed": seed, "out": str(out), **res})
         print(json.dumps({"seed": seed, "out": str(out), "mean_return": res["mean_return"],
                           "success_rate": res["success_rate"], "episode": res["episode"]}))
+    runs = f"{args.out}/seed_*" if args.seeds else args.out
+    print(f"tdec train: the run is in {runs} (checkpoint.pt, evaluations); next: tdec eval {args.out} --episodes 50, "
+          f"tdec plot {args.out} --out {Path(args.out) / 'curves.png'}", file=sys.stderr)  # stdout stays JSON lines
     return 0
 
 
