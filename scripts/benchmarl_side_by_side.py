@@ -40,11 +40,11 @@ from typing import Any
 import numpy as np
 
 OUT = Path(__file__).resolve().parents[1] / "results" / "experiments" / "beside_benchmarl"
-TDEC_SCENARIOS = {"B": "navigation", "C": "dynamic_targets"}
+TDEC_SCENARIOS = {"B": "navigation", "C": "dynamic_targets", "O": "obstacles"}  # O: 4 robots, random maps (issue 40)
 WORLDS = (*TDEC_SCENARIOS, "vmas")
-LEARNERS = ("tdec", "mappo", "maddpg", "ippo")
+LEARNERS = ("tdec", "mappo", "maddpg", "ippo", "mappognn")
 LABELS = {"tdec": "tdec mappo_tdec", "mappo": "BenchMARL MAPPO", "maddpg": "BenchMARL MADDPG",
-          "ippo": "BenchMARL IPPO"}
+          "ippo": "BenchMARL IPPO", "mappognn": "BenchMARL MAPPO, GNN actor"}
 
 
 def test_policy(world: str, act: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]], episodes: int,
@@ -98,8 +98,10 @@ class Curve:
 
 # ---- tdec's learner -------------------------------------------------------------------------------------
 
-def train_tdec(world: str, steps: int, curve: Curve, seed: int, overrides: list[str]) -> dict[str, Any]:
-    """mappo_tdec, trained episode by episode as tdec_policy.core.train.train does, tested between episodes."""
+def train_tdec(world: str, steps: int, curve: Curve, seed: int, overrides: list[str],
+               algo: str = "mappo_tdec") -> dict[str, Any]:
+    """tdec's ``algo`` (mappo_tdec; eppo_tdec on O), trained episode by episode as tdec_policy.core.train.train
+    does, tested between episodes."""
     import torch
 
     from tdec_policy.core.config import apply_overrides, paper_defaults, parse_assignments, to_dict
@@ -113,7 +115,7 @@ def train_tdec(world: str, steps: int, curve: Curve, seed: int, overrides: list[
         train_cfg.env, train_cfg.max_steps = "vmas_navigation:make_env", 100
         sets.append("ppo_sort_inputs=false")
     train_cfg, algo_cfg = apply_overrides(train_cfg, algo_cfg, parse_assignments(sets))
-    train_cfg.algo, train_cfg.seed = "mappo_tdec", seed
+    train_cfg.algo, train_cfg.seed = algo, seed
     torch.set_num_threads(1)
     run = build_run(train_cfg, algo_cfg)
     learner = run.learner
@@ -122,6 +124,8 @@ def train_tdec(world: str, steps: int, curve: Curve, seed: int, overrides: list[
     agents = run.spec.agents
 
     def act(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if hasattr(learner, "bind_team"):  # eppo: act in the test world's team (no training-only blocks)
+            learner.bind_team(run.eval_runner.spec)
         a = learner.act(np.stack([np.asarray(obs[x], np.float32) for x in agents]), False)
         return run.eval_runner.adapter.to_env(a)
 
@@ -132,7 +136,7 @@ def train_tdec(world: str, steps: int, curve: Curve, seed: int, overrides: list[
         run.episode += 1
         if curve.due(learner.env_steps) or learner.env_steps >= steps:
             curve.record(learner.env_steps, act)
-    return {"algo": "mappo_tdec", "episodes": run.episode, "overrides": sets, "algo_config": to_dict(algo_cfg)}
+    return {"algo": algo, "episodes": run.episode, "overrides": sets, "algo_config": to_dict(algo_cfg)}
 
 
 # ---- BenchMARL -----------------------------------------------------------------------------------------
@@ -149,7 +153,8 @@ def train_benchmarl(world: str, algo: str, steps: int, curve: Curve, seed: int, 
     from benchmarl.models.mlp import MlpConfig
 
     torch.set_num_threads(1)
-    algo_config = {"mappo": MappoConfig, "maddpg": MaddpgConfig, "ippo": IppoConfig}[algo].get_from_yaml()
+    algo_config = {"mappo": MappoConfig, "maddpg": MaddpgConfig, "ippo": IppoConfig,
+                   "mappognn": MappoConfig}[algo].get_from_yaml()
     cfg = ExperimentConfig.get_from_yaml()
     cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
     cfg.max_n_frames, cfg.max_n_iters = steps, None
@@ -168,7 +173,13 @@ def train_benchmarl(world: str, algo: str, steps: int, curve: Curve, seed: int, 
         task = VmasTask.NAVIGATION.get_from_yaml()
     else:
         task = TdecTask(name=f"tdec_{world}".upper(), config={"world": world})
-    experiment = Experiment(task=task, algorithm_config=algo_config, model_config=MlpConfig.get_from_yaml(),
+    if algo == "mappognn":  # BenchMARL's GNN (its yaml: GraphConv over every robot, a full graph) as the actor
+        from benchmarl.models.gnn import GnnConfig
+
+        model_config = GnnConfig.get_from_yaml()
+    else:
+        model_config = MlpConfig.get_from_yaml()
+    experiment = Experiment(task=task, algorithm_config=algo_config, model_config=model_config,
                             critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=cfg,
                             callbacks=[TestCallback(curve, steps)])
     experiment.run()
@@ -178,7 +189,8 @@ def train_benchmarl(world: str, algo: str, steps: int, curve: Curve, seed: int, 
             "off_policy_memory_size", "gamma", "lr", "polyak_tau", "exploration_anneal_frames")
     return {"algo": f"benchmarl {algo}", "algorithm_config": dataclasses.asdict(algo_config),
             "experiment_config": {k: getattr(cfg, k) for k in keys},
-            "model": {"num_cells": list(MlpConfig.get_from_yaml().num_cells)}}
+            "model": ({"num_cells": list(model_config.num_cells)} if algo != "mappognn" else
+                      {"gnn": str(model_config.gnn_class.__name__), "topology": model_config.topology})}
 
 
 def mark_stopped(path: Path, reason: str) -> None:
@@ -204,7 +216,7 @@ def train(args: argparse.Namespace) -> None:
         start = time.process_time()
         try:
             if learner == "tdec":
-                meta = train_tdec(args.world, args.steps, curve, args.seed, args.set)
+                meta = train_tdec(args.world, args.steps, curve, args.seed, args.set, args.tdec_algo)
             else:
                 meta = train_benchmarl(args.world, learner, args.steps, curve, args.seed, args.frames_per_batch,
                                        args.runs / f"{args.world}_{learner}")
@@ -356,7 +368,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--frames-per-batch", type=int, default=0,
                    help="BenchMARL's collected frames per batch (0: its default, 6000)")
-    p.add_argument("--set", action="append", default=[], help="mappo_tdec override KEY=VALUE")
+    p.add_argument("--set", action="append", default=[], help="tdec learner override KEY=VALUE")
+    p.add_argument("--tdec-algo", default="mappo_tdec", help="tdec's learner (eppo_tdec on O: issue 40)")
     p.add_argument("--variant", default="", help="a second tdec curve's name: writes {world}_tdec-VARIANT.json")
     p.add_argument("--label", default="", help="the legend's label for this curve (default: the learner's)")
     p.add_argument("--out", type=Path, default=OUT)

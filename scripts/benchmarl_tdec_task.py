@@ -22,7 +22,7 @@ from torchrl.data import Composite
 from torchrl.envs import PettingZooWrapper
 from torchrl.envs.utils import ExplorationType, MarlGroupMapType, set_exploration_type
 
-TDEC_SCENARIOS = {"B": "navigation", "C": "dynamic_targets"}
+TDEC_SCENARIOS = {"B": "navigation", "C": "dynamic_targets", "O": "obstacles"}  # O: 4 robots, random maps
 
 
 def make_world(world: str) -> Any:
