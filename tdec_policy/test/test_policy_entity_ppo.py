@@ -78,7 +78,7 @@ def test_fixed_order_exp_is_within_two_ulp_of_exp_and_sum_is_a_sum() -> None:
     assert sum_fixed_order(np.zeros((2, 0, 3), np.float32), 1).shape == (2, 3)
 
 
-@pytest.mark.parametrize("form", ["choice", "pool"])
+@pytest.mark.parametrize("form", ["choice", "pool", "pick"])
 @pytest.mark.parametrize("scenario,n", [("navigation", 2), ("navigation", 5), ("navigation", 12),
                                         ("dynamic_targets", 4), ("obstacles", 8)])
 def test_the_fixed_order_forward_is_the_torch_policy_to_float32_rounding(scenario: str, n: int, form: str) -> None:

@@ -211,7 +211,9 @@ class AlgoConfig:
     eppo_policy: str = "pool"
     """eppo: "pool": the policy's mean is an MLP on the robot's pooled context; "choice": a mixture of one Gaussian
     per target (and one for none), each component's weight and mean learned from [context, that target] (the
-    policy picks a target and steers to it; acting deterministically, the most probable component's mean)"""
+    policy picks a target and steers to it; acting deterministically, the most probable component's mean);
+    "pick": the pool's MLP also reads the embedding of the target its attention weighs most (no blur between
+    targets where the robot stops)"""
 
 
 def paper_defaults(scenario: str) -> tuple[TrainConfig, AlgoConfig]:

@@ -303,11 +303,12 @@ class EntityEncoder(nn.Module):
         return torch.relu(self.self2(torch.relu(self.self1(x))))
 
     def _pool(self, query: nn.Linear, key: nn.Linear, h: torch.Tensor, e: torch.Tensor,
-              mask: torch.Tensor) -> torch.Tensor:
-        """Masked dot-product attention of the robot (h [B, H]) over entities e [B, K, H] -> [B, H]."""
+              mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Masked dot-product attention of the robot (h [B, H]) over entities e [B, K, H]: the pooled [B, H] and
+        the weights [B, K, heads]."""
         b, k = e.shape[0], e.shape[1]
         if k == 0:
-            return torch.zeros(b, self.hidden)
+            return torch.zeros(b, self.hidden), torch.zeros(b, 0, self.heads)
         q = query(h).view(b, 1, self.heads, self.key_dim)
         keys = key(e).view(b, k, self.heads, self.key_dim)
         scores = (q * keys).sum(-1) * (1.0 / math.sqrt(self.key_dim))  # [B, K, heads]
@@ -316,19 +317,23 @@ class EntityEncoder(nn.Module):
         weights = torch.exp((scores - top).clamp(min=EXP_LOW)) * valid
         weights = weights / weights.sum(dim=1, keepdim=True).clamp(min=1e-30)
         values = e.view(b, k, self.heads, self.hidden // self.heads)
-        return (weights[..., None] * values).sum(1).reshape(b, self.hidden)
+        return (weights[..., None] * values).sum(1).reshape(b, self.hidden), weights
 
     def forward(self, x: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(the robot's embedding [B, H], its targets' [B, M, H], the context [self, targets, peers] [B, 3H])."""
+        return self.forward_with_weights(x)[:3]
+
+    def forward_with_weights(self, x: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """:meth:`forward` and the attention weights over the targets [B, M, heads]."""
         h = self._own(x["own"])
         e_t = torch.relu(self.target2(torch.relu(self.target1(x["targets"]))))
         e_p = torch.relu(self.peer2(torch.relu(self.peer1(x["peers"]))))
-        pooled_t = self._pool(self.target_query, self.target_key, h, e_t, x["target_mask"])
-        pooled_p = self._pool(self.peer_query, self.peer_key, h, e_p, x["peer_mask"])
-        return h, e_t, torch.cat([h, pooled_t, pooled_p], -1)
+        pooled_t, weights = self._pool(self.target_query, self.target_key, h, e_t, x["target_mask"])
+        pooled_p, _ = self._pool(self.peer_query, self.peer_key, h, e_p, x["peer_mask"])
+        return h, e_t, torch.cat([h, pooled_t, pooled_p], -1), weights
 
 
-POLICY_FORMS = ("choice", "pool")
+POLICY_FORMS = ("choice", "pool", "pick")
 
 
 class EntityPolicy(nn.Module):
@@ -340,7 +345,9 @@ class EntityPolicy(nn.Module):
     deterministically it takes the most probable component's mean; its log-density (PPO's ratio) is the
     mixture's. Pooled attention alone blurs the targets: measured on B (``docs/experiments/
     one_model_any_team.md``), robots stopped 0.15-0.5 m short of their target with 0.4 of the attention on it.
-    ``form="pool"``: the mean is ``tanh`` of an MLP on the context alone.
+    ``form="pool"``: the mean is ``tanh`` of an MLP on the context alone. ``form="pick"``: the same MLP reads the
+    context and the embedding of the target the attention weighs most (summed over its heads; the first on
+    ties): the soft pooling trains the attention, the picked target's own embedding steers without its blur.
     """
 
     def __init__(self, kind: tuple[int, int, int], act_dim: int, width: int, hidden: Sequence[int], heads: int,
@@ -351,8 +358,9 @@ class EntityPolicy(nn.Module):
         self.form, self.width = form, width
         self.encoder = EntityEncoder(*kind, width, heads, key_dim)
         hidden = [int(h) for h in hidden]
-        if form == "pool":
-            self.head = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise([3 * width, *hidden, act_dim]))
+        if form in ("pool", "pick"):
+            inputs = (3 if form == "pool" else 4) * width
+            self.head = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise([inputs, *hidden, act_dim]))
             return
         top = hidden[0]
         self.pick_context, self.pick_entity = nn.Linear(3 * width, top), nn.Linear(width, top, bias=False)
@@ -381,7 +389,7 @@ class EntityPolicy(nn.Module):
             z = (a - mean) / log_std.exp()
             return (-0.5 * z.square() - log_std - 0.5 * math.log(2.0 * math.pi)).sum(-1)
 
-        if self.form == "pool":
+        if self.form != "choice":
             return gaussian(self(x), act)
         log_weights, means = self.components(x)
         return torch.logsumexp(log_weights + gaussian(means, act[:, None, :]), dim=-1)
@@ -392,12 +400,23 @@ class EntityPolicy(nn.Module):
             log_weights, means = self.components(x)
             pick = log_weights.argmax(-1)
             return means[torch.arange(len(pick)), pick]
-        z = self.encoder(x)[2]
+        _, e_t, z, weights = self.encoder.forward_with_weights(x)
+        if self.form == "pick":
+            z = torch.cat([z, _picked(e_t, weights)], -1)
         for j, layer in enumerate(self.head):
             z = layer(z)
             if j < len(self.head) - 1:
                 z = torch.relu(z)
         return torch.tanh(z)
+
+
+def _picked(e_t: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """The embedding [B, H] of the target with the largest attention weight summed over heads (zeros: none)."""
+    if e_t.shape[1] == 0:
+        return torch.zeros(e_t.shape[0], e_t.shape[2])
+    summed = weights.detach().sum(-1)
+    index = summed.argmax(-1)
+    return e_t[torch.arange(len(index)), index] * (summed.max(-1).values > 0)[:, None]  # no real target: none
 
 
 class EntityCritic(nn.Module):
@@ -438,11 +457,12 @@ def policy_arrays(policy: EntityPolicy) -> dict[str, np.ndarray]:
 
 
 def _pool_np(w: dict[str, np.ndarray], prefix: str, h: np.ndarray, e: np.ndarray, mask: np.ndarray,
-             heads: int, key_dim: int, fast: bool) -> np.ndarray:
-    """:meth:`EntityEncoder._pool` in the fixed order: h [N, H], e [N, K, H], mask [N, K] -> [N, H]."""
+             heads: int, key_dim: int, fast: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`EntityEncoder._pool` in the fixed order: h [N, H], e [N, K, H], mask [N, K] -> [N, H], and the
+    weights [N, K, heads]."""
     n, k, width = e.shape
     if k == 0:
-        return np.zeros((n, width), np.float32)
+        return np.zeros((n, width), np.float32), np.zeros((n, 0, heads), np.float32)
     total_of = (lambda v, axis: v.sum(axis=axis)) if fast else sum_fixed_order
     q = _linear_np(h, w[f"encoder.{prefix}_query.weight"], w[f"encoder.{prefix}_query.bias"], fast).reshape(
         n, 1, heads, key_dim)
@@ -455,12 +475,13 @@ def _pool_np(w: dict[str, np.ndarray], prefix: str, h: np.ndarray, e: np.ndarray
     total = total_of(weights, 1)[:, None, :]
     weights = weights / np.maximum(total, np.float32(1e-30))
     values = e.reshape(n, k, heads, width // heads)
-    return total_of(weights[..., None] * values, 1).reshape(n, width)
+    return total_of(weights[..., None] * values, 1).reshape(n, width), weights
 
 
 def _context_np(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key_dim: int,
-                fast: bool) -> tuple[np.ndarray, np.ndarray]:
-    """:class:`EntityEncoder` in numpy: the targets' embeddings [N, M, W] and the context [N, 3W]."""
+                fast: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:class:`EntityEncoder` in numpy: the targets' embeddings [N, M, W], the context [N, 3W] and the target
+    attention's weights [N, M, heads]."""
     own = x.own if x.own.shape[-1] else np.zeros((*x.own.shape[:-1], 1), np.float32)
 
     def mlp2(v: np.ndarray, name: str) -> np.ndarray:
@@ -468,9 +489,9 @@ def _context_np(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key_dim: 
         return _relu(_linear_np(v, w[f"encoder.{name}2.weight"], w[f"encoder.{name}2.bias"], fast))
 
     h, e_t, e_p = mlp2(own, "self"), mlp2(x.targets, "target"), mlp2(x.peers, "peer")
-    ctx = np.concatenate([h, _pool_np(w, "target", h, e_t, x.target_mask, heads, key_dim, fast),
-                          _pool_np(w, "peer", h, e_p, x.peer_mask, heads, key_dim, fast)], axis=-1)
-    return e_t, ctx
+    pooled_t, weights = _pool_np(w, "target", h, e_t, x.target_mask, heads, key_dim, fast)
+    ctx = np.concatenate([h, pooled_t, _pool_np(w, "peer", h, e_p, x.peer_mask, heads, key_dim, fast)[0]], axis=-1)
+    return e_t, ctx, weights
 
 
 def _mlp_np(w: dict[str, np.ndarray], prefix: str, z: np.ndarray, fast: bool) -> np.ndarray:
@@ -509,8 +530,14 @@ def policy_mean_numpy(w: dict[str, np.ndarray], x: EntityInputs, heads: int, key
     (the choice form: its most probable component's mean, the first on ties). ``fast`` computes the same by BLAS
     and numpy's own loops (CPU-dependent in the last bits): training's exploring rollouts, where 20-60 times the
     speed matters and no bit is compared; with ``rng`` too, the choice form samples its component."""
-    e_t, ctx = _context_np(w, x, heads, key_dim, fast)
+    e_t, ctx, weights = _context_np(w, x, heads, key_dim, fast)
     if "head.0.weight" in w:
+        if w["head.0.weight"].shape[0] == 4 * e_t.shape[-1]:  # pick: the most weighed target's own embedding too
+            picked = np.zeros((len(ctx), e_t.shape[-1]), np.float32)
+            if e_t.shape[1]:
+                summed = weights.sum(-1) if fast else sum_fixed_order(weights, axis=-1)
+                picked = e_t[np.arange(len(ctx)), summed.argmax(-1)] * (summed.max(-1) > 0)[:, None]
+            ctx = np.concatenate([ctx, picked], axis=-1)
         return tanh_fixed_order(_mlp_np(w, "head", ctx, fast))
     scores, e = choice_scores_numpy(w, e_t, ctx, x.target_mask, fast)
     if rng is None:
