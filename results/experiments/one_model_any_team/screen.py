@@ -30,9 +30,10 @@ SCREEN_SEED_BASE = 40_000_000
 
 
 def team(scenario: str, n: int) -> dict:
-    """N robots (and N targets) at the paper's density: half_extent = sqrt(N / 3) (B's 3 robots in +-1 m)."""
+    """N robots (and N targets) at the paper's density: half_extent = sqrt(N / 3) on B (its 3 robots in +-1 m),
+    sqrt(N / 4) on C (its 4); the walls world's maps are its own."""
     if scenario in ("navigation", "dynamic_targets"):
-        return {"num_agents": n, "half_extent": round(math.sqrt(n / 3), 4)}
+        return {"num_agents": n, "half_extent": round(math.sqrt(n / (3 if scenario == "navigation" else 4)), 4)}
     return {"num_agents": n}
 
 

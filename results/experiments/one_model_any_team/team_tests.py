@@ -5,10 +5,11 @@ on the same test seeds (``tdec eval``'s first 1,000, seeds 20,000,000 + j).
     python results/experiments/one_model_any_team/team_tests.py --world B --policy steer --out FILE.json
 
 Worlds: B (``navigation``, N = M = 2, 3, 5, 8, 12 with half_extent = sqrt(N / 3), the paper's density), C
-(``dynamic_targets``, N = 4, 6, 8 likewise), O (``obstacles``, N = 2, 4, 8 on random maps and on the shipped
-maps, which no training run sees). A model is scored by ``tdec eval``'s own function (its team chosen with
-``--env-kwargs``), a yardstick by ``tdec reference``'s. Each (team, map) entry is written to ``--out`` as it
-finishes with its CPU seconds; entries already there are skipped, so a stopped run continues.
+(``dynamic_targets``, N = 4, 6, 8 with half_extent = sqrt(N / 4): C's 4 robots in +-1 m), O (``obstacles``,
+N = 2, 4, 8 on random maps and on the shipped maps, which no training run sees). A model is scored by ``tdec
+eval``'s own function (its team chosen with ``--env-kwargs``), a yardstick by ``tdec reference``'s. Each (team,
+map) entry is written to ``--out`` as it finishes with its CPU seconds; entries already there are skipped,
+so a stopped run continues.
 """
 
 from __future__ import annotations
@@ -25,9 +26,9 @@ SHIPPED_MAPS = {"warehouse": "tdec_sim/maps/warehouse.yaml", "rooms": "tdec_sim/
 
 def teams(world: str, sizes: list[int] | None) -> list[tuple[str, dict]]:
     """(name, scenario arguments) of every team the world is tested with."""
-    if world in ("B", "C"):
-        default = [2, 3, 5, 8, 12] if world == "B" else [4, 6, 8]
-        return [(f"N{n}", {"num_agents": n, "half_extent": round(math.sqrt(n / 3), 4)}) for n in sizes or default]
+    if world in ("B", "C"):  # each world's own density: B's 3 robots in +-1 m, C's 4
+        default, per = ([2, 3, 5, 8, 12], 3) if world == "B" else ([4, 6, 8], 4)
+        return [(f"N{n}", {"num_agents": n, "half_extent": round(math.sqrt(n / per), 4)}) for n in sizes or default]
     out = []
     for n in sizes or [2, 4, 8]:
         out.append((f"random_N{n}", {"num_agents": n}))
