@@ -80,11 +80,16 @@ def main() -> None:
         row["score_cpu_seconds"] = time.process_time() - cpu
         log["chunks"].append(row)
         log_file.write_text(json.dumps(log, indent=1) + "\n")
+        write_csv(args.out / "screen.csv", log)
         total = sum(c["train_cpu_seconds"] for c in log["chunks"]) / 60
         print(f"episode {done} ({result['env_steps']} steps, {total:.1f} train CPU-min): " + ", ".join(
             f"N={n} {100 * s['success_rate']:.0f} % {s['mean_return']:.1f}" for n, s in row["sizes"].items()),
             flush=True)
-    with (args.out / "screen.csv").open("w", newline="") as f:
+
+
+def write_csv(path: Path, log: dict) -> None:
+    """screen.json's chunks as one row per chunk and size, with the training CPU-minutes so far."""
+    with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["episode", "env_steps", "train_cpu_minutes", "size", "success_rate", "mean_return"])
         total = 0.0
