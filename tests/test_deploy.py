@@ -90,14 +90,23 @@ def headless_result(run: subprocess.Popen) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def deployed_episodes(processes, probe: Probe, checkpoint: Path, robots: int, episodes: int, namespace: str = "",
-                      drive: str = "holonomic", scenario: str = "navigation"
-                      ) -> tuple[list[EpisodeStats], list[subprocess.Popen]]:
-    """tdec eval's episodes (seeds TEST_SEED_BASE + j) of a realtime world driven by one deploy node per robot.
+@dataclasses.dataclass
+class Deployment:
+    """A realtime world and one deploy node per robot in fleet ``namespace``, running tdec eval's episodes."""
 
-    The world and the deploy nodes live in fleet ``namespace`` (its own /clock); 50 steps/s of 0.1 s:
-    simulated time runs 5x wall time. Returns the episodes and the deploy nodes' processes.
-    """
+    world: subprocess.Popen
+    deploys: list[subprocess.Popen]
+    stats: list
+    twists: dict
+    namespace: str
+    drive: str
+    episodes: int
+
+
+def start_deployment(processes, probe: Probe, checkpoint: Path, robots: int, episodes: int, namespace: str = "",
+                     drive: str = "holonomic", scenario: str = "navigation") -> Deployment:
+    """Start a realtime world and one deploy node per robot in fleet ``namespace`` (its own /clock): 50 steps/s of
+    0.1 s, so simulated time runs 5x wall time. Several deployments run side by side, one per namespace."""
     ns = f"/{namespace}" if namespace else ""
     stats = probe.collect(EpisodeStats, f"{ns}/world/episode_stats", STATS_QOS)
     twists = {rid: probe.collect(Twist, f"{ns}/robot{rid}/cmd_vel", QoSProfile(depth=10))
@@ -111,19 +120,49 @@ def deployed_episodes(processes, probe: Probe, checkpoint: Path, robots: int, ep
         "navigation_realtime.yaml", scenario=scenario, mode="realtime", num_agents=robots, rate=50.0,
         seed=TEST_SEED_BASE, seed_each_episode=True, max_episodes=episodes, marker_period=0.0, drive=drive), *remaps,
         name=f"{namespace or 'root'}-world")
-    probe.spin_until(lambda: all(any(t.linear.x or t.linear.y or t.angular.z for t in ts) for ts in twists.values()),
-                     90, f"every deploy node to drive its robot ({drive})")
-    # The deploy nodes are up: restart from tdec eval's first episode (episode counter, time and seed).
-    reset = probe.node.create_client(ResetSimulation, f"{ns}/world/reset")
-    probe.spin_until(reset.service_is_ready, 10, "the reset service")
-    before = len(stats)
-    future = reset.call_async(ResetSimulation.Request(scope=ResetSimulation.Request.SCOPE_ALL, seed=TEST_SEED_BASE))
-    probe.spin_until(future.done, 10, "the reset")
-    probe.spin_until(lambda: world.poll() is not None, 60 + 4 * episodes, f"the world to run {episodes} episodes")
-    assert world.returncode == 0
-    deployed = stats[-episodes:]
-    assert len(stats) - before >= episodes and [e.episode for e in deployed] == list(range(episodes))
-    return deployed, deploys
+    return Deployment(world, deploys, stats, twists, ns, drive, episodes)
+
+
+def finish_deployments(probe: Probe, deployments: list[Deployment]) -> list[list[EpisodeStats]]:
+    """Once every deploy node drives its robot, restart each world from tdec eval's first episode (episode counter,
+    time and seed) and wait for its episodes; returns each deployment's episodes."""
+    for d in deployments:
+        probe.spin_until(lambda d=d: all(any(t.linear.x or t.linear.y or t.angular.z for t in ts)
+                                         for ts in d.twists.values()),
+                         90, f"every deploy node to drive its robot ({d.drive})")
+    starts = []
+    for d in deployments:
+        reset = probe.node.create_client(ResetSimulation, f"{d.namespace}/world/reset")
+        probe.spin_until(reset.service_is_ready, 10, "the reset service")
+        starts.append(len(d.stats))
+        future = reset.call_async(ResetSimulation.Request(scope=ResetSimulation.Request.SCOPE_ALL, seed=TEST_SEED_BASE))
+        probe.spin_until(future.done, 10, "the reset")
+    episodes = []
+    for d, before in zip(deployments, starts, strict=True):
+        probe.spin_until(lambda d=d: d.world.poll() is not None, 60 + 4 * d.episodes,
+                         f"the world to run {d.episodes} episodes")
+        assert d.world.returncode == 0
+        deployed = d.stats[-d.episodes:]
+        assert len(d.stats) - before >= d.episodes and [e.episode for e in deployed] == list(range(d.episodes))
+        episodes.append(deployed)
+    return episodes
+
+
+def deployed_episodes(processes, probe: Probe, checkpoint: Path, robots: int, episodes: int, namespace: str = "",
+                      drive: str = "holonomic", scenario: str = "navigation"
+                      ) -> tuple[list[EpisodeStats], list[subprocess.Popen]]:
+    """tdec eval's episodes (seeds TEST_SEED_BASE + j) of a realtime world driven by one deploy node per robot.
+    Returns the episodes and the deploy nodes' processes."""
+    deployment = start_deployment(processes, probe, checkpoint, robots, episodes, namespace, drive, scenario)
+    return finish_deployments(probe, [deployment])[0], deployment.deploys
+
+
+def deployed_on_each_drive(processes, probe: Probe, checkpoint: Path, robots: int, episodes: int
+                           ) -> dict[str, list[EpisodeStats]]:
+    """The same episodes deployed on each drive at once, one fleet per drive (namespaces holonomic, differential)."""
+    running = [start_deployment(processes, probe, checkpoint, robots, episodes, namespace=drive, drive=drive)
+               for drive in DRIVES]
+    return dict(zip(DRIVES, finish_deployments(probe, running), strict=True))
 
 
 def summary(episodes: list[EpisodeStats]) -> str:
@@ -135,21 +174,21 @@ def summary(episodes: list[EpisodeStats]) -> str:
 @pytest.mark.realtime
 @pytest.mark.cross_cpu
 def test_deployed_checkpoint_on_twist_scores_what_tdec_eval_scores_on_either_drive(processes, probe, checkpoint):
-    """Holonomic robots, then unicycles steered by the law (both worlds on tdec eval's seeds).
+    """Holonomic robots beside unicycles steered by the law, one fleet each at once (both on tdec eval's seeds).
 
     The hand-set policy succeeds often enough (95 % over these 20 episodes) for a success ratio to mean
     something: the differential robots must keep 85 % of the holonomic successes.
     """
     headless = {drive: headless_eval(checkpoint, EPISODES, drive=drive) for drive in DRIVES}
-    holonomic, _ = deployed_episodes(processes, probe, checkpoint, ROBOTS, EPISODES)
+    deployed = deployed_on_each_drive(processes, probe, checkpoint, ROBOTS, EPISODES)
+    holonomic, differential = deployed["holonomic"], deployed["differential"]
     nodes = [(n, ns) for n, ns in probe.node.get_node_names_and_namespaces() if n == "deploy"]
-    assert sorted(nodes) == [("deploy", f"/robot{rid}") for rid in range(1, ROBOTS + 1)]
+    assert sorted(nodes) == sorted(("deploy", f"/{drive}/robot{rid}") for drive in DRIVES
+                                   for rid in range(1, ROBOTS + 1))
     for name, ns in nodes:  # no tdec message on this path
         endpoints = (probe.node.get_subscriber_names_and_types_by_node(name, ns)
                      + probe.node.get_publisher_names_and_types_by_node(name, ns))
         assert {t for _, types in endpoints for t in types} <= STANDARD_TYPES, endpoints
-    differential, _ = deployed_episodes(processes, probe, checkpoint, ROBOTS, EPISODES, namespace="differential",
-                                        drive="differential")
 
     for drive, deployed in (("holonomic", holonomic), ("differential", differential)):
         reference = headless_result(headless[drive])["mean_return"]
@@ -262,8 +301,7 @@ def deployed_on_both_drives(processes, probe: Probe, pick: Path, label: str) -> 
     """B_EPISODES of ``pick`` deployed on each drive (one fleet per drive), each asserted to score within 15 % of
     its headless return on the same seeds; returns each drive's episodes."""
     headless = {drive: headless_eval(pick, B_EPISODES, drive=drive) for drive in DRIVES}
-    deployed = {drive: deployed_episodes(processes, probe, pick, ROBOTS, B_EPISODES, namespace=drive, drive=drive)[0]
-                for drive in DRIVES}
+    deployed = deployed_on_each_drive(processes, probe, pick, ROBOTS, B_EPISODES)
     for drive in DRIVES:
         reference = headless_result(headless[drive])
         print(f"\n{label} deployed, {drive}: {summary(deployed[drive])}; headless on the same seeds: "

@@ -107,7 +107,8 @@ def test_tdec_export_refuses_bad_input_in_one_line(tmp_path: Path) -> None:
     one_line_refusals([
         ([*tdec_export, "results/published/no_such_model", *onnx_file], "no checkpoint at"),
         ([*tdec_export, "results/published/A_treasure_hunt", *onnx_file], "which has no actor networks to export"),
-        ([*tdec_export, "results/published/B_navigation", "--check", "-1", *onnx_file], "--check must be 0 or more"),
+        ([*tdec_export, "results/published/B_navigation", "--check", "-1", *onnx_file],
+         "argument --check: -1 is below 0"),
     ])
     assert not (tmp_path / "policy.onnx").exists()
 

@@ -218,8 +218,11 @@ def test_a_fleet_that_stalls_then_dies_costs_only_its_own_transitions(processes,
         finally:
             os.kill(stalled.pid, signal.SIGKILL)
         stalled.wait()
-        seen = len(graph.stats["fleet1"])
-        graph.spin_until(lambda: len(graph.stats["fleet1"]) >= seen + 2, 30, "stats from after fleet1's death")
+        # What fleet1's world sent before it died may still wait in the trainer's queues (a loaded machine holds a
+        # backlog): the trainer takes messages in arrival order, so once it has learned fleet2's steps taken
+        # after the death, fleet1's count is final.
+        after_death = min(graph.learned("fleet2") + 2 * length2, episodes["fleet2"] * length2)
+        graph.spin_until(lambda: graph.learned("fleet2") >= after_death, 120, "fleet2's steps from after the death")
         at_death = graph.learned("fleet1")
         world2 = graph.worlds["fleet2"]
         graph.spin_until(lambda: world2.poll() is not None, 240, "fleet2's world to finish")

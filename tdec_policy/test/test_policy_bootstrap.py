@@ -10,6 +10,7 @@ from tdec_policy.core.algos import make_algo
 from tdec_policy.core.assembler import Transition
 from tdec_policy.core.config import paper_defaults
 from tdec_policy.core.rollout import EnvRunner, env_factory
+from tdec_policy.core.shares import RolloutShares
 from tdec_policy.core.spec import spec_from_env
 
 
@@ -50,12 +51,12 @@ def test_ros_trainer_stores_the_learners_bootstrap_actions_at_a_truncation() -> 
     next_obs = rng.normal(size=(n, d)).astype(np.float32)
     published: list[object] = []
     node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), episodes_seen=0, episodes_planned=10,
-                           on_policy=False,
+                           on_policy=False, shares=RolloutShares(share=1, timeout=2.0),
                            guard=SimpleNamespace(publish=lambda pub, msg: published.append(msg)),
                            last_returns=np.zeros(m), _periodic=lambda: None)
     node._store = lambda t: TrainerNode._store(node, t)  # type: ignore[attr-defined]
-    fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0, episode_returns={},
-                            last_returns=np.zeros(m))
+    fleet = SimpleNamespace(name="", learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0,
+                            episode_returns={}, last_returns=np.zeros(m))
     cut = Transition(episode=0, step=49, obs=rng.normal(size=(n, d)).astype(np.float32),
                      act=np.zeros((n, spec.act_dim), np.float32), reward=np.zeros((n, m)), next_obs=next_obs,
                      next_act=None, terminated=False, done=True)
@@ -76,11 +77,11 @@ def test_without_truncation_bootstrap_the_cut_is_stored_as_a_termination_by_both
 
         n, d, m = spec.num_agents, spec.obs_dim, spec.num_tasks
         node = SimpleNamespace(learner=learner, robot_ids=tuple(range(1, n + 1)), episodes_seen=0,
-                               episodes_planned=10, on_policy=False,
+                               episodes_planned=10, on_policy=False, shares=RolloutShares(share=1, timeout=2.0),
                                guard=SimpleNamespace(publish=lambda pub, msg: None),
                                last_returns=np.zeros(m), _periodic=lambda: None)
         node._store = lambda t, node=node: TrainerNode._store(node, t)  # type: ignore[attr-defined]
-        fleet = SimpleNamespace(learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0,
+        fleet = SimpleNamespace(name="", learned=0, progress_sent=0, progress_pub=object(), episodes_seen=0,
                                 episode_returns={}, last_returns=np.zeros(m))
         zeros = np.zeros((n, d), np.float32)
         cut = Transition(episode=1, step=5, obs=zeros, act=np.zeros((n, spec.act_dim), np.float32),

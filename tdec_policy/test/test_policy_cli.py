@@ -122,8 +122,8 @@ def test_eval_env_kwargs_drive_the_policy_on_another_world(capsys: pytest.Captur
         returns[kwargs] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["mean_return"]
     assert returns[""] == pytest.approx(returns['{"drive": "holonomic"}'], abs=1e-9)
     assert abs(returns[""] - returns['{"drive": "differential"}']) > 1e-3
-    with pytest.raises(ValueError, match="drive must be one of"):
-        main(["eval", str(pick), "--episodes", "1", "--env-kwargs", '{"drive": "mecanum"}'])
+    assert main(["eval", str(pick), "--episodes", "1", "--env-kwargs", '{"drive": "mecanum"}']) == 2
+    assert "drive must be one of" in _one_line_error(capsys)
 
 
 def _one_line_error(capsys: pytest.CaptureFixture[str]) -> str:
