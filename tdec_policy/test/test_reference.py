@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import multiprocessing
+import json
 import re
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -81,13 +80,27 @@ def guide_reference_table() -> dict[tuple[str, str], tuple[float, float]]:
     return figures
 
 
+RECORDS = Path(__file__).resolve().parents[2] / "results" / "baselines" / "reference"
+REPLAYED = 20  # the first episodes of each record replayed: any change of the law, the world or a seed moves them
+
+
 @pytest.mark.cross_cpu
-def test_the_guides_reference_figures_are_what_tdec_reference_prints() -> None:
+def test_the_guides_reference_figures_are_their_records_and_the_records_replay() -> None:
+    """The algorithms guide's four figures (random and steer on B and C) are the means of their 1,000-episode records
+    (results/baselines/reference/, written by the command each record holds), and the first episodes of each
+    record, replayed by tdec reference now, give the recorded returns and successes exactly: the figures are what
+    the code prints, without scoring 4,000 episodes in the suite."""
     figures = guide_reference_table()
     assert len(figures) == 4
-    # 1,000 episodes each, CPU-bound: two at a time, in processes of their own (spawned: no inherited state)
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        results = pool.map(evaluate_reference, *zip(*figures, strict=True), [1000] * len(figures))
-        for ((scenario, policy), (ret, success)), result in zip(figures.items(), results, strict=True):
-            assert (round(result["mean_return"], 1), round(100 * result["success_rate"], 1)) == (ret, success), \
-                (scenario, policy)
+    for (scenario, policy), (ret, success) in figures.items():
+        record = json.loads((RECORDS / f"{scenario}_{policy}.json").read_text())
+        trials = record["trials"]
+        assert record["command"].startswith(f"tdec reference --scenario {scenario} --policy {policy} --episodes 1000")
+        assert [t["seed"] for t in trials] == [record["seed_base"] + j for j in range(1000)]
+        mean, rate = np.mean([t["return"] for t in trials]), np.mean([t["success"] for t in trials])
+        assert mean == pytest.approx(record["mean_return"], rel=1e-12) and rate == record["success_rate"]
+        assert (round(mean, 1), round(100 * rate, 1)) == (ret, success), (scenario, policy)
+        replayed = evaluate_reference(scenario, policy, REPLAYED, seed_base=record["seed_base"], per_episode=True)
+        assert [t["success"] for t in replayed["trials"]] == [t["success"] for t in trials[:REPLAYED]]
+        np.testing.assert_allclose([t["return"] for t in replayed["trials"]], [t["return"] for t in trials[:REPLAYED]],
+                                   rtol=1e-9, atol=0)

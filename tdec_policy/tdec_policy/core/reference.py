@@ -116,9 +116,11 @@ def make_controller(scenario: str, policy: str, env: Any) -> Controller:
 
 
 def evaluate_reference(scenario: str, policy: str, episodes: int, seed_base: int | None = None,
-                       **env_kwargs: Any) -> dict[str, Any]:
+                       per_episode: bool = False, **env_kwargs: Any) -> dict[str, Any]:
     """Mean return (summed over robots and tasks, as ``tdec eval``), per-task returns and success rate
-    of a reference policy over ``episodes`` episodes on seeds ``seed_base + j`` (default: the test seeds)."""
+    of a reference policy over ``episodes`` episodes on seeds ``seed_base + j`` (default: the test seeds);
+    ``per_episode`` adds each episode's seed, return and success (``trials``), a record that the first
+    episodes of a shorter run replay exactly (the random policy's stream runs on from episode to episode)."""
     from tdec_policy.core.seeds import TEST_SEED_BASE
 
     if scenario not in REFERENCE_SCENARIOS:
@@ -146,7 +148,10 @@ def evaluate_reference(scenario: str, policy: str, episodes: int, seed_base: int
     return {"scenario": scenario, "policy": policy, "episodes": episodes, "seed_base": seed_base,
             "mean_return": float(task.sum(1).mean()), "std_return": float(task.sum(1).std()),
             "task_returns": task.mean(0).tolist(), "success_rate": float(np.mean(successes)),
-            "contacts_per_episode": float(np.mean(contacts))}
+            "contacts_per_episode": float(np.mean(contacts)),
+            **({"trials": [{"seed": seed_base + j, "return": float(r), "success": bool(s)}
+                           for j, (r, s) in enumerate(zip(task.sum(1), successes, strict=True))]}
+               if per_episode else {})}
 
 
 def render_reference(scenario: str, policy: str, out: str | Path, seed: int | None = None, fps: int = 8,
@@ -179,6 +184,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--env-kwargs", default="", help='JSON object of scenario arguments, e.g. '
                    '\'{"map": "tdec_sim/maps/warehouse.yaml"}\'')
     p.add_argument("--out", default="", help="also write the result, with this command, to this JSON file")
+    p.add_argument("--trials", action="store_true", help="--out also records each episode's seed, return and "
+                   "success (what tests replay a sample of)")
     p.add_argument("--render", default="", metavar="GIF", help="instead of scoring, draw one episode into this GIF")
     p.add_argument("--seed", type=int, default=None, help="--render's episode seed (default: the first test seed)")
     p.add_argument("--every", type=int, default=1, metavar="K", help="--render draws every K-th step (a smaller GIF)")
@@ -210,7 +217,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
             print(render_reference(args.scenario, args.policy, args.render, args.seed, every=args.every, dpi=args.dpi,
                                    **kwargs))
             return 0
-        result = evaluate_reference(args.scenario, args.policy, args.episodes, **kwargs)
+        result = evaluate_reference(args.scenario, args.policy, args.episodes, per_episode=args.trials, **kwargs)
     except ValueError as exc:  # the scenario's or the policy's refusal of a setting (a MapError among them)
         raise UserError(str(exc)) from None
     print(f"{args.policy} on {args.scenario}, {args.episodes} episodes: mean return {result['mean_return']:.2f} "
@@ -220,10 +227,13 @@ def cmd_reference(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         command = ["tdec", "reference", "--scenario", args.scenario, "--policy", args.policy, "--episodes",
                    str(args.episodes), *(["--num-agents", str(args.num_agents)] if args.num_agents else []),
-                   *(["--env-kwargs", args.env_kwargs] if args.env_kwargs else []), "--out", args.out]
+                   *(["--env-kwargs", args.env_kwargs] if args.env_kwargs else []), "--out", args.out,
+                   *(["--trials"] if args.trials else [])]
         record = {**result, "env_kwargs": kwargs, "command": shlex.join(command)}
         partial = out.with_suffix(out.suffix + ".partial")
-        partial.write_text(json.dumps(record, indent=1) + "\n")
+        # A record of every episode stays compact (1,000 trials); a summary stays readable.
+        partial.write_text((json.dumps(record, separators=(",", ":")) if args.trials else json.dumps(record, indent=1))
+                           + "\n")
         partial.replace(out)  # a finished evaluation appears whole, or not at all
-    print(json.dumps(result))
+    print(json.dumps({k: v for k, v in result.items() if k != "trials"}))
     return 0
