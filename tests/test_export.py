@@ -16,9 +16,10 @@ import pytest
 from geometry_msgs.msg import Twist
 from rclpy.qos import QoSProfile
 from test_deploy import RobotStack
-from test_published_models import ACTORS, pick_id
+from test_published_models import PUBLISHED
 
 from harness import Probe
+from tdec_policy.core.algos import algo_info
 from tdec_policy.core.export import (
     TOLERANCE,
     build_mlp_actor,
@@ -54,10 +55,14 @@ def one_line_refusals(cases: list[tuple[list[str], str]]) -> None:
         assert proc.returncode == 2 and len(lines) == 1 and expected in lines[0], (argv[1:], proc.returncode, lines)
 
 
-@pytest.mark.parametrize(("folder", "algo", "model"), ACTORS, ids=[pick_id(p) for p in ACTORS])
-def test_the_onnx_actor_acts_as_the_numpy_forward_on_recorded_observations(folder: Path, algo: str, model: dict,
-                                                                           tmp_path: Path) -> None:
-    checkpoint = folder / model["file"]
+# The published actors (results/published: the models a user loads), one per kind that exports: every other pick's
+# actor is one of these kinds (mlp with or without the input order and the hold term), its export the same code.
+PUBLISHED_ACTORS = [m for m in PUBLISHED if algo_info(m.learner).exports_actors]
+
+
+@pytest.mark.parametrize("published", PUBLISHED_ACTORS, ids=[m.name for m in PUBLISHED_ACTORS])
+def test_the_onnx_actor_acts_as_the_numpy_forward_on_recorded_observations(published, tmp_path: Path) -> None:
+    checkpoint = ROOT / published.file
     onnx_file = tmp_path / "policy.onnx"
     export_onnx(checkpoint, onnx_file, check=0)
     meta, states = checkpoint_actors(checkpoint)
@@ -65,7 +70,7 @@ def test_the_onnx_actor_acts_as_the_numpy_forward_on_recorded_observations(folde
     observations, robot_ids = record_observations(meta, actors, OBSERVATIONS)
     assert len(observations) == OBSERVATIONS and set(robot_ids) == set(range(1, len(actors) + 1))
     error = check_onnx(onnx_file, actors, observations, robot_ids)
-    print(f"{pick_id((folder, algo, model))}: max |onnx - numpy| over {OBSERVATIONS} observations = {error:.3g}")
+    print(f"{published.name}: max |onnx - numpy| over {OBSERVATIONS} observations = {error:.3g}")
     assert error <= TOLERANCE
 
 
