@@ -7,8 +7,8 @@ experiments) is checked against its 1,000 recorded trials (<algo>/test_trials.cs
 replays every 50th of them as `tdec eval` plays it, on any x86-64 CPU: acting is bit-identical across CPUs
 (docs/reproducing.md, "Across machines"), so the check is to 1e-9 and a model one bit away fails it. The whole
 1,000-trial tests took 11 of the suite's 42 CPU-minutes; the sample takes a fiftieth (`scripts/retest_picks.py
---all` re-runs them all). The agent node deploys each published actor (madpg, madpg_tdec, mappo, mappo_tdec: the
-learners that export actors).
+--all` re-runs them all). The agent node deploys each actor of the catalogue and one pick of each other learner
+that exports actors (madpg, madpg_tdec, mappo, mappo_tdec).
 """
 
 from __future__ import annotations
@@ -189,7 +189,24 @@ def test_the_replayed_sample_fails_for_the_b_pick_with_its_actor_weights_one_bit
 ACTORS = [(folder, algo, model) for folder, algo, model in MODELS if algo_info(algo).exports_actors]
 
 
-@pytest.mark.parametrize(("folder", "algo", "model"), ACTORS, ids=[pick_id(p) for p in ACTORS])
+def deployed_actors() -> list[tuple[Path, str, dict]]:
+    """The picks the agent node loads in the suite: every actor of the catalogue (results/published), and the first
+    pick of each other learner that exports actors. The node's loading is one code path (``load_actor``) whose
+    inputs differ only by learner (plain, sorted, with the hold term); the replays above cover every pick."""
+    published = {(ROOT / m.file).resolve() for m in PUBLISHED}
+    chosen = [pick for pick in ACTORS if (pick[0] / pick[2]["file"]).resolve() in published]
+    learners = {algo for _, algo, _ in chosen}
+    for pick in ACTORS:
+        if pick[1] not in learners:
+            chosen.append(pick)
+            learners.add(pick[1])
+    return chosen
+
+
+DEPLOYED = deployed_actors()
+
+
+@pytest.mark.parametrize(("folder", "algo", "model"), DEPLOYED, ids=[pick_id(p) for p in DEPLOYED])
 def test_the_agent_node_deploys_a_published_actor(processes, ros_domain, folder: Path, algo: str,
                                                   model: dict) -> None:
     checkpoint = folder / model["file"]
