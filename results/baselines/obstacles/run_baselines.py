@@ -5,7 +5,7 @@ One evaluation at a time (each is one process on one core), each written whole t
 are skipped, so a stopped run resumes where it was. After each, ``README.md`` there is rewritten
 from every file present, and with ``--commit`` both are committed (only those two paths).
 
-Run: ``python scripts/obstacle_baselines.py [--commit] [--episodes 1000]`` (or ``--table`` to only
+Run: ``python results/baselines/obstacles/run_baselines.py [--commit] [--episodes 1000]`` (or ``--table`` to only
 rewrite the README from the files present).
 """
 
@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 OUT = ROOT / "results" / "baselines" / "obstacles"
 MAPS = {"random": None, "warehouse": "tdec_sim/maps/warehouse.yaml", "rooms": "tdec_sim/maps/rooms.yaml"}
 TEAMS = (2, 4, 8)
@@ -51,7 +51,7 @@ def write_table() -> Path:
         "of B and C, blind to walls; `random`: uniform actions. Random maps: a new 6 m x 6 m map per episode from",
         "its seed;",
         "`warehouse` and `rooms`: the maps in `tdec_sim/maps/`. Each cell's JSON beside this file holds its",
-        "exact command; `python scripts/obstacle_baselines.py` reruns whatever is missing.",
+        "exact command; `python results/baselines/obstacles/run_baselines.py` reruns whatever is missing.",
         "",
         "| map | N | plan: success, return | steer: success, return | random: success, return "
         "| contacts plan / steer |",
