@@ -34,7 +34,7 @@ import numpy as np
 import pymunk
 
 from tdec_sim.core.maps import DistanceFields, FreeSpace, MapError, OccupancyMap, RandomMapSpec, load_map, random_map
-from tdec_sim.core.scan import Scanner, ScanResult
+from tdec_sim.core.scan import Scanner, ScanResult, resample_scan
 from tdec_sim.core.scenarios.base import TASK_NAMES_KEY, StepResult, WorldSnapshot
 from tdec_sim.core.scenarios.navigation import ROBOT_COLLISION_TYPE, NavigationEnv, add_discs, option_array
 
@@ -110,6 +110,47 @@ def obstacle_observations(
         order = np.argsort(square, axis=1, kind="stable")[:, :shown]
         obs[:, start : start + p_size * shown] = every[rows, order].reshape(n, -1)
     return obs if records is None else np.concatenate([obs, records], axis=1)
+
+
+class MapObserver:
+    """ObstacleEnv's observation for one robot of a real stack: from the map (``/map``), every robot's pose
+    and velocity (odometry), the targets, and this robot's own laser scan (any ``LaserScan``).
+
+    The deploy node's half of :func:`obstacle_observations`: the map's free space is made once per map,
+    the targets' free-space distance fields once per target set (they are static within an episode),
+    and the robot's scan is turned into the map-aligned beams of the trained world
+    (:func:`tdec_sim.core.scan.resample_scan`). Another robot's scan never enters robot ``i``'s row.
+    """
+
+    def __init__(self, robot_radius: float, num_beams: int, scan_range: float, nearest_targets: int,
+                 nearest_peers: int) -> None:
+        self.robot_radius, self.num_beams, self.scan_range = robot_radius, num_beams, scan_range
+        self.nearest_targets, self.nearest_peers = nearest_targets, nearest_peers
+        self.occupancy: OccupancyMap | None = None
+        self._free: FreeSpace | None = None
+        self._fields: DistanceFields | None = None
+        self._targets: np.ndarray | None = None
+
+    def set_map(self, occupancy: OccupancyMap) -> None:
+        """Use ``occupancy`` from now on (a :class:`MapError` when no robot fits on it: the old map stays)."""
+        free = FreeSpace(occupancy, self.robot_radius, "the received map")
+        self.occupancy, self._free, self._fields, self._targets = occupancy, free, None, None
+
+    def observe(self, robot: int, positions: np.ndarray, velocities: np.ndarray, headings: np.ndarray,
+                targets: np.ndarray, ranges: np.ndarray, angle_min: float, angle_increment: float,
+                range_min: float, range_max: float) -> np.ndarray:
+        """Robot ``robot``'s (0-based) observation [D] float32; :class:`MapError` for targets robots cannot reach."""
+        if self._free is None:
+            raise MapError("no map yet: the observation needs the map the robots move on")
+        targets = np.asarray(targets, np.float64).reshape(-1, 2)
+        if self._targets is None or self._targets.shape != targets.shape or (self._targets != targets).any():
+            self._fields, self._targets = self._free.fields(targets), targets.copy()
+        headings = np.asarray(headings, np.float64)
+        scans = np.zeros((len(positions), self.num_beams))
+        scans[robot] = resample_scan(ranges, angle_min, angle_increment, range_min, range_max, float(headings[robot]),
+                                     self.num_beams, self.scan_range)
+        return obstacle_observations(self._fields, positions, velocities, headings, scans, self.nearest_targets,
+                                     self.nearest_peers)[robot]
 
 
 @functools.cache
