@@ -9,15 +9,18 @@ at the pose its odometry reports.
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import Pose, PoseArray, Twist
 from nav_msgs.msg import OccupancyGrid, Odometry
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.qos import QoSProfile
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import LaserScan
 from test_world_node import world_args
@@ -84,20 +87,34 @@ def test_the_walls_world_serves_its_map_scans_and_walls_and_takes_a_new_map_only
     assert (grid.info.origin.position.x, grid.info.origin.position.y) == pytest.approx(drawn.origin[:2])
     np.testing.assert_array_equal(np.array(grid.data, np.int8).reshape(drawn.height, drawn.width), room().cells)
 
-    # The scan of the resting robot, at the pose its odometry gives, reads the walls in front of it.
-    poses = {(o.header.stamp.sec, o.header.stamp.nanosec): o.pose.pose.position for o in odom}
-    scan = next(s for s in reversed(scans) if (s.header.stamp.sec, s.header.stamp.nanosec) in poses)
-    pose = poses[scan.header.stamp.sec, scan.header.stamp.nanosec]
+    # The scan of the resting robot, at the pose its odometry gives, reads the walls around it.
+    # The room's inner faces: x = +-1.35, y = +-0.85; the inner wall fills x in [0.6, 0.75] up to y = 0.2.
+    side, top, wall_x, gap_y = 1.5 - WALL * RESOLUTION, 1.0 - WALL * RESOLUTION, (0.6, 0.6 + WALL * RESOLUTION), 0.2
+
+    def clear_of_edges(p) -> bool:
+        """A beam grazing an edge of the inner wall reads either side of it: such poses cannot be told."""
+        return abs(p.y - gap_y) > RESOLUTION and all(abs(p.x - x) > RESOLUTION for x in wall_x)
+
+    def readable_scan():
+        """The latest scan taken at a pose its odometry gives and clear of the edges, or None."""
+        poses = {(o.header.stamp.sec, o.header.stamp.nanosec): o.pose.pose.position for o in odom}
+        for s in reversed(scans):
+            p = poses.get((s.header.stamp.sec, s.header.stamp.nanosec))
+            if p is not None and clear_of_edges(p):
+                return s, p
+        return None
+
+    # Each 40-step episode places the robot anew, so one clear of the edges comes within a few episodes.
+    probe.spin_until(lambda: readable_scan() is not None, 60, "a scan at a pose clear of the inner wall's edges")
+    scan, pose = readable_scan()
     assert scan.header.frame_id == "robot1/base_scan" and len(scan.ranges) == 32
     assert (scan.angle_min, scan.range_max) == pytest.approx((-math.pi, 3.5))
     ranges = np.array(scan.ranges)
     beam = {name: round((angle - scan.angle_min) / scan.angle_increment) % 32
             for name, angle in (("east", 0.0), ("north", math.pi / 2), ("west", math.pi), ("south", -math.pi / 2))}
-    # The room's inner faces: x = +-1.35, y = +-0.85; the inner wall fills x in [0.6, 0.75] up to y = 0.2.
-    side, top, wall_x, gap_y = 1.5 - WALL * RESOLUTION, 1.0 - WALL * RESOLUTION, (0.6, 0.6 + WALL * RESOLUTION), 0.2
-    assert abs(pose.y - gap_y) > RESOLUTION, "a robot this near the gap's edge reads either: the test cannot tell"
     below_gap = pose.y < gap_y
-    expected = {"north": top - pose.y, "south": pose.y + top,
+    above_wall = not below_gap and wall_x[0] < pose.x < wall_x[1]
+    expected = {"north": top - pose.y, "south": pose.y - (gap_y if above_wall else -top),
                 "east": (wall_x[0] if below_gap and pose.x < wall_x[0] else side) - pose.x,
                 "west": pose.x - (wall_x[1] if below_gap and pose.x > wall_x[1] else -side)}
     for name, distance in expected.items():
@@ -136,3 +153,100 @@ def test_a_world_given_a_map_it_cannot_use_refuses_to_start_in_one_line(processe
     assert world.wait(60) == 2
     lines = [line for line in processes.log_of(world).splitlines() if line.strip()]
     assert len(lines) == 1 and "nowhere.yaml" in lines[0], lines
+
+
+@pytest.fixture(scope="module")
+def walls_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A policy of the walls world (one short mappo run on the shipped warehouse: its actor acts, which is all the
+    deploy test needs; what it learned does not matter)."""
+    from tdec_policy.cli import main
+    from tdec_sim.core.scenarios.obstacles import shipped_map
+
+    out = tmp_path_factory.mktemp("walls") / "run"
+    kwargs = json.dumps({"map": str(shipped_map("warehouse"))})
+    assert main(["train", "--scenario", "obstacles", "--algo", "mappo", "--episodes", "2", "--out", str(out),
+                 "--set", "ppo_sort_inputs=false", "--set", "ppo_rollout_steps=100", "--set", "eval_interval=0",
+                 "--set", f"env_kwargs={kwargs}", "--progress", "false"]) == 0
+    return out
+
+
+class LaserStack:
+    """A robot stack at wall time, as a TurtleBot's: four robots' odometry, the targets and map_server's /map at
+    20 Hz, and robot 1's LDS (360 beams over a full turn, 3.5 m, its own frame) cast on the map."""
+
+    def __init__(self, probe: Probe, occupancy: OccupancyMap, positions: np.ndarray, headings: np.ndarray,
+                 targets: np.ndarray) -> None:
+        from tdec_sim.core.scan import Scanner
+        from tdec_sim.ros.world_msgs import occupancy_grid
+
+        self.probe, self.positions, self.headings, self.targets = probe, positions, headings, targets
+        self.lds = Scanner(occupancy, 360, 3.5)
+        self.odom = {r: probe.node.create_publisher(Odometry, f"/robot{r}/odom", QoSProfile(depth=10))
+                     for r in range(1, len(positions) + 1)}
+        self.targets_pub = probe.node.create_publisher(PoseArray, "/targets", QoSProfile(depth=10))
+        self.scan_pub = probe.node.create_publisher(LaserScan, "/robot1/scan", QoSProfile(depth=10))
+        map_pub = probe.node.create_publisher(OccupancyGrid, "/map", MAP_QOS)
+        self.stamp = probe.node.get_clock().now().to_msg()
+        map_pub.publish(occupancy_grid(occupancy, self.stamp))
+        self.scan = self.lds.scan(positions, 0.15, headings)
+        probe.node.create_timer(0.05, self.publish)
+
+    def publish(self) -> None:
+        stamp = self.probe.node.get_clock().now().to_msg()
+        for r, pub in self.odom.items():
+            msg = Odometry()
+            msg.header.stamp, msg.header.frame_id, msg.child_frame_id = stamp, "world", f"robot{r}/base_link"
+            msg.pose.pose.position.x, msg.pose.pose.position.y = (float(v) for v in self.positions[r - 1])
+            yaw = float(self.headings[r - 1])
+            msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+            pub.publish(msg)
+        targets = PoseArray()
+        targets.header.stamp, targets.header.frame_id = stamp, "world"
+        for x, y in self.targets:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.orientation.w = float(x), float(y), 1.0
+            targets.poses.append(pose)
+        self.targets_pub.publish(targets)
+        self.scan_pub.publish(self.scan_message(stamp))
+
+    def scan_message(self, stamp=None) -> LaserScan:
+        scan = LaserScan()
+        if stamp is not None:
+            scan.header.stamp = stamp
+        scan.header.frame_id = "robot1/base_scan"
+        scan.angle_min, scan.angle_increment = self.lds.angle_min, self.lds.angle_increment
+        scan.angle_max, scan.range_min, scan.range_max = self.lds.angle_max, 0.12, 3.5
+        scan.ranges = np.where(self.scan.hit[0], self.scan.ranges[0], math.inf).astype(np.float32).tolist()
+        return scan
+
+
+def test_the_deploy_node_drives_a_robot_of_the_walls_world_from_its_own_laser(processes, probe,
+                                                                              walls_checkpoint: Path):
+    """No tdec message: the map, four robots' odometry, the targets and robot 1's 360-beam LaserScan in, robot 1's
+    cmd_vel out, equal to the policy's action on the observation MapObserver builds from the same messages."""
+    from tdec_policy.core.entity_nets import load_team_actor
+    from tdec_sim.core.scenarios import make_env
+    from tdec_sim.core.scenarios.obstacles import MapObserver, shipped_map
+    from tdec_sim.ros.world_msgs import occupancy_grid, occupancy_map
+
+    env = make_env("obstacles", map=str(shipped_map("warehouse")), num_agents=4)
+    env.reset(seed=7)
+    snap = env.snapshot()
+    stack = LaserStack(probe, env.world.occupancy, snap.robot_positions, snap.robot_headings, snap.target_positions)
+    twists = probe.collect(Twist, "/robot1/cmd_vel", QoSProfile(depth=10))
+    deploy = processes.ros2_run("tdec_policy", "deploy", "--id", "1", "--ros-args", "-p",
+                                f"checkpoint:={walls_checkpoint}", name="deploy1")
+    probe.spin_until(lambda: any(t.linear.x or t.linear.y for t in twists), 60, "robot 1's first command")
+
+    observer = MapObserver(env.robot_radius, env.num_beams, env.scan_range, env.nearest_targets, env.nearest_peers)
+    observer.set_map(occupancy_map(occupancy_grid(env.world.occupancy, stack.stamp)))  # as the node reads /map
+    scan = stack.scan_message()  # as the node reads it: its float32 fields arrive rounded to float32
+    angle_min, increment, range_min, range_max = (float(np.float32(v)) for v in (
+        scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max))
+    obs = observer.observe(0, snap.robot_positions, np.zeros((4, 2)), snap.robot_headings, snap.target_positions,
+                           np.asarray(scan.ranges, np.float32), angle_min, increment, range_min, range_max)
+    action = load_team_actor(walls_checkpoint, robot_id=1).act(obs)
+    expected = env.dynamics.velocity_after(np.zeros(2), action)
+    last = twists[-1]
+    np.testing.assert_allclose([last.linear.x, last.linear.y], expected, rtol=1e-5, atol=1e-6)
+    assert "deploying robot 1 of 4 (mappo on obstacles" in processes.log_of(deploy)

@@ -28,7 +28,7 @@ def test_few_hundred_updates_with_finite_losses(algo: str, scenario: str) -> Non
     cfg.ppo_rollout_steps = 25  # on-policy learners: one update per episode
     learner = make_algo(algo, spec, cfg, seed=3)
     assert learner.name == algo
-    assert learner.num_tasks == (1 if algo in {"madpg", "maq", "vdn", "qmix", "mappo"} else spec.num_tasks)
+    assert learner.num_tasks == (1 if algo in {"madpg", "maq", "vdn", "qmix", "mappo", "eppo"} else spec.num_tasks)
     runner = EnvRunner(env, spec, learner, 25)
     losses: list[float] = []
     episodes = 14

@@ -7,7 +7,10 @@ involved:
 - in: ``<fleet>/robot<j>/odom`` (``nav_msgs/Odometry``) of this robot and of every peer j, and
   ``<fleet>/targets`` (``geometry_msgs/PoseArray``, the targets T_1..T_M in the order of the tasks the
   policy was trained on); all positions in one common frame (the world publishes them in ``world``),
-  each odometry's twist in its child (base_link) frame as REP 105 says;
+  each odometry's twist in its child (base_link) frame as REP 105 says; for a policy of the walls world
+  (``obstacles``) also ``<fleet>/map`` (``nav_msgs/OccupancyGrid``, latched, as map_server serves it) and
+  this robot's ``robot<N>/scan`` (``sensor_msgs/LaserScan`` of any beam count, from its laser driver or
+  the world), from which ``tdec_sim.core.scenarios.obstacles.MapObserver`` builds the world's observation;
 - out: ``robot<N>/cmd_vel`` (``geometry_msgs/Twist``): with ``drive:=holonomic`` (default) a
   holonomic velocity in base_link axes (``linear.x``, ``linear.y``); with ``drive:=differential`` a
   unicycle command, ``linear.x`` forward and ``angular.z`` (``linear.y`` zero).
@@ -46,28 +49,34 @@ run with ``use_sim_time``. It also sends a zero Twist when it shuts down.
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 
 import numpy as np
 from geometry_msgs.msg import PoseArray, Twist, Vector3
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rclpy.time import Time
+from sensor_msgs.msg import LaserScan
 
 from tdec_policy.core.checkpoint import load_checkpoint
+from tdec_policy.core.entity_nets import is_entity_actor, load_team_actor
 from tdec_policy.core.export import OnnxActor
-from tdec_policy.core.nets import load_actor
 from tdec_policy.core.rollout import env_factory
 from tdec_policy.ros.agent_node import parse_robot_id
 from tdec_sim.core.dynamics import DRIVES, UnicycleLimits, unicycle_command
+from tdec_sim.core.maps import MapError
 from tdec_sim.core.scenarios.navigation import navigation_observations
+from tdec_sim.core.scenarios.obstacles import MapObserver
 from tdec_sim.core.target_velocity import REJECTIONS, TargetVelocityEstimator
 from tdec_sim.ros.plumbing import (
     INPUT_QOS,
+    MAP,
+    MAP_QOS,
     TARGETS,
     OneOf,
     Param,
@@ -83,10 +92,14 @@ from tdec_sim.ros.plumbing import (
     run_node,
     wall_timer,
 )
+from tdec_sim.ros.world_msgs import occupancy_map
 
 BACKENDS = ("numpy", "onnxruntime")
 PARAMETERS: dict[str, Param | tuple[object, str]] = {
     "robot_id": (1, "this robot's id, 1..N (`--id N` sets it); the node lives in <namespace>/robot<id>"),
+    "num_agents": Param(0, "robots in the team (0: the checkpoint's); a model of eppo or eppo_tdec drives a team of "
+                           "any size, every other model only its own", Range(0, 64)),
+    "num_targets": Param(0, "targets (0: as many as the checkpoint's world has for the team)", Range(0, 64)),
     "checkpoint": ("", "tdec checkpoint (file or run directory) of a navigation or dynamic_targets policy, or with "
                        "backend:=onnxruntime its `tdec export` ONNX file; required"),
     "backend": Param("numpy", "how the actor runs: numpy (the checkpoint's bit-identical forward) or onnxruntime "
@@ -106,12 +119,14 @@ PARAMETERS: dict[str, Param | tuple[object, str]] = {
     "max_target_speed": Param(5.0, "m/s: a target faster than this between two PoseArrays jumped (no velocity "
                                    "estimate from that pair)", Range(0, above=True)),
 }
-# The layouts deploy can rebuild from Odometry and a PoseArray (target velocities by finite differences).
+# The layouts deploy can rebuild from Odometry and a PoseArray (target velocities by finite differences), and the
+# walls world's, which also needs the map and the robot's own LaserScan.
 DEPLOYABLE_LAYOUTS = (
     ["own_position", "own_velocity", "target_relative_positions", "other_robot_relative_positions"],
     ["own_position", "own_velocity", "target_relative_positions", "target_velocities",
      "other_robot_relative_positions"],
 )
+WALLS_LAYOUT = ["scan", "own_velocity", "own_heading", "nearest_targets", "nearest_peers"]
 
 
 def yaw_of(msg: Odometry) -> float:
@@ -138,25 +153,40 @@ class DeployNode(Node):
             if p["backend"] == "onnxruntime":
                 self.actor = OnnxActor(p["checkpoint"], self.robot_id)
                 cfg, algo = self.actor.info["scenario_settings"], self.actor.info["algo"]
+                any_team = False
             elif str(p["checkpoint"]).endswith(".onnx"):
                 raise ValueError("an ONNX export runs with -p backend:=onnxruntime")
             else:
-                meta = load_checkpoint(p["checkpoint"])["meta"]
+                checkpoint = load_checkpoint(p["checkpoint"])
+                meta = checkpoint["meta"]
                 cfg, algo = meta["train_config"], meta["algo"]
-            env = env_factory(cfg["scenario"], cfg.get("env", ""), cfg.get("num_agents", 0), cfg.get("max_steps", 0),
-                              cfg.get("env_kwargs", ""))()
+                any_team = bool(checkpoint.get("actors")) and is_entity_actor(checkpoint["actors"][0])
+            team = {"num_agents": p["num_agents"]} if p["num_agents"] else {}
+            if p["num_targets"]:
+                team["num_targets"] = p["num_targets"]
+            if team and not (p["backend"] == "numpy" and any_team):
+                raise ValueError(f"a {algo} model drives the team it was trained with: leave num_agents and "
+                                 "num_targets at 0 (eppo and eppo_tdec models drive any team)")
+            extra = {**json.loads(cfg.get("env_kwargs") or "{}"), **team}
+            env = env_factory(cfg["scenario"], cfg.get("env", ""), team.get("num_agents", cfg.get("num_agents", 0)),
+                              cfg.get("max_steps", 0), json.dumps(extra))()
             layout = [name for name, _ in env.observation_layout()]
-            if layout not in DEPLOYABLE_LAYOUTS or getattr(env, "dynamics", None) is None:
+            if layout not in (*DEPLOYABLE_LAYOUTS, WALLS_LAYOUT) or getattr(env, "dynamics", None) is None:
                 raise ValueError(f"a {cfg['scenario']} policy observes {layout}; deploy rebuilds "
-                                 f"{' or '.join(map(str, DEPLOYABLE_LAYOUTS))} from Odometry and a PoseArray "
-                                 "(navigation and dynamic_targets policies)")
+                                 f"{' or '.join(map(str, DEPLOYABLE_LAYOUTS))} from Odometry and a PoseArray, and "
+                                 f"{WALLS_LAYOUT} with the map and a LaserScan (navigation, dynamic_targets and "
+                                 "obstacles policies)")
             if not 1 <= self.robot_id <= env.num_robots:
-                raise ValueError(f"robot_id {self.robot_id} out of range 1..{env.num_robots} of the checkpoint")
+                raise ValueError(f"robot_id {self.robot_id} out of range 1..{env.num_robots} of the team")
             if p["backend"] == "numpy":
-                self.actor = load_actor(p["checkpoint"], self.robot_id)
+                self.actor = load_team_actor(p["checkpoint"], env.observation_layout() if any_team else None,
+                                             robot_id=self.robot_id)
         except (OSError, ValueError, KeyError, ImportError) as err:
             raise StartupError(f"deploy: parameter checkpoint:={p['checkpoint']!r}: {err}") from None
         self.observes_target_velocities = "target_velocities" in layout
+        self.walls = layout == WALLS_LAYOUT
+        self.observer = (MapObserver(env.robot_radius, env.num_beams, env.scan_range, env.nearest_targets,
+                                     env.nearest_peers) if self.walls else None)
         self.dynamics = env.dynamics
         self.differential = p["drive"] == "differential"
         self.unicycle_limits = UnicycleLimits(p["max_linear_speed"], p["max_angular_speed"], p["heading_gain"])
@@ -177,6 +207,11 @@ class DeployNode(Node):
                                      lambda msg, j=j: self.odom.__setitem__(j, msg), INPUT_QOS)
         self.targets: PoseArray | None = None
         self.create_subscription(PoseArray, fleet_topic(ns, self.robot_id, TARGETS), self._on_targets, INPUT_QOS)
+        self.scan: LaserScan | None = None
+        self.map_frame: str | None = None
+        if self.walls:
+            self.create_subscription(OccupancyGrid, fleet_topic(ns, self.robot_id, MAP), self._on_map, MAP_QOS)
+            self.create_subscription(LaserScan, "scan", lambda msg: setattr(self, "scan", msg), INPUT_QOS)
         self.cmd_pub = self.create_publisher(Twist, "cmd_vel", QoSProfile(depth=10))
         self.create_timer(1.0 / self.rate, self._tick)  # the node's clock: simulated time under use_sim_time
         if p["status_period"] > 0:
@@ -185,6 +220,17 @@ class DeployNode(Node):
             f"deploying robot {self.robot_id} of {self.num_robots} ({algo} on {cfg['scenario']}, "
             f"{self.num_targets} targets, {p['drive']} drive) at {self.rate:g} Hz from {p['checkpoint']} "
             f"({p['backend']})")
+
+    def _on_map(self, msg: OccupancyGrid) -> None:
+        """A new map (map_server's, or the world's at an episode's new random map): free space is made from it once;
+        one the robot cannot use is refused in one line and the node keeps the map it had."""
+        try:
+            self.observer.set_map(occupancy_map(msg))
+        except MapError as err:
+            self.log.warn("map", f"refused the map on {MAP}: {err}; keeping "
+                                 f"{'none' if self.map_frame is None else 'the one it had'}")
+            return
+        self.map_frame = msg.header.frame_id
 
     def _on_targets(self, msg: PoseArray) -> None:
         """Take a target array unless its stamp is a duplicate, older than the last, or stale (then log why)."""
@@ -212,17 +258,25 @@ class DeployNode(Node):
         missing = [f"robot{j}/odom" for j in range(1, self.num_robots + 1) if j not in self.odom]
         if self.targets is None:
             missing.append("targets")
+        if self.walls and self.map_frame is None:
+            missing.append("map")
+        if self.walls and self.scan is None:
+            missing.append(f"robot{self.robot_id}/scan")
         if missing:
             return "missing", f"no {', '.join(missing)} yet"
         for j, msg in sorted(self.odom.items()):
             if abs(age(msg)) > self.odom_timeout:
                 return f"odom{j}", f"robot{j}/odom is {age(msg):.2f} s old (odom_timeout {self.odom_timeout} s)"
+        if self.walls and abs(age(self.scan)) > self.odom_timeout:
+            return "scan", (f"robot{self.robot_id}/scan is {age(self.scan):.2f} s old "
+                            f"(odom_timeout {self.odom_timeout} s)")
         if self.targets_timeout > 0 and abs(age(self.targets)) > self.targets_timeout:
             return "targets", (f"the targets are {age(self.targets):.2f} s old "
                                f"(targets_timeout {self.targets_timeout} s)")
-        frames = {msg.header.frame_id for msg in self.odom.values()} | {self.targets.header.frame_id}
+        frames = ({msg.header.frame_id for msg in self.odom.values()} | {self.targets.header.frame_id}
+                  | ({self.map_frame} if self.walls else set()))
         if len(frames) > 1:
-            return "frames", f"odometry and targets must share one frame, got {sorted(frames)}"
+            return "frames", f"odometry, targets (and the map) must share one frame, got {sorted(frames)}"
         if len(self.targets.poses) != self.num_targets:
             return "count", f"{len(self.targets.poses)} targets, the policy was trained on {self.num_targets}"
         if self.observes_target_velocities and self.target_stream.velocities is None:
@@ -241,7 +295,17 @@ class DeployNode(Node):
         targets = np.array([[pose.position.x, pose.position.y] for pose in self.targets.poses])
         target_velocities = self.target_stream.velocities if self.observes_target_velocities else None
         i = self.robot_id - 1
-        obs = navigation_observations(positions, velocities, targets, target_velocities)[i]
+        headings = np.array([yaw_of(self.odom[j]) for j in ids])
+        if self.walls:
+            scan = self.scan
+            try:
+                obs = self.observer.observe(i, positions, velocities, headings, targets, np.asarray(scan.ranges),
+                                            scan.angle_min, scan.angle_increment, scan.range_min, scan.range_max)
+            except MapError as err:  # a target the robots cannot reach on this map
+                self.stop(str(err), "unreachable")
+                return
+        else:
+            obs = navigation_observations(positions, velocities, targets, target_velocities)[i]
         command = self.dynamics.velocity_after(velocities[i], self.actor.act(obs))
         heading = yaw_of(self.odom[self.robot_id])
         if self.differential:

@@ -19,7 +19,7 @@ from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import LaserScan
 from visualization_msgs.msg import Marker, MarkerArray
 
-from tdec_sim.core.maps import OccupancyMap
+from tdec_sim.core.maps import MapError, OccupancyMap
 from tdec_sim.core.scan import Scanner
 from tdec_sim.core.scenarios.base import WorldSnapshot
 from tdec_sim.ros.frames import base_scan, yaw_quaternion
@@ -39,6 +39,17 @@ def occupancy_grid(occupancy: OccupancyMap, stamp: Time) -> OccupancyGrid:
     msg.info.origin.orientation = yaw_quaternion(float(yaw))
     msg.data = np.ascontiguousarray(occupancy.cells, dtype=np.int8).ravel().tolist()
     return msg
+
+
+def occupancy_map(msg: OccupancyGrid) -> OccupancyMap:
+    """The map an OccupancyGrid carries (its float32 resolution as it arrives); MapError if data and size disagree."""
+    info = msg.info
+    if len(msg.data) != info.width * info.height or not info.width * info.height:
+        raise MapError(f"an OccupancyGrid of {info.width} x {info.height} cells carries {len(msg.data)} values")
+    q = info.origin.orientation
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return OccupancyMap(np.asarray(msg.data, np.int8).reshape(info.height, info.width), info.resolution,
+                        (info.origin.position.x, info.origin.position.y, yaw))
 
 
 def laser_scan(robot_id: int, stamp: Time, ranges: np.ndarray, hit: np.ndarray, scanner: Scanner,
