@@ -5,8 +5,8 @@ One evaluation at a time (each is one process on one core), each written whole t
 are skipped, so a stopped run resumes where it was. After each, ``README.md`` there is rewritten
 from every file present, and with ``--commit`` both are committed (only those two paths).
 
-Run: ``python results/baselines/obstacles/run_baselines.py [--commit] [--episodes 1000]`` (or ``--table`` to only
-rewrite the README from the files present).
+Run: ``python results/baselines/obstacles/run_baselines.py [--commit] [--episodes 1000] [--last-first]``
+(or ``--table`` to only rewrite the README from the files present).
 """
 
 from __future__ import annotations
@@ -127,6 +127,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--commit", action="store_true", help="commit each finished file and the README")
     parser.add_argument("--table", action="store_true", help="only rewrite README.md from the files present")
+    parser.add_argument("--last-first", action="store_true",
+                        help="take the cells in reverse order: a second driver on the other core meets the first")
     args = parser.parse_args()
     if args.table:
         print(write_table())
@@ -137,7 +139,7 @@ def main() -> None:
     # plan beside steer on every map at each team size, smallest first; the floor last
     order = [(p, w, n) for n in TEAMS for w in MAPS for p in POLICIES[:2]] + \
         [(POLICIES[2], w, n) for n in TEAMS for w in MAPS]
-    for policy, where, n in order:
+    for policy, where, n in reversed(order) if args.last_first else order:
         path = result_path(policy, where, n)
         if path.is_file():
             continue
