@@ -73,6 +73,22 @@ def test_every_bad_parameter_exits_2_with_one_line_and_no_traceback(ros_domain: 
         assert len(lines) == 1 and expected in lines[0], f"{shown}: {lines}"
 
 
+HELP = [("tdec_sim", "world", "scenario"), ("tdec_policy", "agent", "checkpoint"), ("tdec_policy", "trainer", "algo"),
+        ("tdec_policy", "record", "output"), ("tdec_policy", "deploy", "drive"), ("tdec_policy", "view", "port")]
+
+
+def test_every_node_answers_help_with_its_parameters_and_starts_nothing(tmp_path: Path):
+    """`trainer --help` trained and `record --help` wrote a bag (rclpy ignores --help): each prints and exits 0."""
+    started = [(subprocess.Popen(command(package, executable, "--help"), cwd=tmp_path, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True), executable, parameter)
+               for package, executable, parameter in HELP]
+    for proc, executable, parameter in started:
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, f"{executable} --help: exit {proc.returncode}\n{out}{err}"
+        assert "parameters (--ros-args -p NAME:=VALUE" in out and f"  {parameter} (default " in out, out
+    assert list(tmp_path.iterdir()) == [], "a node asked for its help left files behind (a bag?)"
+
+
 class ParameterClient:
     """What `ros2 param get/set/describe` do, as service calls from the probe's node."""
 

@@ -50,6 +50,7 @@ from tdec_sim.ros.plumbing import (
     as_numpy,
     create_node_or_exit,
     declare_parameters,
+    exit_on_help,
     fleet_namespace,
     init,
     peer_topic,
@@ -292,6 +293,7 @@ def parse_robot_id(argv: list[str]) -> int:
 
 def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
+    exit_on_help(argv, __doc__, PARAMETERS)
     robot_id = parse_robot_id(argv)
     init(robot_node_args(argv, robot_id))  # `-r __ns:=/fleet1` puts it in /fleet1/robot<id>
     run_node(create_node_or_exit(lambda: AgentNode(robot_id)))

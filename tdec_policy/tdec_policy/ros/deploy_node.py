@@ -85,6 +85,7 @@ from tdec_sim.ros.plumbing import (
     StartupError,
     create_node_or_exit,
     declare_parameters,
+    exit_on_help,
     fleet_topic,
     init,
     peer_topic,
@@ -336,6 +337,7 @@ class DeployNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     argv = sys.argv if args is None else args
+    exit_on_help(argv, __doc__, PARAMETERS)
     robot_id = parse_robot_id(argv)
     init(robot_node_args(argv, robot_id or 1))
     node = create_node_or_exit(lambda: DeployNode(robot_id))

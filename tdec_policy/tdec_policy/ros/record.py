@@ -36,6 +36,7 @@ from tdec_sim.ros.plumbing import (
     StartupError,
     create_node_or_exit,
     declare_parameters,
+    exit_on_help,
     init,
     run_node,
     wall_timer,
@@ -151,6 +152,7 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
+    exit_on_help(args, __doc__, PARAMETERS)
     init(args)  # a signal only asks the spin loop to stop: the bag is closed after the last callback returned
     recorder = create_node_or_exit(Recorder)
     run_node(recorder, before_exit=recorder.close)

@@ -85,6 +85,7 @@ from tdec_sim.ros.plumbing import (
     as_numpy,
     create_node_or_exit,
     declare_parameters,
+    exit_on_help,
     init,
     robot_topic,
     run_node,
@@ -646,6 +647,7 @@ class TrainerNode(ManagedNode):
 
 
 def main(args: list[str] | None = None) -> None:
+    exit_on_help(args, __doc__, PARAMETERS)
     init(args)
     node = create_node_or_exit(TrainerNode)
     node.start()  # autostart: configure and activate, as `ros2 run` always did

@@ -49,6 +49,7 @@ from tdec_sim.ros.plumbing import (
     StartupError,
     create_node_or_exit,
     declare_parameters,
+    exit_on_help,
     init,
     run_node,
     wall_timer,
@@ -237,6 +238,7 @@ class View(Node):
 
 
 def main(args: list[str] | None = None) -> None:
+    exit_on_help(args, __doc__, PARAMETERS)
     init(args)
     view = create_node_or_exit(View)
     run_node(view, before_exit=view.close)

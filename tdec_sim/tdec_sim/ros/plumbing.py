@@ -23,6 +23,7 @@ Spinning, two choices measured in this rclpy (7.1.x):
 from __future__ import annotations
 
 import array
+import contextlib
 import dataclasses
 import difflib
 import os
@@ -496,6 +497,26 @@ def use_dds_profile() -> str | None:
         if profile.is_file():
             os.environ[DDS_PROFILES_VARIABLE] = str(profile)
     return os.environ.get(DDS_PROFILES_VARIABLE)
+
+
+def exit_on_help(args: list[str] | None, summary: str, table: ParameterTable) -> None:
+    """``<node> --help`` prints what the node is and its parameters, then exits 0.
+
+    rclpy ignores ``--help``, so without this a user asking a node for its help starts the node (a trainer
+    that trains, a recorder that writes a bag). Only the arguments before ``--ros-args`` are read.
+    """
+    argv = list(sys.argv[1:] if args is None else args[1:])
+    own = argv[: argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if not {"-h", "--help"} & set(own):
+        return
+    lines = [summary.strip().splitlines()[0], "", "parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):"]
+    for name, entry in table.items():
+        row = _row(entry)
+        lines.append(f"  {name} (default {row.default!r}{', settable at run time' if row.runtime else ''}): "
+                     f"{row.description}")
+    with contextlib.suppress(BrokenPipeError):  # `world --help | head`
+        print("\n".join(lines), flush=True)
+    sys.exit(0)
 
 
 def init(args: list[str] | None = None) -> None:

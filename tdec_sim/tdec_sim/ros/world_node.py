@@ -89,6 +89,7 @@ from tdec_sim.ros.plumbing import (
     base_link,
     create_node_or_exit,
     declare_parameters,
+    exit_on_help,
     init,
     robot_topic,
     run_node,
@@ -773,6 +774,7 @@ class WorldNode(ManagedNode):
 
 
 def main(args: list[str] | None = None) -> None:
+    exit_on_help(args, __doc__, PARAMETERS)
     init(args)
     node = create_node_or_exit(WorldNode)
     node.start()  # autostart: configure and activate, as `ros2 run` always did
