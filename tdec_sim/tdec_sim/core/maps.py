@@ -405,13 +405,15 @@ class DistanceFields:
         uv = points / self.cell - self._shift
         corner = np.minimum(np.maximum(uv, 0.0).astype(np.intp), self._last)
         frac = uv - corner
-        monomials = np.ones((4, len(points)))
+        monomials = np.empty((4, len(points)))
+        monomials[0] = 1.0
         monomials[1:3] = frac.T
-        monomials[3] = frac[:, 0] * frac[:, 1]
+        np.multiply(frac[:, 0], frac[:, 1], out=monomials[3])
         weights = (self._weights @ monomials).reshape(2, 4, -1)  # [value | gradient, corner, P]
-        corners = self._flat[:, corner @ self._strides + self._corners]  # [M, 4, P]
+        corners = self._flat.take(corner @ self._strides + self._corners, axis=1)  # [M, 4, P]
         excess, gradient = np.einsum("mcp,wcp->wmp", corners, weights)  # [M, P] each
-        rel = (points @ np.array([1.0, 1j]))[None, :] - self._targets[:, None]  # [M, P]: A - T
+        as_complex = np.ascontiguousarray(points).view(np.complex128)[:, 0]  # x + iy, without a matmul
+        rel = as_complex[None, :] - self._targets[:, None]  # [M, P]: A - T
         straight = np.abs(rel)
         gradient += rel / np.maximum(straight, 1e-12)  # the straight line's part (zero at the target)
         gradient /= -np.maximum(np.abs(gradient), 1e-12)
@@ -521,9 +523,13 @@ class FreeSpace:
         longest = np.empty(len(targets))
         for k, target in enumerate(targets):
             straight = np.hypot(self._centres[..., 0] - target[0], self._centres[..., 1] - target[1])
-            phi = np.ma.MaskedArray(straight - h, mask)  # the front starts on a circle of one cell round T
-            # (when every open cell lies within a cell of the target there is nothing to march)
-            far = np.ma.filled(skfmm.distance(phi, dx=h), 0.0) + h if (phi > 0.0).any() else straight.copy()
+            phi = straight - h  # the front starts on a circle of one cell round T
+            # (when every open cell lies within a cell of the target there is nothing to march; the test on
+            # the plain array: a masked comparison costs ~0.1 ms)
+            if (phi[self._open] > 0.0).any():
+                far = np.ma.filled(skfmm.distance(np.ma.MaskedArray(phi, mask), dx=h), 0.0) + h
+            else:
+                far = straight.copy()
             far = np.where(mask, far.ravel()[self._nearest_open] + self._to_nearest, far)
             longest[k] = float(far[self._open].max())
             excess[k] = np.maximum(far - straight, 0.0)

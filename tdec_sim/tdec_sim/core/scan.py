@@ -120,14 +120,18 @@ class Scanner:
         ``headings`` [N] (rad) turns each robot's beams with it (a LaserScan in its base frame); None
         points them along the map's axes.
         """
-        walls, dirs = self._walls_and_dirs(np.asarray(positions, np.float64), headings)
-        robots = self._robot_distances(positions, dirs, robot_radius)
-        return np.minimum(np.minimum(walls, robots.min(axis=1)), self.range_max)
+        positions = np.asarray(positions, np.float64)
+        walls, dirs = self._walls_and_dirs(positions, headings)
+        crossings = self._robot_crossings(positions, dirs, robot_radius)
+        robots = np.minimum.reduce(crossings, axis=1, where=crossings > 0.0, initial=np.inf)  # the nearest disc hit
+        return np.minimum(np.minimum(walls, robots, out=walls), self.range_max, out=walls)
 
     def scan(self, positions: np.ndarray, robot_radius: float, headings: np.ndarray | None = None) -> ScanResult:
         """:meth:`ranges`, with what each beam met: for a LaserScan (no return: ``hit`` False) and markers."""
-        walls, dirs = self._walls_and_dirs(np.asarray(positions, np.float64), headings)
-        robots = self._robot_distances(positions, dirs, robot_radius)
+        positions = np.asarray(positions, np.float64)
+        walls, dirs = self._walls_and_dirs(positions, headings)
+        crossings = self._robot_crossings(positions, dirs, robot_radius)
+        robots = np.where(crossings > 0.0, crossings, np.inf)  # [i, j, k]: inf where beam k of i misses j
         nearest = robots.argmin(axis=1)
         robot_range = np.take_along_axis(robots, nearest[:, None, :], axis=1)[:, 0, :]
         nearer = robot_range < walls
@@ -142,7 +146,7 @@ class Scanner:
         base = (whole @ self._strides).astype(np.intp)[:, None, None]
         frac = cells - whole
         if headings is None:
-            first = self._walls[base + self._map_flat].argmax(axis=2)  # [N, K]: first wall among crossed cells
+            first = self._walls.take(base + self._map_flat).argmax(axis=2)  # [N, K]: first wall among crossed cells
             along = frac @ self._map_along - self._map_centre
             return np.maximum(self._map_entry[self._row_starts + first] - along, 0.0), self._map_dirs
         angles = np.asarray(headings, np.float64)[:, None] + self.angles[None, :]
@@ -158,19 +162,18 @@ class Scanner:
         """[n, n, 1]: -inf on the diagonal, so that a robot's own disc is never hit."""
         return np.where(np.eye(n, dtype=bool), -np.inf, 0.0)[:, :, None]
 
-    def _robot_distances(self, positions: np.ndarray, dirs: np.ndarray, radius: float) -> np.ndarray:
-        """[i, j, k]: distance along robot i's beam k to robot j's disc (inf where it misses; never j = i).
+    def _robot_crossings(self, positions: np.ndarray, dirs: np.ndarray, radius: float) -> np.ndarray:
+        """[i, j, k]: where robot i's beam k, as a line, first crosses robot j's circle (m along the beam):
+        a hit where it is positive, NaN where the line misses it (always for j = i).
 
-        ``dirs``: beam directions [K, 2] shared by every robot, or [N, K, 2] per robot. A beam from
-        inside another disc (robots never overlap that far) is not reported.
+        ``positions``: [N, 2] float64. ``dirs``: beam directions [K, 2] shared by every robot, or [N, K, 2]
+        per robot. A beam from inside another disc (robots never overlap that far) is not reported.
         """
-        positions = np.asarray(positions, np.float64)
         rel = positions[None, :, :] - positions[:, None, :]  # [i, j]: robot j seen from robot i
         along = rel @ dirs.T if dirs.ndim == 2 else np.einsum("ijd,ikd->ijk", rel, dirs)  # [i, j, k]
-        clear = radius * radius - (rel * rel).sum(axis=2)[:, :, None] + self._not_self(len(positions))
+        clear = radius * radius - np.add.reduce(rel * rel, axis=2, keepdims=True) + self._not_self(len(positions))
         with np.errstate(invalid="ignore"):
-            t = along - np.sqrt(along * along + clear)  # NaN where the beam's line misses the disc
-        return np.where(t > 0.0, t, np.inf)
+            return along - np.sqrt(along * along + clear)  # NaN where the beam's line misses the disc
 
 
 def resample_scan(ranges: np.ndarray, angle_min: float, angle_increment: float, range_min: float,

@@ -99,7 +99,7 @@ class TaskDecomposedEnv(ParallelEnv, ABC):
         out are views, so reusing a buffer would rewrite transitions already stored by a learner.
         """
         names = self.possible_agents
-        totals = reward_vectors.sum(axis=1).tolist()
+        totals = np.add.reduce(reward_vectors, axis=1).tolist()  # ndarray.sum, without its Python wrapper
         task_names = self.task_names
         counts = collisions.tolist()
         obs = dict(zip(names, observations, strict=True))

@@ -475,7 +475,7 @@ class NavigationEnv(TaskDecomposedEnv):
         act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
         if act.shape != (self.num_robots, 2) or not np.isfinite(act).all():
             raise ValueError(f"expected a finite 2-vector action for each of {self.possible_agents}")
-        np.clip(act, -1.0, 1.0, out=act)
+        np.minimum(np.maximum(act, -1.0, out=act), 1.0, out=act)  # np.clip, without its Python wrapper's cost
         self._touched.fill(False)
         if self.drive == "differential":
             self._drive_unicycles(act)
@@ -536,6 +536,8 @@ class NavigationEnv(TaskDecomposedEnv):
         """Clamp to ``max_speed`` and flush idle speeds to zero, writing back only when needed."""
         v = self._robot_vel
         speed = np.hypot(v[:, 0], v[:, 1])
+        if np.minimum.reduce(speed) >= IDLE_SPEED and np.maximum.reduce(speed) <= self._top_speed:
+            return  # the usual case, in fewer numpy calls than the test below
         idle = (speed > 0.0) & (speed < IDLE_SPEED)
         if speed.max() <= self._top_speed and not idle.any():
             return

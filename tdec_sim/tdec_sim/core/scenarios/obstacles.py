@@ -78,38 +78,41 @@ def obstacle_observations(
     distances, descent = fields.read(p) if reading is None else reading
     m = distances.shape[1]
     t_size, p_size = len(TARGET_FIELDS), len(PEER_FIELDS)
-    obs = np.zeros((n, k + 4 + t_size * nearest_targets + p_size * nearest_peers), dtype=np.float32)
+    size = k + 4 + t_size * nearest_targets + p_size * nearest_peers
+    obs = np.zeros((n, size + (t_size * m if every_target else 0)), dtype=np.float32)
     obs[:, :k] = scans
     obs[:, k : k + 2] = v
     obs[:, k + 2 : k + 4] = np.exp(1j * np.asarray(robot_headings))[:, None].view(np.float64)
     rows = np.arange(n)[:, None]
     shown = min(nearest_targets, m)
     every = np.empty((n, m, t_size))  # every target's record for every robot, then the nearest picked
-    every[:, :, 0:2] = fields.targets[None, :, :] - p[:, None, :]
+    np.subtract(fields.targets, p[:, None, :], out=every[:, :, 0:2])  # in place: one numpy call fewer
     every[:, :, 2] = distances
     every[:, :, 3:5] = descent
     if n > 1:  # the nearest other robot: the nearest robot, or for the nearest robot itself the second
-        two = np.partition(distances, 1, axis=0)
+        two = distances.copy()
+        two.partition(1, axis=0)  # the method: np.partition's wrapper costs as much again on these small arrays
         every[:, :, 5] = two[0]
         every[distances.argmin(axis=0), np.arange(m), 5] = two[1]
     else:
         every[:, :, 5] = fields.longest
     every[:, :, 6] = 1.0
-    order = np.argsort(distances, axis=1, kind="stable")[:, :shown]
+    order = distances.argsort(axis=1, kind="stable")[:, :shown]
     start = k + 4
     obs[:, start : start + t_size * shown] = every[rows, order].reshape(n, -1)
-    records = every.reshape(n, m * t_size).astype(np.float32) if every_target else None
+    if every_target:
+        obs[:, size:] = every.reshape(n, m * t_size)
     start += t_size * nearest_targets
     shown = min(nearest_peers, n - 1)
     if shown > 0:
         every = np.empty((n, n, p_size))
-        every[:, :, 0:2] = p[None, :, :] - p[:, None, :]  # [i, j]: A_j - A_i
-        every[:, :, 2:4] = v[None, :, :] - v[:, None, :]
+        np.subtract(p, p[:, None, :], out=every[:, :, 0:2])  # [i, j]: A_j - A_i
+        np.subtract(v, v[:, None, :], out=every[:, :, 2:4])
         every[:, :, 4] = 1.0
         square = np.einsum("ijd,ijd->ij", every[:, :, 0:2], every[:, :, 0:2]) + _diagonal(n)
-        order = np.argsort(square, axis=1, kind="stable")[:, :shown]
+        order = square.argsort(axis=1, kind="stable")[:, :shown]
         obs[:, start : start + p_size * shown] = every[rows, order].reshape(n, -1)
-    return obs if records is None else np.concatenate([obs, records], axis=1)
+    return obs
 
 
 class MapObserver:
@@ -395,15 +398,16 @@ class ObstacleEnv(NavigationEnv):
     def step(self, actions: dict[str, np.ndarray]) -> StepResult:
         np.greater(self._wall_contacts, 0, out=self._wall_touched)  # a robot still against a wall touches it
         self._apply_actions(actions)
-        walls = self._wall_touched.copy()
+        walls = self._wall_touched  # only read below (contacts is a new array)
         if self.collision_rule == "onset":
-            walls &= ~self._wall_touched_before
+            walls = walls & ~self._wall_touched_before
             self._wall_touched_before[:] = self._wall_touched
         obs, distances = self._observe_all()
-        min_distances = distances.min(axis=0)
-        contacts = self._touched.sum(axis=1) + walls
+        # ufunc reductions, not the methods: their Python wrappers cost more than the work at N <= 8
+        min_distances = np.minimum.reduce(distances, axis=0)
+        contacts = np.add.reduce(self._touched, axis=1) + walls
         vectors = self._reward_vectors(min_distances, contacts)
-        success = bool((min_distances <= self.success_distance).all())
+        success = bool(np.maximum.reduce(min_distances) <= self.success_distance)
         return self._pack(obs, vectors, contacts, success, False, self._steps >= self.max_steps)
 
     def _observe_all(self) -> tuple[np.ndarray, np.ndarray]:
