@@ -308,7 +308,7 @@ class DeployNode(Node):
         else:
             obs = navigation_observations(positions, velocities, targets, target_velocities)[i]
         command = self.dynamics.velocity_after(velocities[i], self.actor.act(obs))
-        heading = yaw_of(self.odom[self.robot_id])
+        heading = headings[i]
         if self.differential:
             linear, angular = unicycle_command(command, np.array([heading]), self.unicycle_limits)
             twist = Twist(linear=Vector3(x=float(linear[0])), angular=Vector3(z=float(angular[0])))
