@@ -160,9 +160,14 @@ def test_a_foxglove_client_sees_the_robots_move_their_rewards_by_task_and_a_latc
         assert advertised["/map"]["schemaName"] == "nav_msgs/msg/OccupancyGrid"
         assert advertised["/robot1/scan"]["schemaName"] == "sensor_msgs/msg/LaserScan"
 
+        def travelled() -> float:
+            positions = np.array([[o.pose.pose.position.x, o.pose.pose.position.y] for o in got["/robot1/odom"]])
+            return float(np.ptp(positions, axis=0).max())
+
+        # Robot 1 moves: its poses as the client receives them span more than 5 cm (the first 20 spanned 3 cm once,
+        # at a slow start), waited on with a bound on a hang rather than judged on the first messages.
+        probe.spin_until(lambda: travelled() > 0.05, 60, "robot 1 to move more than 5 cm in the client's poses")
         odometry: list[Odometry] = got["/robot1/odom"]
-        positions = np.array([[o.pose.pose.position.x, o.pose.pose.position.y] for o in odometry])
-        assert np.ptp(positions, axis=0).max() > 0.05, "robot 1 moves"
         by_step = {(r["episode"], r["step"]): r for r in got["/robot1/reward/tasks"]}
         matched = 0
         for reward in got["/robot1/reward"]:
