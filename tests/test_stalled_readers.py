@@ -21,7 +21,8 @@ from harness import Probe, ended, stock_graph
 from tdec_msgs.msg import EpisodeStats, TrainingStats
 from tdec_sim.ros.plumbing import STATS_QOS
 
-STOP_SECONDS = 20.0  # Fast DDS declares a silent participant gone after its 20 s lease: the stop outlasts it
+STOP_SECONDS = 25.0  # Fast DDS declares a silent participant gone after its 20 s lease: the stop outlasts it by 5 s,
+# not on its edge (at 20 s the readers resume as their writers drop them; once they did not receive again in 60 s)
 EPISODES_WHILE_STOPPED = 5
 TOPICS = ("observation", "reward", "action")
 HERE = Path(__file__).parent
